@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Sets up the project on a fresh machine: a virtual environment in .venv with the pinned
+# dependencies and the three packages installed (editable), so their console scripts are on
+# .venv/bin. Safe to run again: it only installs what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m venv .venv
+# This machine's pip configuration warns about absent local mirrors; those lines say nothing.
+pip() { .venv/bin/python -m pip --quiet "$@" 2>&1 | { grep -v "^WARNING: Location" || true; }; }
+pip install -r requirements.txt
+for pkg in inverter_plant hinf_controller scenario_runner; do
+  pip install --no-deps --no-build-isolation -e "src/$pkg"
+done
+echo "setup: .venv ready ($(.venv/bin/python --version))"
