@@ -1,24 +1,24 @@
 from setuptools import find_packages, setup
 
-package_name = 'hinf_controller'
+package_name = "hinf_controller"
 
 setup(
     name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
     data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['setuptools'],
+    install_requires=["setuptools"],
     zip_safe=False,
-    maintainer='maintainers',
-    maintainer_email='maintainers@users.noreply.hinfinitycontrol.example',
-    description='Weighting-function H-infinity, ICOV and PI controllers for inverters: synthesis core and ROS 2 node.',
-    license='Apache-2.0',
+    maintainer="maintainers",
+    maintainer_email="maintainers@users.noreply.hinfinitycontrol.example",
+    description="H-infinity, ICOV and PI controllers for inverters: synthesis core and ROS 2 node.",
+    license="Apache-2.0",
     entry_points={
-        'console_scripts': [
-            'controller_node = hinf_controller.controller_node:main',
+        "console_scripts": [
+            "controller_node = hinf_controller.controller_node:main",
         ],
     },
 )

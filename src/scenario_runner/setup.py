@@ -1,26 +1,26 @@
 from setuptools import find_packages, setup
 
-package_name = 'scenario_runner'
+package_name = "scenario_runner"
 
 setup(
     name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
     data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['setuptools'],
+    install_requires=["setuptools"],
     zip_safe=False,
-    maintainer='maintainers',
-    maintainer_email='maintainers@users.noreply.hinfinitycontrol.example',
-    description='Experiment timelines of the paper, their recording and reports, and the command that runs them through the ROS 2 stack.',
-    license='Apache-2.0',
+    maintainer="maintainers",
+    maintainer_email="maintainers@users.noreply.hinfinitycontrol.example",
+    description="The paper experiments: timelines, recording, reports and the run command.",
+    license="Apache-2.0",
     entry_points={
-        'console_scripts': [
-            'scenario_node = scenario_runner.scenario_node:main',
-            'run_experiment = scenario_runner.run_experiment:main',
-            'table2 = scenario_runner.table2:main',
+        "console_scripts": [
+            "scenario_node = scenario_runner.scenario_node:main",
+            "run_experiment = scenario_runner.run_experiment:main",
+            "table2 = scenario_runner.table2:main",
         ],
     },
 )

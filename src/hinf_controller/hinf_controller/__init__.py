@@ -1,1 +1,1 @@
-"""Weighting-function H-infinity, ICOV and PI controllers for inverters: synthesis core and ROS 2 node."""
+"""H-infinity, ICOV and PI controllers for inverters: the synthesis core and its ROS 2 node."""

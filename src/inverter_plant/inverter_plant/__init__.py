@@ -1,1 +1,1 @@
-"""Simulated single-phase inverter plants (L, LCL grid-following, LC grid-forming) and their ROS 2 node."""
+"""Simulated single-phase inverter plants (L, LCL, LC grid-forming) and their ROS 2 node."""

@@ -1,0 +1,304 @@
+"""Sampled simulation of a plant as a digital controller sees it.
+
+`DiscretePlant` discretizes a `PlantModel` exactly under a zero-order hold (every input is
+held constant over a sample, as a PWM register and a sampled reference are) and steps it one
+control sample at a time. It also models the computation delay of a DSP that samples at instant
+k, computes, and writes the PWM register one period later.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+import scipy.linalg
+
+from .models import PlantModel
+
+__all__ = ["DiscretePlant", "zoh_discretize"]
+
+
+def zoh_discretize(
+    a: np.ndarray, b: np.ndarray, sample_time: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization of ``dx/dt = A x + B u``.
+
+    Uses the matrix exponential of the augmented matrix ``[[A, B], [0, 0]] * Ts``, whose top
+    blocks are ``Ad = exp(A Ts)`` and ``Bd = integral_0^Ts exp(A s) ds B``. Valid for singular
+    A (integrators) too.
+
+    Parameters
+    ----------
+    a : array_like, shape (n, n)
+        Continuous state matrix.
+    b : array_like, shape (n, m)
+        Continuous input matrix.
+    sample_time : float
+        Sample time Ts in s.
+
+    Returns
+    -------
+    Ad : ndarray, shape (n, n)
+        Discrete state matrix.
+    Bd : ndarray, shape (n, m)
+        Discrete input matrix.
+
+    Examples
+    --------
+    >>> ad, bd = zoh_discretize([[0.0]], [[1.0]], 0.5)  # an integrator
+    >>> float(ad[0, 0]), float(bd[0, 0])
+    (1.0, 0.5)
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    b = np.atleast_2d(np.asarray(b, dtype=float))
+    n, m = b.shape
+    augmented = np.zeros((n + m, n + m))
+    augmented[:n, :n] = a * sample_time
+    augmented[:n, n:] = b * sample_time
+    exponential = scipy.linalg.expm(augmented)
+    return exponential[:n, :n].copy(), exponential[:n, n:].copy()
+
+
+class DiscretePlant:
+    """A plant stepped at the control rate, with zero-order hold and computation delay.
+
+    At sample k the state is ``x_k``; `measurement` and `signals` give the outputs at that
+    instant, and `step` advances to ``x_{k+1} = Ad x_k + Bd [u_applied; w_k]``, where ``w_k``
+    is the exogenous vector held over ``[k, k+1)`` and ``u_applied`` is the control passed to
+    `step` `computation_delay_samples` calls earlier (zero before that).
+
+    Parameters
+    ----------
+    model : PlantModel
+        Continuous plant to discretize.
+    sample_time : float
+        Control sample time Ts in s.
+    computation_delay_samples : int, default 1
+        Delay d, in samples, between passing a control to `step` and applying it. ``1`` models
+        a DSP that writes the PWM register one period after sampling; ``0`` applies it over the
+        interval that starts at the sampling instant.
+
+    Attributes
+    ----------
+    model : PlantModel
+        The continuous plant.
+    sample_time : float
+        Ts in s.
+    computation_delay_samples : int
+        The delay d.
+    Ad, Bd, Cd, Dd : ndarray
+        Discrete matrices; inputs ordered as the model's (control inputs first). ``Cd`` and
+        ``Dd`` equal the continuous C and D (outputs are read at the sampling instants).
+    sample : int
+        Index k of the current sample.
+
+    Raises
+    ------
+    ValueError
+        If `sample_time` is not a positive finite number, the delay is not a non-negative
+        integer, or a measurement depends directly on the control input (the controller would
+        see the control it is computing).
+
+    Examples
+    --------
+    >>> from inverter_plant.models import l_filter_plant
+    >>> from inverter_plant.parameters import LFilterParameters
+    >>> params = LFilterParameters()
+    >>> plant = DiscretePlant(l_filter_plant(params), params.sample_time)
+    >>> for _ in range(3):
+    ...     plant.step([10.0], [0.0, 0.0])  # v_inv = 10 V; i_ref = 0, v_ac = 0
+    >>> plant.sample, plant.applied_control.tolist()
+    (3, [10.0])
+    """
+
+    def __init__(
+        self,
+        model: PlantModel,
+        sample_time: float,
+        computation_delay_samples: int = 1,
+    ) -> None:
+        if not isinstance(model, PlantModel):
+            raise TypeError(f"model must be a PlantModel, got {type(model).__name__}")
+        if (
+            isinstance(sample_time, bool)
+            or not isinstance(sample_time, numbers.Real)
+            or not math.isfinite(sample_time)
+            or sample_time <= 0.0
+        ):
+            raise ValueError(
+                f"sample_time must be a positive finite number in s, got {sample_time!r}"
+            )
+        if (
+            isinstance(computation_delay_samples, bool)
+            or not isinstance(computation_delay_samples, numbers.Integral)
+            or computation_delay_samples < 0
+        ):
+            raise ValueError(
+                "computation_delay_samples must be a non-negative integer, "
+                f"got {computation_delay_samples!r}"
+            )
+        system = model.system
+        n_control = model.n_control
+        n_meas = model.n_measurements
+        feedthrough = np.asarray(system.D, dtype=float)
+        if np.any(feedthrough[:n_meas, :n_control] != 0.0):
+            raise ValueError(
+                f"{model.name}: measurements {model.measurements} depend directly on the "
+                f"control inputs {model.control_inputs}; a sampled controller cannot see them"
+            )
+
+        self.model = model
+        self.sample_time = float(sample_time)
+        self.computation_delay_samples = int(computation_delay_samples)
+        self.Ad, self.Bd = zoh_discretize(system.A, system.B, self.sample_time)
+        self.Cd = np.array(system.C, dtype=float)
+        self.Dd = feedthrough.copy()
+
+        n_states = model.n_states
+        self._n_control = n_control
+        self._n_inputs = n_control + model.n_exogenous
+        self._n_exogenous = model.n_exogenous
+        # Measurement matrices: no control feedthrough (checked above).
+        self._c_meas = self.Cd[:n_meas]
+        self._d_meas_exo = self.Dd[:n_meas, n_control:]
+        # Preallocated work arrays so that step() allocates nothing.
+        self._state = np.zeros(n_states)
+        self._state_view = self._state.view()
+        self._state_view.flags.writeable = False
+        self._next_state = np.zeros(n_states)
+        self._input_term = np.zeros(n_states)
+        self._input = np.zeros(self._n_inputs)  # [u_applied; w_k]
+        # Ring buffer of controls waiting to be applied; slot _delay_head is the oldest.
+        self._delay_line = np.zeros((max(self.computation_delay_samples, 1), n_control))
+        self._delay_head = 0
+        self.sample = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        """State ``x_k`` (read-only view, names in ``model.state_names``); set it with `reset`."""
+        return self._state_view
+
+    @property
+    def applied_control(self) -> np.ndarray:
+        """Control held over the current interval ``[k, k+1)``, as a copy.
+
+        With a delay of at least one sample it is already fixed by earlier calls to `step`.
+        With no delay it is only known once `step` is called for sample k, so this returns the
+        control of the previous interval (what the PWM register holds until rewritten).
+        """
+        if self.computation_delay_samples == 0:
+            return self._input[: self._n_control].copy()
+        return self._delay_line[self._delay_head].copy()
+
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """Return to sample 0 with the given state and an empty (zero) delay line.
+
+        Parameters
+        ----------
+        state : array_like, optional
+            Initial state in ``model.state_names`` order; zero when omitted.
+
+        Raises
+        ------
+        ValueError
+            If `state` has the wrong length or is not finite.
+        """
+        if state is None:
+            self._state[:] = 0.0
+        else:
+            values = np.asarray(state, dtype=float)
+            if values.shape != self._state.shape or not np.all(np.isfinite(values)):
+                raise ValueError(
+                    f"state must be {self._state.size} finite values "
+                    f"{self.model.state_names}, got {state!r}"
+                )
+            self._state[:] = values
+        self._delay_line[:] = 0.0
+        self._delay_head = 0
+        self._input[:] = 0.0
+        self.sample = 0
+
+    def _exogenous_vector(self, exogenous: np.ndarray) -> np.ndarray:
+        values = np.asarray(exogenous, dtype=float)
+        if values.shape != (self._n_exogenous,):
+            raise ValueError(
+                f"exogenous must have shape ({self._n_exogenous},) for "
+                f"{self.model.exogenous_inputs}, got {values.shape}"
+            )
+        return values
+
+    def measurement(self, exogenous: np.ndarray) -> np.ndarray:
+        """Measurements ``y_k`` from ``x_k`` and the exogenous inputs ``w_k``.
+
+        Parameters
+        ----------
+        exogenous : array_like, shape (n_exogenous,)
+            ``w_k`` in ``model.exogenous_inputs`` order (e.g. a `Timeline` value).
+
+        Returns
+        -------
+        ndarray, shape (n_measurements,)
+            In ``model.measurements`` order.
+        """
+        w = self._exogenous_vector(exogenous)
+        return self._c_meas @ self._state + self._d_meas_exo @ w
+
+    def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
+        """All outputs at sample k, including those fed through from the control input.
+
+        Parameters
+        ----------
+        exogenous : array_like, shape (n_exogenous,)
+            ``w_k`` in ``model.exogenous_inputs`` order.
+        control : array_like, shape (n_control,), optional
+            Only used without computation delay: the control about to be passed to `step` for
+            this sample, which is the one applied over ``[k, k+1)``. Omitted, `applied_control`
+            is used. With a delay the applied control is fixed by the delay line and this
+            argument is ignored.
+
+        Returns
+        -------
+        ndarray, shape (n_outputs,)
+            In ``model.output_names`` order.
+        """
+        w = self._exogenous_vector(exogenous)
+        if control is not None and self.computation_delay_samples == 0:
+            u = np.asarray(control, dtype=float).reshape(self._n_control)
+        else:
+            u = self.applied_control
+        n_control = self._n_control
+        return self.Cd @ self._state + self.Dd[:, :n_control] @ u + self.Dd[:, n_control:] @ w
+
+    def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
+        """Advance from ``x_k`` to ``x_{k+1}``.
+
+        Parameters
+        ----------
+        control : array_like, shape (n_control,)
+            Control computed at sample k. It is applied over ``[k+d, k+d+1)`` with ``d =
+            computation_delay_samples``.
+        exogenous : array_like, shape (n_exogenous,)
+            ``w_k``, held over ``[k, k+1)``.
+
+        Raises
+        ------
+        ValueError
+            If an argument has the wrong shape.
+        """
+        n_control = self._n_control
+        w = self._exogenous_vector(exogenous)
+        if self.computation_delay_samples == 0:
+            self._input[:n_control] = control
+        else:
+            head = self._delay_head
+            # The oldest queued control is applied now; the new one takes its slot.
+            self._input[:n_control] = self._delay_line[head]
+            self._delay_line[head] = control
+            self._delay_head = (head + 1) % self.computation_delay_samples
+        self._input[n_control:] = w
+        np.matmul(self.Ad, self._state, out=self._next_state)
+        np.matmul(self.Bd, self._input, out=self._input_term)
+        self._next_state += self._input_term
+        self._state[:] = self._next_state
+        self.sample += 1

@@ -1,0 +1,549 @@
+"""Continuous-time state-space models of the single-phase inverter plants.
+
+Three plants from the paper, each returned as a `PlantModel` that wraps a continuous
+`control.StateSpace` with named states, inputs and outputs:
+
+* `l_filter_plant`: DC current control of an L filter,
+  ``L di/dt = v_inv - v_ac - R i``;
+* `lcl_grid_following_plant`: AC grid-current control through an LCL filter into a stiff grid;
+* `grid_forming_plant`: capacitor-voltage control of an LCL filter feeding a load Z_L and a
+  load current i_d, with the states, signals and matrices of the paper's section "Robust
+  control formulation: Voltage control for LCL filter in Grid forming inverters".
+
+Conventions shared by all plants: the system inputs are the control inputs followed by the
+exogenous inputs (references, then disturbances); the system outputs start with the
+measurements (what the controller sees, errors first), followed by signals that are only
+logged or used by the protection. The inverter is an averaged model: the controller sets the
+bridge output voltage ``v_inv`` directly.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from .parameters import LclParameters, LFilterParameters
+
+__all__ = [
+    "PLANT_KINDS",
+    "FORMULATIONS",
+    "PlantModel",
+    "l_filter_plant",
+    "lcl_grid_following_plant",
+    "grid_forming_plant",
+    "make_plant",
+]
+
+#: Plant kinds accepted by `make_plant`.
+PLANT_KINDS: tuple[str, ...] = ("l_filter", "lcl_grid_following", "grid_forming")
+
+#: Control-input formulations of the grid-forming plant (see `grid_forming_plant`).
+FORMULATIONS: tuple[str, ...] = ("physical", "paper")
+
+
+# eq=False: StateSpace compares by identity, so a generated __eq__ would only pretend to
+# compare models.
+@dataclass(frozen=True, eq=False)
+class PlantModel:
+    """A continuous-time plant with the roles of its signals.
+
+    Parameters
+    ----------
+    name : str
+        Short identifier of the plant, e.g. ``"grid_forming"``.
+    system : control.StateSpace
+        Continuous-time system (``dt == 0``) with named states, inputs and outputs. Its inputs
+        are ``control_inputs + exogenous_inputs``; its outputs start with `measurements`.
+    control_inputs : tuple of str
+        Inputs set by the controller.
+    exogenous_inputs : tuple of str
+        References and disturbances, in the order the experiment timeline supplies them.
+    measurements : tuple of str
+        Outputs fed to the controller; they are the first outputs of `system`.
+    current_signals : tuple of str
+        Outputs (A) checked against the over-current limit.
+    voltage_signals : tuple of str
+        Outputs (V) checked against the over-voltage limit.
+    formulation : str
+        How the control input is defined: ``"physical"`` (the bridge voltage) or ``"paper"``
+        (the grid-forming paper's ``u := v_inv - v``).
+
+    Raises
+    ------
+    ValueError
+        If the system is not continuous, or the signal roles do not match its input and
+        output names as described above.
+
+    Examples
+    --------
+    >>> model = grid_forming_plant(LclParameters())
+    >>> model.measurements
+    ('v_err', 'i', 'i_inv')
+    >>> model.output_index("v")
+    3
+    """
+
+    name: str
+    system: control.StateSpace
+    control_inputs: tuple[str, ...]
+    exogenous_inputs: tuple[str, ...]
+    measurements: tuple[str, ...]
+    current_signals: tuple[str, ...] = ()
+    voltage_signals: tuple[str, ...] = ()
+    formulation: str = "physical"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.system, control.StateSpace) or not self.system.isctime(strict=True):
+            raise ValueError(f"{self.name}: system must be a continuous-time control.StateSpace")
+        for role in (
+            "control_inputs",
+            "exogenous_inputs",
+            "measurements",
+            "current_signals",
+            "voltage_signals",
+        ):
+            object.__setattr__(self, role, tuple(getattr(self, role)))
+        inputs = self.control_inputs + self.exogenous_inputs
+        if tuple(self.system.input_labels) != inputs:
+            raise ValueError(
+                f"{self.name}: system inputs {self.system.input_labels} must be control_inputs "
+                f"+ exogenous_inputs {list(inputs)}"
+            )
+        outputs = tuple(self.system.output_labels)
+        if outputs[: len(self.measurements)] != self.measurements:
+            raise ValueError(
+                f"{self.name}: system outputs {list(outputs)} must start with the measurements "
+                f"{list(self.measurements)}"
+            )
+        for role in ("current_signals", "voltage_signals"):
+            missing = [name for name in getattr(self, role) if name not in outputs]
+            if missing:
+                raise ValueError(f"{self.name}: {role} {missing} are not outputs of the system")
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(
+                f"{self.name}: formulation must be one of {FORMULATIONS}, got {self.formulation!r}"
+            )
+
+    @property
+    def n_states(self) -> int:
+        """Number of states."""
+        return self.system.nstates
+
+    @property
+    def n_control(self) -> int:
+        """Number of control inputs."""
+        return len(self.control_inputs)
+
+    @property
+    def n_exogenous(self) -> int:
+        """Number of exogenous inputs."""
+        return len(self.exogenous_inputs)
+
+    @property
+    def n_measurements(self) -> int:
+        """Number of measurements (the first outputs)."""
+        return len(self.measurements)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """State names in state-vector order."""
+        return tuple(self.system.state_labels)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """All input names: ``control_inputs + exogenous_inputs``."""
+        return tuple(self.system.input_labels)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """All output names; the measurements come first."""
+        return tuple(self.system.output_labels)
+
+    @functools.cached_property
+    def _output_positions(self) -> dict[str, int]:
+        return {name: k for k, name in enumerate(self.output_names)}
+
+    def output_index(self, name: str) -> int:
+        """Position of an output in the output vector.
+
+        Parameters
+        ----------
+        name : str
+            Output name.
+
+        Returns
+        -------
+        int
+            Index into the output vector.
+
+        Raises
+        ------
+        KeyError
+            If `name` is not an output (the message lists the outputs).
+        """
+        try:
+            return self._output_positions[name]
+        except KeyError:
+            raise KeyError(
+                f"{name!r} is not an output of {self.name}; outputs are {self.output_names}"
+            ) from None
+
+    def input_index(self, name: str) -> int:
+        """Position of an input in the input vector (control inputs first).
+
+        Parameters
+        ----------
+        name : str
+            Input name.
+
+        Returns
+        -------
+        int
+            Index into the input vector.
+
+        Raises
+        ------
+        KeyError
+            If `name` is not an input.
+        """
+        if name not in self.input_names:
+            raise KeyError(
+                f"{name!r} is not an input of {self.name}; inputs are {self.input_names}"
+            )
+        return self.input_names.index(name)
+
+    def state_index(self, name: str) -> int:
+        """Position of a state in the state vector.
+
+        Parameters
+        ----------
+        name : str
+            State name.
+
+        Returns
+        -------
+        int
+            Index into the state vector.
+
+        Raises
+        ------
+        KeyError
+            If `name` is not a state.
+        """
+        if name not in self.state_names:
+            raise KeyError(f"{name!r} is not a state of {self.name}; states are {self.state_names}")
+        return self.state_names.index(name)
+
+
+def _require(params: object, expected: type, function: str) -> None:
+    if not isinstance(params, expected):
+        raise TypeError(f"{function} needs {expected.__name__}, got {type(params).__name__}")
+
+
+def l_filter_plant(params: LFilterParameters) -> PlantModel:
+    """L-filter plant for DC current control.
+
+    One state, the inductor current ``i``, with ``L di/dt = v_inv - v_ac - R i``. The grid (or
+    load) voltage ``v_ac`` is a disturbance and ``i_ref`` the current reference.
+
+    Parameters
+    ----------
+    params : LFilterParameters
+        Inductance, resistance and rates.
+
+    Returns
+    -------
+    PlantModel
+        States ``(i,)``; inputs ``(v_inv, i_ref, v_ac)``; outputs ``(i_err, i, v_inv)`` with the
+        measurement ``i_err = i_ref - i``.
+
+    Raises
+    ------
+    TypeError
+        If `params` is not `LFilterParameters`.
+
+    Examples
+    --------
+    >>> model = l_filter_plant(LFilterParameters())
+    >>> float(model.system.dcgain()[model.output_index("i"), 0])  # 1 / R
+    5.0
+    """
+    _require(params, LFilterParameters, "l_filter_plant")
+    inductance, resistance = params.inductance, params.resistance
+    a = np.array([[-resistance / inductance]])
+    # Inputs: v_inv, i_ref, v_ac.
+    b = np.array([[1.0 / inductance, 0.0, -1.0 / inductance]])
+    # Outputs: i_err = i_ref - i, i, v_inv.
+    c = np.array([[-1.0], [1.0], [0.0]])
+    d = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    system = control.ss(
+        a,
+        b,
+        c,
+        d,
+        states=["i"],
+        inputs=["v_inv", "i_ref", "v_ac"],
+        outputs=["i_err", "i", "v_inv"],
+        name="l_filter",
+    )
+    return PlantModel(
+        name="l_filter",
+        system=system,
+        control_inputs=("v_inv",),
+        exogenous_inputs=("i_ref", "v_ac"),
+        measurements=("i_err",),
+        current_signals=("i",),
+        voltage_signals=(),
+        formulation="physical",
+    )
+
+
+def lcl_grid_following_plant(params: LclParameters) -> PlantModel:
+    """LCL-filter plant of a grid-following inverter (grid-current control).
+
+    States: inverter current ``i_inv``, capacitor voltage ``v_c`` and grid current ``i_g``::
+
+        L_i di_inv/dt = v_inv - v_c - R_i i_inv
+        C   dv_c/dt   = i_inv - i_g
+        L_g di_g/dt   = v_c - v_g - R_g i_g
+
+    The grid voltage ``v_g`` is a disturbance; ``i_ref`` is the grid-current reference.
+
+    Parameters
+    ----------
+    params : LclParameters
+        Filter values; `load_resistance` is not used.
+
+    Returns
+    -------
+    PlantModel
+        Inputs ``(v_inv, i_ref, v_g)``; outputs ``(i_err, i_inv, v_c, i_g, v_inv)`` with the
+        measurement ``i_err = i_ref - i_g``.
+
+    Raises
+    ------
+    TypeError
+        If `params` is not `LclParameters`.
+
+    Examples
+    --------
+    >>> model = lcl_grid_following_plant(LclParameters())
+    >>> model.state_names
+    ('i_inv', 'v_c', 'i_g')
+    """
+    _require(params, LclParameters, "lcl_grid_following_plant")
+    l_i, r_i = params.inverter_inductance, params.inverter_resistance
+    l_g, r_g = params.grid_inductance, params.grid_resistance
+    cap = params.capacitance
+    a = np.array(
+        [
+            [-r_i / l_i, -1.0 / l_i, 0.0],
+            [1.0 / cap, 0.0, -1.0 / cap],
+            [0.0, 1.0 / l_g, -r_g / l_g],
+        ]
+    )
+    # Inputs: v_inv, i_ref, v_g.
+    b = np.array(
+        [
+            [1.0 / l_i, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0 / l_g],
+        ]
+    )
+    # Outputs: i_err = i_ref - i_g, i_inv, v_c, i_g, v_inv.
+    c = np.array(
+        [
+            [0.0, 0.0, -1.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, 0.0],
+        ]
+    )
+    d = np.zeros((5, 3))
+    d[0, 1] = 1.0  # i_err includes i_ref
+    d[4, 0] = 1.0  # v_inv passes straight through
+    system = control.ss(
+        a,
+        b,
+        c,
+        d,
+        states=["i_inv", "v_c", "i_g"],
+        inputs=["v_inv", "i_ref", "v_g"],
+        outputs=["i_err", "i_inv", "v_c", "i_g", "v_inv"],
+        name="lcl_grid_following",
+    )
+    return PlantModel(
+        name="lcl_grid_following",
+        system=system,
+        control_inputs=("v_inv",),
+        exogenous_inputs=("i_ref", "v_g"),
+        measurements=("i_err",),
+        current_signals=("i_inv", "i_g"),
+        voltage_signals=("v_c",),
+        formulation="physical",
+    )
+
+
+def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> PlantModel:
+    """LCL-filter plant of a grid-forming inverter (capacitor-voltage control).
+
+    States exactly as in the paper: inverter current ``i_inv``, load-branch current ``i`` and
+    capacitor voltage ``v``. The load branch is L_g and R_g in series with the load Z_L, which
+    also carries the load current ``i_d`` (the paper's ``v = (i + i_d) Z_L + i (s L_g + R_g)``)::
+
+        L_i di_inv/dt = v_inv - v - R_i i_inv
+        L_g di/dt     = v - (R_g + Z_L) i - Z_L i_d
+        C   dv/dt     = i_inv - i
+
+    Parameters
+    ----------
+    params : LclParameters
+        Filter values; `load_resistance` is Z_L.
+    formulation : {"physical", "paper"}, default "physical"
+        ``"physical"``: the control input is the bridge voltage ``v_inv``. ``"paper"``: the
+        control input is the paper's ``u := v_inv - v``, so ``di_inv/dt = -R_i/L_i i_inv +
+        u/L_i`` and the A and B matrices are the printed ones; the output ``v_inv = u + v``
+        then has a direct term from ``u``.
+
+    Returns
+    -------
+    PlantModel
+        Inputs ``(v_inv or u, v_ref, i_d)``; outputs ``(v_err, i, i_inv, v, v_inv)``, the first
+        three being the paper's measurements ``(v* - v, i, i_inv)``.
+
+    Raises
+    ------
+    ValueError
+        If `formulation` is not one of `FORMULATIONS`.
+    TypeError
+        If `params` is not `LclParameters`.
+
+    Notes
+    -----
+    Both formulations describe the same circuit: substituting ``u = v_inv - v`` turns one into
+    the other (``A_physical = A_paper - B_u C_v``). They differ once sampled: a zero-order hold
+    on ``u`` is not a hold on ``v_inv``, because ``v`` moves within the sample. A PWM bridge
+    holds ``v_inv``, so simulate with ``"physical"``; ``"paper"`` reproduces the printed
+    matrices for synthesis, and its controller output must be converted with ``v_inv = u + v``.
+
+    Examples
+    --------
+    >>> model = grid_forming_plant(LclParameters(), formulation="paper")
+    >>> model.input_names
+    ('u', 'v_ref', 'i_d')
+    >>> model.system.A[0].tolist()  # di_inv/dt does not see v in the paper's formulation
+    [-66.66666666666667, 0.0, 0.0]
+    """
+    _require(params, LclParameters, "grid_forming_plant")
+    if formulation not in FORMULATIONS:
+        raise ValueError(
+            f"formulation must be one of {', '.join(map(repr, FORMULATIONS))}, got {formulation!r}"
+        )
+    l_i, r_i = params.inverter_inductance, params.inverter_resistance
+    l_g, r_g = params.grid_inductance, params.grid_resistance
+    cap, z_load = params.capacitance, params.load_resistance
+    paper = formulation == "paper"
+    a = np.array(
+        [
+            # With u := v_inv - v the capacitor voltage moves into the control input.
+            [-r_i / l_i, 0.0, 0.0 if paper else -1.0 / l_i],
+            [0.0, -(r_g + z_load) / l_g, 1.0 / l_g],
+            [1.0 / cap, -1.0 / cap, 0.0],
+        ]
+    )
+    # Inputs: control (u or v_inv), v_ref, i_d. The reference does not drive the plant.
+    b = np.array(
+        [
+            [1.0 / l_i, 0.0, 0.0],
+            [0.0, 0.0, -z_load / l_g],
+            [0.0, 0.0, 0.0],
+        ]
+    )
+    # Outputs: v_err = v_ref - v, i, i_inv, v, v_inv.
+    c = np.array(
+        [
+            [0.0, 0.0, -1.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0],
+            # v_inv = u + v in the paper's formulation, the control input itself otherwise.
+            [0.0, 0.0, 1.0 if paper else 0.0],
+        ]
+    )
+    d = np.zeros((5, 3))
+    d[0, 1] = 1.0  # v_err includes v_ref
+    d[4, 0] = 1.0  # v_inv contains the control input in both formulations
+    control_input = "u" if paper else "v_inv"
+    system = control.ss(
+        a,
+        b,
+        c,
+        d,
+        states=["i_inv", "i", "v"],
+        inputs=[control_input, "v_ref", "i_d"],
+        outputs=["v_err", "i", "i_inv", "v", "v_inv"],
+        name="grid_forming",
+    )
+    return PlantModel(
+        name="grid_forming",
+        system=system,
+        control_inputs=(control_input,),
+        exogenous_inputs=("v_ref", "i_d"),
+        measurements=("v_err", "i", "i_inv"),
+        current_signals=("i_inv", "i"),
+        voltage_signals=("v",),
+        formulation=formulation,
+    )
+
+
+def make_plant(
+    kind: str,
+    params: LFilterParameters | LclParameters,
+    formulation: str = "physical",
+) -> PlantModel:
+    """Build a plant by kind name, e.g. from a ROS parameter.
+
+    Parameters
+    ----------
+    kind : {"l_filter", "lcl_grid_following", "grid_forming"}
+        Which plant; see `PLANT_KINDS`.
+    params : LFilterParameters or LclParameters
+        `LFilterParameters` for ``"l_filter"``, `LclParameters` for the other two.
+    formulation : {"physical", "paper"}, default "physical"
+        Control-input formulation. Only the grid-forming plant has a ``"paper"`` formulation;
+        the other two plants take the bridge voltage as control input, as in the paper.
+
+    Returns
+    -------
+    PlantModel
+        The requested plant.
+
+    Raises
+    ------
+    ValueError
+        If `kind` is not in `PLANT_KINDS`, or `formulation` is not valid for that kind.
+    TypeError
+        If `params` has the wrong type for `kind`.
+
+    Examples
+    --------
+    >>> make_plant("lcl_grid_following", LclParameters()).control_inputs
+    ('v_inv',)
+    """
+    if kind not in PLANT_KINDS:
+        raise ValueError(
+            f"unknown plant kind {kind!r}; valid kinds are {', '.join(map(repr, PLANT_KINDS))}"
+        )
+    if kind == "grid_forming":
+        return grid_forming_plant(params, formulation)
+    if formulation != "physical":
+        raise ValueError(
+            f"plant kind {kind!r} has only the 'physical' formulation, got {formulation!r}"
+        )
+    if kind == "l_filter":
+        return l_filter_plant(params)
+    return lcl_grid_following_plant(params)
