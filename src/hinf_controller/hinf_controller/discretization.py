@@ -1,0 +1,821 @@
+"""Digital implementation of continuous-time H-infinity controllers.
+
+Controllers from SLICOT SB10AD/SB10FD for this project's inverter problems
+have poles up to about 1e12 rad/s, far beyond what a 20 kHz control loop can
+represent (its sampling frequency is ``2 pi * 20e3 = 1.26e5 rad/s``).  The
+path from such a controller to the per-sample update a DSP runs is:
+
+1. `remove_fast_modes`: modes faster than a limit (by default the sampling
+   frequency ``2 pi / dt``) are decoupled and replaced by their DC gain
+   (residualization), which keeps the low-frequency response.
+2. `reduce_order` (optional): balanced truncation.
+3. ``control.c2d`` by Tustin or zero-order hold.
+
+`discretize_controller` runs the three steps and returns a
+`DiscretizationReport` that says what was done.  `DiscreteController` is the
+per-sample state update, and `discrete_closed_loop` / `discrete_stability`
+check the sampled loop including the DSP's computation delay.
+
+Sign convention: controllers act in POSITIVE feedback, ``u = K y``, as in
+SLICOT and ``control.hinfsyn``; the measurement already contains the error.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import control
+import numpy as np
+import scipy.linalg
+import slycot
+
+from hinf_controller.norms import frequency_response_lu
+
+__all__ = [
+    "DiscreteController",
+    "DiscretizationReport",
+    "discrete_closed_loop",
+    "discrete_stability",
+    "discretize_controller",
+    "reduce_order",
+    "remove_fast_modes",
+]
+
+_METHODS = ("tustin", "zoh")
+
+
+@dataclass(frozen=True)
+class DiscretizationReport:
+    """What `discretize_controller` did to a continuous-time controller.
+
+    Attributes
+    ----------
+    method : str
+        Discretization method, ``'tustin'`` or ``'zoh'``.
+    sample_time : float
+        Sample time in s.
+    continuous_order : int
+        Number of states of the continuous-time controller.
+    fast_mode_limit : float
+        Modes with ``|pole| > fast_mode_limit`` (rad/s) were residualized.
+    n_fast_modes_removed : int
+        Number of residualized modes (a complex pair counts two).
+    fastest_removed_pole : float or None
+        Largest ``|pole|`` among the residualized modes, in rad/s; None if
+        no mode was removed.
+    decoupling_error : float
+        Numerical error of the slow/fast split: the largest relative
+        difference ``sigma_max(K_split - K) / sigma_max(K)``, over frequencies
+        up to `fast_mode_limit`, between the controller and its decoupled
+        (block-diagonal slow + fast) realization before the fast part is
+        replaced by its DC gain; 0 if no mode was removed.  (The
+        residualization itself changes the response by about
+        ``omega / |p_fast|`` times the fast modes' contribution.)
+    reduction_order : int or None
+        Requested order of the balanced truncation; None if not reduced.
+    hankel_singular_values : tuple of float
+        Hankel singular values of the stable part of the residualized
+        controller (its unstable modes, integrators included, are kept
+        exactly by the truncation); empty if not reduced.
+    final_order : int
+        Number of states of the discrete-time controller.
+    """
+
+    method: str
+    sample_time: float
+    continuous_order: int
+    fast_mode_limit: float
+    n_fast_modes_removed: int
+    fastest_removed_pole: float | None
+    decoupling_error: float
+    reduction_order: int | None
+    hankel_singular_values: tuple[float, ...]
+    final_order: int
+
+    def summary(self) -> str:
+        """One-line description of the discretization."""
+        parts = [
+            f"{self.method} at Ts = {self.sample_time:.4g} s "
+            f"({1.0 / self.sample_time / 1e3:.4g} kHz): order {self.continuous_order}"
+        ]
+        if self.n_fast_modes_removed:
+            parts.append(
+                f"residualized {self.n_fast_modes_removed} "
+                f"mode{'s' if self.n_fast_modes_removed > 1 else ''} above "
+                f"{self.fast_mode_limit:.3g} rad/s (fastest |p| = "
+                f"{self.fastest_removed_pole:.3g} rad/s, decoupling error "
+                f"{self.decoupling_error:.2g})"
+            )
+        else:
+            parts.append(f"no mode above {self.fast_mode_limit:.3g} rad/s")
+        if self.reduction_order is not None:
+            text = f"balanced truncation to {self.reduction_order}"
+            n_stable = len(self.hankel_singular_values)
+            n_kept_stable = self.reduction_order - (
+                self.continuous_order - self.n_fast_modes_removed - n_stable
+            )
+            if 0 <= n_kept_stable < n_stable:
+                text += (
+                    f" (largest discarded Hankel singular value "
+                    f"{self.hankel_singular_values[n_kept_stable]:.3g} of "
+                    f"{self.hankel_singular_values[0]:.3g})"
+                )
+            parts.append(text)
+        parts.append(f"discrete order {self.final_order}")
+        return " -> ".join(parts)
+
+
+def _as_continuous_statespace(K) -> control.StateSpace:
+    if isinstance(K, control.TransferFunction):
+        K = control.ss(K)
+    if not isinstance(K, control.StateSpace):
+        raise TypeError(f"expected a StateSpace or TransferFunction, got {type(K).__name__}")
+    if K.isdtime(strict=True):
+        raise ValueError("expected a continuous-time system, got a discrete-time one")
+    return K
+
+
+def _with_signal_names(
+    sys: control.StateSpace, like: control.StateSpace, dt=None
+) -> control.StateSpace:
+    """`sys` with the name and input/output names of `like`."""
+    return control.ss(
+        sys.A,
+        sys.B,
+        sys.C,
+        sys.D,
+        like.dt if dt is None else dt,
+        inputs=like.input_labels,
+        outputs=like.output_labels,
+        name=like.name,
+    )
+
+
+def _split_fast_modes(A, B, C, D, limit: float):
+    """Decouple the modes with ``|pole| > limit`` of (A, B, C, D).
+
+    Returns the slow part (A_s, B_s, C_s) and the fast part (A_f, B_f, C_f) of a
+    block-diagonal realization with the same D.
+    """
+    T, Z, n_slow = scipy.linalg.schur(
+        A, output="real", sort=lambda re, im: np.hypot(re, im) <= limit
+    )
+    T11, T12, T22 = T[:n_slow, :n_slow], T[:n_slow, n_slow:], T[n_slow:, n_slow:]
+    fast_poles = np.linalg.eigvals(T22)
+    if np.any(fast_poles.real >= 0.0):
+        unstable = fast_poles[fast_poles.real >= 0.0]
+        raise ValueError(
+            f"cannot residualize unstable fast modes (poles {unstable}): their DC "
+            "contribution does not describe their effect"
+        )
+    # With T11 X - X T22 = -T12 the similarity [[I, X], [0, I]] decouples the fast block.
+    if n_slow:
+        X = scipy.linalg.solve_sylvester(T11, -T22, -T12)
+    else:
+        X = np.zeros((0, A.shape[0]))
+    B_schur, C_schur = Z.T @ B, C @ Z
+    slow = (T11, B_schur[:n_slow] - X @ B_schur[n_slow:], C_schur[:, :n_slow])
+    fast = (T22, B_schur[n_slow:], C_schur[:, :n_slow] @ X + C_schur[:, n_slow:])
+    return slow, fast
+
+
+def _check_frequencies(slow_poles: np.ndarray, upper: float) -> np.ndarray:
+    magnitudes = np.abs(slow_poles[np.abs(slow_poles) > 0])
+    lower = min(1e-2, 1e-2 * magnitudes.min()) if magnitudes.size else 1e-2
+    pieces = [np.geomspace(lower, max(upper, 10 * lower), 300)]
+    for pole in slow_poles:
+        if 0 < pole.imag < upper:
+            # Lightly damped slow modes are where a perturbed realization shows first.
+            pieces.append(pole.imag + 5 * abs(pole.real) * np.linspace(-1, 1, 21))
+    omega = np.concatenate(pieces)
+    return np.unique(omega[omega > 0])
+
+
+def _relative_response_error(reference_sys, other_sys, omega: np.ndarray) -> float:
+    G = frequency_response_lu(reference_sys, omega)
+    difference = np.linalg.svd(frequency_response_lu(other_sys, omega) - G, compute_uv=False)
+    reference = np.linalg.svd(G, compute_uv=False)[:, 0]
+    if not reference.max() > 0:
+        return float(difference[:, 0].max())
+    # Guard against exact transmission zeros on the grid.
+    reference = np.maximum(reference, 1e-12 * reference.max())
+    return float(np.max(difference[:, 0] / reference))
+
+
+def _residualize(K: control.StateSpace, limit: float):
+    """`remove_fast_modes`, also returning the numerical error of the decoupling."""
+    if not limit > 0:
+        raise ValueError(f"fast-mode limit must be positive, got {limit}")
+    A = np.asarray(K.A, dtype=float)
+    poles = np.linalg.eigvals(A) if A.size else np.zeros(0)
+    if not np.any(np.abs(poles) > limit):
+        return K, 0, None, 0.0
+    B, C, D = (np.asarray(M, dtype=float) for M in (K.B, K.C, K.D))
+    # The orthogonal Schur reduction perturbs the slow block by about eps * ||A||, and ||A|| is
+    # 1e10..1e12 here.  Diagonal balancing (exact powers of 2) usually shrinks this by orders
+    # of magnitude but made it far worse on one stiff test controller.  Both are tried; the
+    # one whose decoupled realization reproduces the original response best is kept.
+    balanced_A, scaling = scipy.linalg.matrix_balance(A, permute=False)
+    scale = np.diag(scaling)
+    candidates = [(A, B, C), (balanced_A, B / scale[:, None], C * scale[None, :])]
+    best = None
+    for A_candidate, B_candidate, C_candidate in candidates:
+        slow, fast = _split_fast_modes(A_candidate, B_candidate, C_candidate, D, limit)
+        decoupled = control.ss(
+            scipy.linalg.block_diag(slow[0], fast[0]),
+            np.vstack([slow[1], fast[1]]),
+            np.hstack([slow[2], fast[2]]),
+            D,
+        )
+        slow_poles = np.linalg.eigvals(slow[0]) if slow[0].size else np.zeros(0)
+        error = _relative_response_error(K, decoupled, _check_frequencies(slow_poles, limit))
+        if best is None or error < best[0]:
+            best = (error, slow, fast)
+    error, (A_slow, B_slow, C_slow), (A_fast, B_fast, C_fast) = best
+    # Residualization: the fast states settle instantly, x_f = -A_f^-1 B_f y.
+    D_slow = D - C_fast @ np.linalg.solve(A_fast, B_fast)
+    K_slow = control.ss(A_slow, B_slow, C_slow, D_slow)
+    fast_poles = np.linalg.eigvals(A_fast)
+    return (
+        _with_signal_names(K_slow, K),
+        int(fast_poles.size),
+        float(np.abs(fast_poles).max()),
+        error,
+    )
+
+
+def remove_fast_modes(
+    K: control.StateSpace, limit: float
+) -> tuple[control.StateSpace, int, float | None]:
+    """Residualize the modes of a continuous-time system faster than a limit.
+
+    The state space is split by an ordered real Schur form into modes with
+    ``|pole| <= limit`` and ``|pole| > limit``, the two blocks are decoupled
+    by solving a Sylvester equation, and the fast block is replaced by its DC
+    contribution, ``D_new = D - C_f A_f^-1 B_f``.  The slow poles and the DC
+    gain are kept; the response changes by about ``omega / |p_fast|`` of the
+    fast modes' contribution at frequency ``omega``.
+
+    Parameters
+    ----------
+    K : StateSpace or TransferFunction
+        Continuous-time system, typically an H-infinity controller.
+    limit : float
+        Modes with ``|pole| > limit`` (rad/s) are removed.
+
+    Returns
+    -------
+    K_slow : StateSpace
+        System with the fast modes residualized; same input/output names
+        and name as `K` (`K` itself if no mode is faster than `limit`).
+    n_removed : int
+        Number of removed modes (a complex pair counts two).
+    fastest : float or None
+        Largest ``|pole|`` among the removed modes in rad/s, None if no mode
+        was removed.
+
+    Raises
+    ------
+    ValueError
+        If a fast mode is unstable (it cannot be residualized honestly), if
+        `limit` is not positive or `K` is discrete-time.
+    TypeError
+        If `K` is not a `StateSpace` or `TransferFunction`.
+
+    Examples
+    --------
+    >>> K = ct.ss(ct.tf([10], [1, 10]) * ct.tf([1e9], [1, 1e9]))
+    >>> K_slow, n_removed, fastest = remove_fast_modes(K, 1e5)
+    >>> K_slow.nstates, n_removed, fastest
+    (1, 1, 1000000000.0)
+    """
+    K = _as_continuous_statespace(K)
+    K_slow, n_removed, fastest, _ = _residualize(K, limit)
+    return K_slow, n_removed, fastest
+
+
+def _unstable_mode_count(A: np.ndarray) -> int:
+    return int(np.sum(np.linalg.eigvals(A).real >= 0.0)) if A.size else 0
+
+
+def _stable_part_hankel_singular_values(K: control.StateSpace) -> tuple[float, ...]:
+    """Hankel singular values of the stable part, as AB09MD (used by balred) sees it."""
+    A, B, C = (np.array(M, dtype=float, order="F") for M in (K.A, K.B, K.C))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    with warnings.catch_warnings():
+        # Asking for the full order of a non-minimal system only triggers a notice.
+        warnings.simplefilter("ignore", slycot.exceptions.SlycotResultWarning)
+        _, _, _, _, n_stable, hsv = slycot.ab09md("C", "B", "N", n, m, p, A, B, C, alpha=0.0, nr=n)
+    return tuple(float(h) for h in hsv[:n_stable])
+
+
+def reduce_order(K: control.StateSpace, order: int) -> control.StateSpace:
+    """Balanced truncation of a continuous-time system.
+
+    Uses `control.balred` (method ``'truncate'``): SLICOT AB09AD for stable
+    systems and AB09MD, which keeps the unstable part (poles with
+    ``Re >= 0``, integrators included) exactly and truncates the stable part,
+    otherwise.
+
+    Parameters
+    ----------
+    K : StateSpace or TransferFunction
+        Continuous-time system.
+    order : int
+        Requested number of states, ``1 <= order <= K.nstates``, and at
+        least the number of unstable modes.
+
+    Returns
+    -------
+    StateSpace
+        Reduced system with the input/output names and name of `K`.  SLICOT
+        returns fewer states than requested when the stable part has a
+        smaller minimal realization.
+
+    Raises
+    ------
+    ValueError
+        If `order` is out of range or smaller than the number of unstable
+        modes, or `K` is discrete-time.
+    TypeError
+        If `K` is not a `StateSpace` or `TransferFunction`.
+
+    Examples
+    --------
+    >>> K = ct.ss(ct.tf([1], [1, 1]) * ct.tf([1], [1e-3, 1]))
+    >>> reduce_order(K, 1).nstates
+    1
+    """
+    K = _as_continuous_statespace(K)
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+        raise ValueError(f"order must be an integer, got {order!r}")
+    if not 1 <= order <= K.nstates:
+        raise ValueError(f"order must be between 1 and {K.nstates}, got {order}")
+    n_unstable = _unstable_mode_count(np.asarray(K.A, dtype=float))
+    if order < n_unstable:
+        raise ValueError(
+            f"order {order} is below the {n_unstable} unstable modes, which truncation keeps"
+        )
+    return _with_signal_names(control.balred(K, int(order)), K)
+
+
+def discretize_controller(
+    K,
+    sample_time: float,
+    method: str = "tustin",
+    fast_mode_limit: float | None = None,
+    reduction_order: int | None = None,
+) -> tuple[control.StateSpace, DiscretizationReport]:
+    """Discrete-time implementation of a continuous-time controller.
+
+    Fast modes are residualized first (`remove_fast_modes`), then the
+    controller is optionally reduced by balanced truncation (`reduce_order`)
+    and finally sampled with ``control.c2d``.
+
+    Parameters
+    ----------
+    K : StateSpace or TransferFunction
+        Continuous-time controller; a static gain (no states) is accepted.
+    sample_time : float
+        Sample time in s.
+    method : {'tustin', 'zoh'}, optional
+        Sampling method: bilinear (Tustin) transform or zero-order hold.
+    fast_mode_limit : float, optional
+        Modes with ``|pole|`` above this value (rad/s) are residualized.
+        Default ``2 pi / sample_time``, the sampling frequency: faster modes
+        cannot be represented at this rate.  Pass ``math.inf`` to keep all.
+    reduction_order : int, optional
+        If given, the residualized controller is reduced to this order by
+        balanced truncation.
+
+    Returns
+    -------
+    Kd : StateSpace
+        Discrete-time controller, ``dt = sample_time``, with the input/output
+        names and name of `K`.
+    report : DiscretizationReport
+        What was done.
+
+    Raises
+    ------
+    ValueError
+        If `sample_time` is not positive and finite, `method` is unknown,
+        `K` is discrete-time, a fast mode is unstable or `reduction_order`
+        is out of range.
+    TypeError
+        If `K` is not a `StateSpace` or `TransferFunction`.
+
+    Examples
+    --------
+    >>> K = ct.ss(ct.tf([1, 100], [1, 0]) * ct.tf([1], [1e-12, 1]))
+    >>> Kd, report = discretize_controller(K, 5e-5)
+    >>> Kd.nstates, Kd.dt, report.n_fast_modes_removed
+    (1, 5e-05, 1)
+    """
+    K = _as_continuous_statespace(K)
+    if not (math.isfinite(sample_time) and sample_time > 0):
+        raise ValueError(f"sample_time must be positive and finite, got {sample_time}")
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    limit = 2 * math.pi / sample_time if fast_mode_limit is None else float(fast_mode_limit)
+
+    K_slow, n_removed, fastest, decoupling_error = _residualize(K, limit)
+    hankel_singular_values: tuple[float, ...] = ()
+    if reduction_order is not None:
+        K_reduced = reduce_order(K_slow, reduction_order)
+        hankel_singular_values = _stable_part_hankel_singular_values(K_slow)
+    else:
+        K_reduced = K_slow
+    Kd = control.c2d(K_reduced, sample_time, method=method)
+    Kd = _with_signal_names(Kd, K, dt=sample_time)
+    report = DiscretizationReport(
+        method=method,
+        sample_time=float(sample_time),
+        continuous_order=K.nstates,
+        fast_mode_limit=limit,
+        n_fast_modes_removed=n_removed,
+        fastest_removed_pole=fastest,
+        decoupling_error=decoupling_error,
+        reduction_order=reduction_order,
+        hankel_singular_values=hankel_singular_values,
+        final_order=Kd.nstates,
+    )
+    return Kd, report
+
+
+def _matrix(values, shape: tuple[int, int], label: str) -> np.ndarray:
+    matrix = np.array(values, dtype=float)
+    if matrix.size == 0:
+        # control stores empty matrices with varying shapes; only the size matters.
+        matrix = np.zeros(shape) if 0 in shape else matrix
+    if matrix.shape != shape:
+        raise ValueError(f"{label} must have shape {shape}, got {matrix.shape}")
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError(f"{label} has non-finite entries")
+    return matrix
+
+
+class DiscreteController:
+    """Per-sample implementation of a discrete-time state-space controller.
+
+    Implements ``u_k = C x_k + D y_k`` and ``x_{k+1} = A x_k + B y_k`` with
+    preallocated arrays and no control-library calls, for use inside a
+    real-time loop.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        Discrete-time realization; ``A`` is (n, n), ``B`` (n, m), ``C``
+        (p, n), ``D`` (p, m).  ``n = 0`` (a static gain) is allowed.
+    input_names, output_names : sequence of str, optional
+        Names of the measurements and of the control outputs.
+    sample_time : float, optional
+        Sample time in s, for reference only.
+
+    Attributes
+    ----------
+    state : ndarray
+        Copy of the current state ``x_k`` (use `reset` or `bumpless_start`
+        to change it).
+
+    Raises
+    ------
+    ValueError
+        If the matrix shapes do not match or an entry is not finite.
+
+    Examples
+    --------
+    >>> controller = DiscreteController([[1.0]], [[1e-4]], [[1.0]], [[2.0]])
+    >>> controller.step([1.0])
+    array([2.])
+    >>> controller.step([1.0])
+    array([2.0001])
+    """
+
+    def __init__(
+        self,
+        A,
+        B,
+        C,
+        D,
+        input_names: Sequence[str] = (),
+        output_names: Sequence[str] = (),
+        sample_time: float | None = None,
+    ):
+        D = np.array(D, dtype=float, ndmin=2)
+        p, m = D.shape
+        n = np.shape(A)[0] if np.size(A) else 0
+        A = _matrix(A, (n, n), "A")
+        B = _matrix(B, (n, m), "B")
+        C = _matrix(C, (p, n), "C")
+        if not np.all(np.isfinite(D)):
+            raise ValueError("D has non-finite entries")
+        if input_names and len(input_names) != m:
+            raise ValueError(f"{len(input_names)} input names for {m} inputs")
+        if output_names and len(output_names) != p:
+            raise ValueError(f"{len(output_names)} output names for {p} outputs")
+        self._A, self._B, self._C, self._D = A, B, C, D
+        self.input_names = tuple(input_names)
+        self.output_names = tuple(output_names)
+        self.sample_time = sample_time
+        self._state = np.zeros(n)
+        self._next_state = np.zeros(n)
+        self._output = np.zeros(p)
+        self._feedthrough = np.zeros(p)
+        self._input_update = np.zeros(n)
+
+    @classmethod
+    def from_statespace(cls, Kd: control.StateSpace) -> DiscreteController:
+        """Controller from a discrete-time `StateSpace` (e.g. from `discretize_controller`).
+
+        Raises
+        ------
+        ValueError
+            If `Kd` is not discrete-time.
+        """
+        if not Kd.isdtime(strict=True):
+            raise ValueError("expected a discrete-time system")
+        return cls(
+            Kd.A,
+            Kd.B,
+            Kd.C,
+            Kd.D,
+            input_names=Kd.input_labels,
+            output_names=Kd.output_labels,
+            sample_time=None if Kd.dt is True else float(Kd.dt),
+        )
+
+    @property
+    def n_states(self) -> int:
+        return self._A.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self._D.shape[1]
+
+    @property
+    def n_outputs(self) -> int:
+        return self._D.shape[0]
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._state.copy()
+
+    def _measurement(self, measurement) -> np.ndarray:
+        y = np.asarray(measurement, dtype=float).reshape(-1)
+        if y.size != self.n_inputs:
+            raise ValueError(f"expected {self.n_inputs} measurements, got {y.size}")
+        if not np.all(np.isfinite(y)):
+            raise ValueError(f"measurement is not finite: {y}")
+        return y
+
+    def _compute_output(self, y: np.ndarray) -> np.ndarray:
+        np.dot(self._C, self._state, out=self._output)
+        np.dot(self._D, y, out=self._feedthrough)
+        self._output += self._feedthrough
+        return self._output
+
+    def output(self, measurement) -> np.ndarray:
+        """Control output ``C x_k + D y_k`` for the current state, without advancing it.
+
+        Raises
+        ------
+        ValueError
+            If `measurement` has the wrong size or is not finite.
+        """
+        return self._compute_output(self._measurement(measurement)).copy()
+
+    def step(self, measurement) -> np.ndarray:
+        """Control output for this sample, then advance the state one sample.
+
+        Parameters
+        ----------
+        measurement : array_like
+            Controller input ``y_k`` (length `n_inputs`).
+
+        Returns
+        -------
+        ndarray
+            ``u_k = C x_k + D y_k``.
+
+        Raises
+        ------
+        ValueError
+            If `measurement` has the wrong size or is not finite; the state
+            is then left unchanged.
+        """
+        y = self._measurement(measurement)
+        u = self._compute_output(y).copy()
+        np.dot(self._A, self._state, out=self._next_state)
+        np.dot(self._B, y, out=self._input_update)
+        self._next_state += self._input_update
+        self._state, self._next_state = self._next_state, self._state
+        return u
+
+    def reset(self, state=None) -> None:
+        """Set the state to zero, or to `state`."""
+        if state is None:
+            self._state[:] = 0.0
+            return
+        state = np.asarray(state, dtype=float).reshape(-1)
+        if state.size != self.n_states or not np.all(np.isfinite(state)):
+            raise ValueError(f"state must be {self.n_states} finite values")
+        self._state[:] = state
+
+    def bumpless_start(self, previous_output, measurement) -> float:
+        """Set the state so that the next output equals `previous_output`.
+
+        Solves ``C x = previous_output - D y`` for the least-norm state
+        (least squares when no exact solution exists), so that switching to
+        this controller does not make the actuator command jump.
+
+        Parameters
+        ----------
+        previous_output : array_like
+            Output to reproduce (e.g. the last command of the controller
+            being replaced), length `n_outputs`.
+        measurement : array_like
+            Measurement ``y`` of the sample at which this controller starts.
+
+        Returns
+        -------
+        float
+            Residual ``||C x + D y - previous_output||``; nonzero when exact
+            matching is impossible (e.g. ``C = 0`` or fewer states than
+            outputs).
+
+        Raises
+        ------
+        ValueError
+            If an argument has the wrong size or is not finite; the state
+            is then left unchanged.
+        """
+        y = self._measurement(measurement)
+        target = np.asarray(previous_output, dtype=float).reshape(-1)
+        if target.size != self.n_outputs or not np.all(np.isfinite(target)):
+            raise ValueError(f"previous_output must be {self.n_outputs} finite values")
+        required = target - self._D @ y
+        if self.n_states == 0:
+            return float(np.linalg.norm(required))
+        state, *_ = np.linalg.lstsq(self._C, required, rcond=None)
+        self._state[:] = state
+        return float(np.linalg.norm(self._C @ state - required))
+
+
+def _delay_line(n_channels: int, delay_samples: int, dt) -> control.StateSpace:
+    """``delay_samples`` unit delays on each of ``n_channels`` signals."""
+    n = n_channels * delay_samples
+    if n == 0:
+        return control.ss([], [], [], np.eye(n_channels), dt)
+    A = np.eye(n, k=-n_channels)  # shift register: block i+1 <- block i
+    B = np.zeros((n, n_channels))
+    B[:n_channels] = np.eye(n_channels)
+    C = np.zeros((n_channels, n))
+    C[:, n - n_channels :] = np.eye(n_channels)
+    return control.ss(A, B, C, np.zeros((n_channels, n_channels)), dt)
+
+
+def discrete_closed_loop(
+    plant_d: control.StateSpace,
+    controller_d: control.StateSpace,
+    delay_samples: int = 1,
+) -> control.StateSpace:
+    """Sampled closed loop of a plant and a controller in positive feedback.
+
+    The controller output reaches the plant input through `delay_samples`
+    unit delays (``z^-1`` each; one sample models the computation delay of
+    a DSP that applies ``u_k`` at the next sampling instant)::
+
+        u_plant = z^-delay_samples * K y + d,   y = P u_plant
+
+    The controller acts in POSITIVE feedback (``u = K y``, the SLICOT and
+    ``control.hinfsyn`` convention: the measurement already contains the
+    error ``r - y``).
+
+    Parameters
+    ----------
+    plant_d : StateSpace
+        Discrete-time plant; inputs: the control inputs only, outputs: the
+        measurements.
+    controller_d : StateSpace
+        Discrete-time controller with the same sample time, as many inputs
+        as the plant has outputs and as many outputs as it has inputs.
+    delay_samples : int, optional
+        Number of unit delays between controller output and plant input.
+
+    Returns
+    -------
+    StateSpace
+        Closed loop from an additive disturbance ``d`` at the plant input to
+        the measurements ``y``.  States: plant, then controller, then delay
+        line (oldest sample last).  Its ``A`` matrix decides stability.
+
+    Raises
+    ------
+    ValueError
+        If the systems are not discrete-time with equal sample times, their
+        sizes do not match, `delay_samples` is negative, or the loop has no
+        well-defined solution (``I - D_plant D_controller`` singular with no
+        delay).
+
+    Examples
+    --------
+    >>> plant = ct.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 1e-3)
+    >>> gain = ct.ss([], [], [], [[-0.25]], 1e-3)
+    >>> discrete_closed_loop(plant, gain, delay_samples=0).A
+    array([[0.25]])
+    """
+    for label, sys in (("plant_d", plant_d), ("controller_d", controller_d)):
+        if not isinstance(sys, control.StateSpace) or not sys.isdtime(strict=True):
+            raise ValueError(f"{label} must be a discrete-time StateSpace")
+    if not np.isclose(float(plant_d.dt), float(controller_d.dt), rtol=1e-9, atol=0.0):
+        raise ValueError(f"sample times differ: {plant_d.dt} and {controller_d.dt}")
+    if controller_d.ninputs != plant_d.noutputs or controller_d.noutputs != plant_d.ninputs:
+        raise ValueError(
+            f"controller is {controller_d.noutputs}x{controller_d.ninputs} (outputs x inputs), "
+            f"plant needs {plant_d.ninputs}x{plant_d.noutputs}"
+        )
+    if isinstance(delay_samples, bool) or not isinstance(delay_samples, (int, np.integer)):
+        raise ValueError(f"delay_samples must be an integer, got {delay_samples!r}")
+    if delay_samples < 0:
+        raise ValueError(f"delay_samples must be non-negative, got {delay_samples}")
+
+    dt = plant_d.dt
+    # Controller followed by the delay line, as one system from y to u.
+    feedback_path = control.series(
+        control.ss(controller_d.A, controller_d.B, controller_d.C, controller_d.D, dt),
+        _delay_line(plant_d.ninputs, int(delay_samples), dt),
+    )
+    Ap, Bp, Cp, Dp = (
+        np.asarray(M, dtype=float) for M in (plant_d.A, plant_d.B, plant_d.C, plant_d.D)
+    )
+    Ak, Bk, Ck, Dk = (
+        np.asarray(M, dtype=float)
+        for M in (feedback_path.A, feedback_path.B, feedback_path.C, feedback_path.D)
+    )
+    # y = Cp xp + Dp (u + d), u = Ck xk + Dk y  =>  (I - Dp Dk) y = Cp xp + Dp Ck xk + Dp d.
+    loop = np.eye(plant_d.noutputs) - Dp @ Dk
+    if np.linalg.cond(loop) > 1e12:
+        raise ValueError("the loop is ill-posed: I - D_plant D_controller is singular")
+    y_state = np.linalg.solve(loop, np.hstack([Cp, Dp @ Ck]))
+    y_input = np.linalg.solve(loop, Dp)
+    u_state = np.hstack([np.zeros((plant_d.ninputs, Ap.shape[0])), Ck]) + Dk @ y_state
+    u_input = Dk @ y_input
+    n_plant = Ap.shape[0]
+    A = np.block(
+        [
+            [Ap, np.zeros((n_plant, Ak.shape[0]))],
+            [np.zeros((Ak.shape[0], n_plant)), Ak],
+        ]
+    )
+    A[:n_plant] += Bp @ u_state
+    A[n_plant:] += Bk @ y_state
+    B = np.vstack([Bp @ (u_input + np.eye(plant_d.ninputs)), Bk @ y_input])
+    return control.ss(
+        A,
+        B,
+        y_state,
+        y_input,
+        dt,
+        inputs=[f"{label}_disturbance" for label in plant_d.input_labels],
+        outputs=plant_d.output_labels,
+    )
+
+
+def discrete_stability(
+    plant_d: control.StateSpace,
+    controller_d: control.StateSpace,
+    delay_samples: int = 1,
+) -> tuple[bool, float]:
+    """Stability of the sampled loop built by `discrete_closed_loop`.
+
+    Parameters
+    ----------
+    plant_d, controller_d, delay_samples
+        As for `discrete_closed_loop` (positive feedback, ``u = K y``).
+
+    Returns
+    -------
+    stable : bool
+        True if every closed-loop pole lies strictly inside the unit circle.
+    spectral_radius : float
+        Largest closed-loop pole magnitude (0 for a loop without states).
+
+    Raises
+    ------
+    ValueError
+        As for `discrete_closed_loop`.
+
+    Examples
+    --------
+    >>> plant = ct.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 1e-3)
+    >>> gain = ct.ss([], [], [], [[-0.25]], 1e-3)
+    >>> discrete_stability(plant, gain, delay_samples=0)
+    (True, 0.25)
+    """
+    A = discrete_closed_loop(plant_d, controller_d, delay_samples).A
+    radius = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+    return radius < 1.0, radius
