@@ -1,0 +1,205 @@
+"""The controller's configuration, validated in one place.
+
+Everything a controller design depends on is one frozen :class:`ControllerConfig`: the law,
+the plant it is designed for, the weights (as the text a user types), the synthesis and
+discretization options. The ROS node maps its parameters onto it; the experiment files and the
+commands build it from a mapping. A bad value is refused here, with the field and the reason,
+before anything is built.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from hinf_controller.generalized_plant import ProblemWeights
+from hinf_controller.weights import Weight, WeightError, parse_weight
+from inverter_plant.models import PLANT_KINDS, make_plant
+from inverter_plant.parameters import LclParameters, LFilterParameters
+
+LAWS = ("hinf", "icov", "pi")
+FORMULATIONS = ("physical", "paper")
+DISCRETIZATIONS = ("tustin", "zoh")
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used, naming the field and the reason."""
+
+
+def plant_parameters(kind: str, overrides: dict[str, Any] | None = None):
+    """The plant parameter object of a plant kind, with overrides applied and validated."""
+    cls = LFilterParameters if kind == "l_filter" else LclParameters
+    return cls.from_mapping(dict(overrides or {}))
+
+
+def weight_constants(parameters) -> dict[str, float]:
+    """Named constants a weight's text may use: ``w_r`` always, ``w_lc``, ``w_res`` for LCL."""
+    if isinstance(parameters, LclParameters):
+        return {
+            "w_r": parameters.omega_r,
+            "w_lc": parameters.omega_lc,
+            "w_res": parameters.omega_res,
+        }
+    return {"w_r": 2 * math.pi * 60.0}
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """What a controller design is made from.
+
+    Attributes
+    ----------
+    law : str
+        ``hinf`` (weighting-function synthesis), ``icov`` (classical inner P, outer PR; the
+        grid-forming plant only) or ``pi`` (inverse-based PI; the L filter only).
+    plant : str
+        One of :data:`inverter_plant.models.PLANT_KINDS`.
+    formulation : str
+        Grid-forming control input: ``physical`` (``u = v_inv``) or ``paper``
+        (``u := v_inv - v``).
+    plant_parameters : dict
+        Overrides of the plant's default parameters.
+    sensitivity_weight, control_weight, disturbance_weight : str
+        ``Ws``, ``Wu``, ``Wd`` as text (see :func:`hinf_controller.weights.parse_weight`).
+    noise_weight : float
+        Gain of the sensor-noise inputs of the generalized plant (0: none).
+    gamma_backoff : float
+        First gamma tried, relative to SB10AD's estimate.
+    synthesis_timeout : float
+        Seconds a synthesis may take before it is stopped.
+    discretization : str
+        ``tustin`` or ``zoh``.
+    reduction_order : int
+        Balanced-truncation order of the controller; 0 keeps the full order.
+    fast_mode_limit : float
+        Controller modes faster than this (rad/s) are residualized before discretization;
+        0 means the sampling frequency ``2 pi / Ts``.
+    computation_delay_samples : int
+        Samples between measuring and applying the control (1 for a DSP that updates the PWM at
+        the next period); used by the discrete stability check and the plant.
+    pi_bandwidth : float
+        Target bandwidth of the PI design, rad/s.
+    icov_omega_i, icov_omega_v : float
+        Target bandwidths of the classical ICOV design, rad/s.
+    """
+
+    law: str = "hinf"
+    plant: str = "grid_forming"
+    formulation: str = "physical"
+    plant_parameters: dict[str, Any] = field(default_factory=dict)
+    sensitivity_weight: str = (
+        "50/(s/1e3+1)*(s^2+2*w_r*s+w_r^2)/(s^2+0.002*w_r*s+w_r^2)"
+        "*(s^2+2*w_lc*s+w_lc^2)/(s^2+20*w_lc*s+w_lc^2)"
+    )
+    control_weight: str = "0.01*(s/100+1)/(s/1e6+1)"
+    disturbance_weight: str = "1/(s/3147+1)"
+    noise_weight: float = 1e-5
+    gamma_backoff: float = 1.01
+    synthesis_timeout: float = 120.0
+    discretization: str = "tustin"
+    reduction_order: int = 0
+    fast_mode_limit: float = 0.0
+    computation_delay_samples: int = 1
+    pi_bandwidth: float = 2 * math.pi * 100
+    icov_omega_i: float = 2 * math.pi * 2000
+    icov_omega_v: float = 2 * math.pi * 200
+
+    def __post_init__(self):
+        def fail(name, reason):
+            raise ConfigError(f"{name}: {reason}")
+
+        if self.law not in LAWS:
+            fail("law", f"must be one of {', '.join(LAWS)}, got {self.law!r}")
+        if self.plant not in PLANT_KINDS:
+            fail("plant", f"must be one of {', '.join(PLANT_KINDS)}, got {self.plant!r}")
+        if self.formulation not in FORMULATIONS:
+            fail("formulation", f"must be one of {', '.join(FORMULATIONS)}")
+        if self.discretization not in DISCRETIZATIONS:
+            fail("discretization", f"must be one of {', '.join(DISCRETIZATIONS)}")
+        if self.law == "pi" and self.plant != "l_filter":
+            fail("law", "the inverse-based PI is designed for the l_filter plant only")
+        if self.law == "icov" and self.plant != "grid_forming":
+            fail("law", "the classical ICOV design is for the grid_forming plant only")
+        for name in ("noise_weight", "fast_mode_limit"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                fail(name, f"must be a finite number >= 0, got {value!r}")
+        for name in ("synthesis_timeout", "pi_bandwidth", "icov_omega_i", "icov_omega_v"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                fail(name, f"must be a positive finite number, got {value!r}")
+        if not (math.isfinite(self.gamma_backoff) and self.gamma_backoff >= 1):
+            fail("gamma_backoff", f"must be >= 1, got {self.gamma_backoff!r}")
+        for name in ("reduction_order", "computation_delay_samples"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                fail(name, f"must be an integer >= 0, got {value!r}")
+        try:
+            parameters = plant_parameters(self.plant, self.plant_parameters)
+        except ValueError as exc:
+            fail("plant_parameters", str(exc))
+        if self.law == "hinf":
+            constants = weight_constants(parameters)
+            for name, label in (
+                ("sensitivity_weight", "Ws"),
+                ("control_weight", "Wu"),
+                ("disturbance_weight", "Wd"),
+            ):
+                try:
+                    parse_weight(label, getattr(self, name), constants)
+                except WeightError as exc:
+                    fail(name, str(exc))
+
+    @classmethod
+    def from_mapping(cls, mapping: dict[str, Any]) -> ControllerConfig:
+        """Build from a mapping (an experiment file, ROS parameters); unknown keys are refused.
+
+        Raises
+        ------
+        ConfigError
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(mapping) - known)
+        if unknown:
+            raise ConfigError(
+                f"unknown controller setting(s) {', '.join(unknown)}; "
+                f"known: {', '.join(sorted(known))}"
+            )
+        return cls(**mapping)
+
+    def replace(self, **changes) -> ControllerConfig:
+        """A validated copy with some fields changed."""
+        return ControllerConfig.from_mapping({**self.as_dict(), **changes})
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-safe copy of every field."""
+        return asdict(self)
+
+    @property
+    def parameters(self):
+        """The plant parameter object (validated)."""
+        return plant_parameters(self.plant, self.plant_parameters)
+
+    @property
+    def sample_time(self) -> float:
+        """Control period, s."""
+        return self.parameters.sample_time
+
+    def plant_model(self):
+        """The plant model this controller is designed for."""
+        return make_plant(self.plant, self.parameters, self.formulation)
+
+    def weights(self) -> ProblemWeights:
+        """The parsed weights."""
+        constants = weight_constants(self.parameters)
+
+        def parsed(label: str, text: str) -> Weight:
+            return parse_weight(label, text, constants)
+
+        label = "Ws" if self.plant == "grid_forming" else "Ws1"
+        return ProblemWeights(
+            sensitivity=parsed(label, self.sensitivity_weight),
+            control=parsed("Wu", self.control_weight),
+            disturbance=parsed("Wd", self.disturbance_weight),
+        )

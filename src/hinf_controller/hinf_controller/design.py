@@ -1,0 +1,224 @@
+"""From a configuration to a digital controller, with the evidence that it works.
+
+:func:`design_controller` runs the whole chain for any law: the continuous controller (verified
+H-infinity synthesis, inverse-based PI, or classical ICOV), its ICOV reading on the
+grid-forming plant, continuous closed-loop stability against the plant, discretization at the
+control rate, and discrete closed-loop stability with the computation delay.
+:func:`design_controller_guarded` runs the same chain in a child process with the configured
+time limit, which is how the node and the commands call it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+
+from hinf_controller.classical import classical_icov, pi_inverse_based
+from hinf_controller.config import ControllerConfig
+from hinf_controller.discretization import (
+    DiscreteController,
+    DiscretizationReport,
+    discrete_stability,
+    discretize_controller,
+)
+from hinf_controller.generalized_plant import build_generalized_plant
+from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
+from hinf_controller.icov import IcovAnalysis, analyze_icov
+from hinf_controller.synthesis import SynthesisOptions, SynthesisResult, synthesize
+
+
+class DesignError(RuntimeError):
+    """A design that could not be completed, with the reason."""
+
+
+@dataclass(frozen=True)
+class ControllerDesign:
+    """A controller ready to run, and what is known about it.
+
+    Attributes
+    ----------
+    config : ControllerConfig
+    continuous : control.StateSpace
+        ``u = K y`` on the plant's measurements.
+    discrete : control.StateSpace
+        The implemented controller at the control period.
+    discretization : DiscretizationReport
+    synthesis : SynthesisResult or None
+        For ``law == "hinf"``.
+    icov : IcovAnalysis or None
+        For controllers of the grid-forming plant.
+    continuous_poles : numpy.ndarray
+        Poles of the continuous plant-controller loop.
+    discrete_stable : bool
+        The discrete loop, with the computation delay, is stable.
+    discrete_spectral_radius : float
+    """
+
+    config: ControllerConfig
+    continuous: ct.StateSpace
+    discrete: ct.StateSpace
+    discretization: DiscretizationReport
+    synthesis: SynthesisResult | None
+    icov: IcovAnalysis | None
+    continuous_poles: np.ndarray
+    discrete_stable: bool
+    discrete_spectral_radius: float
+
+    @property
+    def continuous_stable(self) -> bool:
+        """The continuous plant-controller loop is stable."""
+        return bool(np.all(self.continuous_poles.real < 0))
+
+    def discrete_controller(self) -> DiscreteController:
+        """A fresh per-sample implementation of the discrete controller."""
+        return DiscreteController.from_statespace(self.discrete)
+
+    def summary(self) -> dict:
+        """JSON-safe figures of the design."""
+        summary = {
+            "law": self.config.law,
+            "plant": self.config.plant,
+            "formulation": self.config.formulation,
+            "controller_order": int(self.continuous.nstates),
+            "discrete_order": int(self.discrete.nstates),
+            "discretization": self.discretization.summary(),
+            "continuous_stable": self.continuous_stable,
+            "discrete_stable": self.discrete_stable,
+            "discrete_spectral_radius": self.discrete_spectral_radius,
+            "computation_delay_samples": self.config.computation_delay_samples,
+            "sample_time": self.config.sample_time,
+        }
+        if self.synthesis is not None:
+            summary.update(self.synthesis.summary())
+        if self.icov is not None:
+            summary.update(self.icov.summary())
+        return summary
+
+
+def plant_loop(config: ControllerConfig) -> ct.StateSpace:
+    """The plant from its control input to its measurements (exogenous inputs removed)."""
+    model = config.plant_model()
+    n_controls = len(model.control_inputs)
+    n_measurements = len(model.measurements)
+    sys = model.system
+    return ct.ss(
+        sys.A,
+        sys.B[:, :n_controls],
+        sys.C[:n_measurements],
+        sys.D[:n_measurements, :n_controls],
+        inputs=list(model.control_inputs),
+        outputs=list(model.measurements),
+    )
+
+
+def loop_poles(plant: ct.StateSpace, controller: ct.StateSpace) -> np.ndarray:
+    """Poles of a plant (control -> measurements, no feedthrough) with ``u = K y``."""
+    A = np.block(
+        [
+            [plant.A + plant.B @ controller.D @ plant.C, plant.B @ controller.C],
+            [controller.B @ plant.C, controller.A],
+        ]
+    )
+    return np.linalg.eigvals(A)
+
+
+def continuous_controller(
+    config: ControllerConfig,
+) -> tuple[ct.StateSpace, SynthesisResult | None]:
+    """The continuous controller of a configuration, and its synthesis evidence if H-inf."""
+    parameters = config.parameters
+    model = config.plant_model()
+    if config.law == "pi":
+        return pi_inverse_based(
+            parameters.inductance, parameters.resistance, config.pi_bandwidth
+        ), None
+    if config.law == "icov":
+        controller = classical_icov(
+            parameters.inverter_inductance,
+            parameters.capacitance,
+            config.icov_omega_i,
+            config.icov_omega_v,
+            parameters.omega_r,
+            control_input=model.control_inputs[0],
+        )
+        return controller, None
+    gp = build_generalized_plant(model, config.weights(), config.noise_weight)
+    result = synthesize(gp, SynthesisOptions(backoff=config.gamma_backoff))
+    return result.controller, result
+
+
+def design_controller(config: ControllerConfig) -> ControllerDesign:
+    """Design, verify and discretize the controller a configuration describes.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+
+    Returns
+    -------
+    ControllerDesign
+
+    Raises
+    ------
+    hinf_controller.synthesis.SynthesisError
+        When the H-infinity synthesis fails.
+    """
+    controller, synthesis = continuous_controller(config)
+    poles = loop_poles(plant_loop(config), controller)
+    icov = None
+    if config.plant == "grid_forming":
+        parameters = config.parameters
+        icov = analyze_icov(
+            controller,
+            parameters.inverter_inductance,
+            parameters.inverter_resistance,
+            parameters.capacitance,
+        )
+    sample_time = config.sample_time
+    discrete, report = discretize_controller(
+        controller,
+        sample_time,
+        method=config.discretization,
+        fast_mode_limit=config.fast_mode_limit or None,
+        reduction_order=config.reduction_order or None,
+    )
+    plant_d = ct.c2d(plant_loop(config), sample_time, "zoh")
+    stable, radius = discrete_stability(plant_d, discrete, config.computation_delay_samples)
+    return ControllerDesign(
+        config=config,
+        continuous=controller,
+        discrete=discrete,
+        discretization=report,
+        synthesis=synthesis,
+        icov=icov,
+        continuous_poles=poles,
+        discrete_stable=bool(stable),
+        discrete_spectral_radius=float(radius),
+    )
+
+
+def design_controller_guarded(
+    config: ControllerConfig, timeout: float | None = None
+) -> ControllerDesign:
+    """:func:`design_controller` in a child process, stopped after ``synthesis_timeout``.
+
+    Raises
+    ------
+    DesignError
+        With the reason: the child's error, or the time limit.
+    """
+    limit = config.synthesis_timeout if timeout is None else timeout
+    try:
+        return call_with_timeout(design_controller, (config,), timeout=limit)
+    except ComputationTimeout as exc:
+        raise DesignError(str(exc)) from exc
+    except ComputationFailed as exc:
+        raise DesignError(f"{exc.exception_type}: {exc}") from exc
+
+
+def finite_or_none(value: float) -> float | None:
+    """JSON has no inf or nan: map them to None."""
+    return float(value) if math.isfinite(value) else None

@@ -1,0 +1,141 @@
+"""One control sample of the simulated inverter, in the one order every runner uses.
+
+The plant node and the in-process simulation both advance the plant through
+:class:`SampleLoop`, so a run through the ROS stack and a run in process make the same
+floating-point operations in the same order and agree sample by sample. Per sample ``k``:
+
+1. :meth:`SampleLoop.measurement`: the exogenous inputs ``w_k`` from the timeline and the
+   measurement ``y_k`` (it does not depend on the control of sample ``k``);
+2. the controller computes ``u_k`` from ``y_k`` (elsewhere);
+3. :meth:`SampleLoop.apply`: every output signal at ``k``, the protection check, then the step
+   to ``k + 1``. A trip stops the loop before the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from inverter_plant.discrete import DiscretePlant
+from inverter_plant.exogenous import Timeline
+from inverter_plant.models import PlantModel
+from inverter_plant.protection import ProtectionLimits, check_trip
+
+
+class SampleLoop:
+    """A plant, its timeline and its protection, advanced one sample at a time.
+
+    Parameters
+    ----------
+    model : PlantModel
+    timeline : Timeline
+        Its signal names must be the model's exogenous inputs.
+    limits : ProtectionLimits
+    computation_delay_samples : int
+        See :class:`inverter_plant.discrete.DiscretePlant`.
+
+    Attributes
+    ----------
+    record_names : tuple of str
+        Names of the row :meth:`apply` returns: ``sample``, ``time``, the exogenous inputs, the
+        plant's outputs, then ``command_<control>`` for each control input.
+    trip_reason : str or None
+        Why the plant tripped, once it has.
+
+    Examples
+    --------
+    >>> from inverter_plant.models import l_filter_plant
+    >>> from inverter_plant.parameters import LFilterParameters
+    >>> p = LFilterParameters()
+    >>> model = l_filter_plant(p)
+    >>> timeline = Timeline(model.exogenous_inputs, p.sample_time, [], end_sample=2)
+    >>> loop = SampleLoop(model, timeline, ProtectionLimits(), 0)
+    >>> sample, y = loop.measurement()
+    >>> row = loop.apply(np.array([1.0]))
+    >>> loop.sample, loop.finished
+    (1, False)
+    """
+
+    def __init__(
+        self,
+        model: PlantModel,
+        timeline: Timeline,
+        limits: ProtectionLimits,
+        computation_delay_samples: int = 1,
+    ):
+        if tuple(timeline.signal_names) != tuple(model.exogenous_inputs):
+            raise ValueError(
+                f"timeline signals {tuple(timeline.signal_names)} are not the plant's exogenous "
+                f"inputs {tuple(model.exogenous_inputs)}"
+            )
+        self.model = model
+        self.timeline = timeline
+        self.limits = limits
+        self.plant = DiscretePlant(model, timeline.sample_time, computation_delay_samples)
+        self.record_names = (
+            ("sample", "time")
+            + tuple(model.exogenous_inputs)
+            + tuple(model.output_names)
+            + tuple(f"command_{c}" for c in model.control_inputs)
+        )
+        self.trip_reason: str | None = None
+        self._exogenous = timeline.values(0)
+        self._row = np.empty(len(self.record_names))
+
+    @property
+    def sample(self) -> int:
+        """Index of the sample the next :meth:`measurement` is for."""
+        return self.plant.sample
+
+    @property
+    def finished(self) -> bool:
+        """The timeline's last sample has been applied, or the plant tripped."""
+        return self.trip_reason is not None or self.plant.sample > self.timeline.end_sample
+
+    def measurement(self) -> tuple[int, np.ndarray]:
+        """The sample index and the measurement ``y_k`` the controller gets.
+
+        Raises
+        ------
+        RuntimeError
+            When the loop is finished.
+        """
+        if self.finished:
+            raise RuntimeError("the run is over: no further samples")
+        self._exogenous = self.timeline.values(self.plant.sample)
+        return self.plant.sample, self.plant.measurement(self._exogenous)
+
+    def apply(self, control: np.ndarray) -> np.ndarray:
+        """Apply the controller's ``u_k``: record sample ``k``, check protection, step.
+
+        Parameters
+        ----------
+        control : numpy.ndarray
+            ``u_k``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The row of sample ``k`` in :attr:`record_names` order (a new array).
+        """
+        control = np.asarray(control, dtype=float)
+        k = self.plant.sample
+        signals = self.plant.signals(self._exogenous, control)
+        row = self._row
+        row[0] = k
+        row[1] = k * self.timeline.sample_time
+        n_w = len(self._exogenous)
+        row[2 : 2 + n_w] = self._exogenous
+        row[2 + n_w : 2 + n_w + len(signals)] = signals
+        row[2 + n_w + len(signals) :] = control
+        if not np.all(np.isfinite(control)):
+            self.trip_reason = f"non-finite control at sample {k}: {control.tolist()}"
+        else:
+            self.trip_reason = check_trip(self.model, signals, self.limits)
+        if self.trip_reason is None:
+            self.plant.step(control, self._exogenous)
+        return row.copy()
+
+    def trip(self, reason: str) -> None:
+        """Trip the plant from outside (a missing controller, a lost sample)."""
+        if self.trip_reason is None:
+            self.trip_reason = reason
