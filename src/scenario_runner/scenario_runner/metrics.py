@@ -43,6 +43,10 @@ class SegmentMetrics:
         ``tolerance * max(|reference_level|, floor)``; nan if it never does.
     settling_cycles : float
         ``settling_time`` in grid cycles (AC); nan for DC.
+    recovery_time : float
+        Seconds after ``start`` until the error stays within the same band around its own final
+        value (DC: the mean of the last 10 %; AC: the last cycle's RMS): how fast the loop
+        recovers, even where it settles with an offset.
     """
 
     start: float
@@ -54,6 +58,7 @@ class SegmentMetrics:
     overshoot: float
     settling_time: float
     settling_cycles: float
+    recovery_time: float
 
     def as_dict(self) -> dict:
         """JSON-safe (nan and inf become None)."""
@@ -135,15 +140,22 @@ def segment_metrics(
             rms = _moving_rms(e, window)
             steady = float(rms[-1])
             settling = _settling(rms[window - 1 :], tolerance * max(abs(level), floor), t)
+            recovery = _settling(
+                np.abs(rms[window - 1 :] - steady), tolerance * max(abs(level), floor), t
+            )
             if math.isfinite(settling):
                 settling += (window - 1) * (t[1] - t[0])
+            if math.isfinite(recovery):
+                recovery += (window - 1) * (t[1] - t[0])
             cycles = settling * frequency_hz
             overshoot = math.nan
         else:
             level = float(r[-1])
             tail = max(1, t.size // 10)
             steady = float(np.mean(e[-tail:]))
-            settling = _settling(np.abs(e), tolerance * max(abs(level), floor), t)
+            bound = tolerance * max(abs(level), floor)
+            settling = _settling(np.abs(e), bound, t)
+            recovery = _settling(np.abs(e - steady), bound, t)
             cycles = math.nan
             step = level - previous_reference
             if abs(step) > floor:
@@ -162,6 +174,7 @@ def segment_metrics(
                 overshoot=overshoot,
                 settling_time=settling,
                 settling_cycles=cycles,
+                recovery_time=recovery,
             )
         )
     return metrics

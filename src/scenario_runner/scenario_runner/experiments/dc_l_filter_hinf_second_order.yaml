@@ -4,18 +4,20 @@ description: >-
   DC current control of an L filter: i_ref = 5 A, 10 A at 10 s, grid voltage 0 to 120 V at
   20 s, end at 30 s. Ws1 = (s/M_s + w_b)/(s + eps w_b) with w_b = 2 pi 100 rad/s, M_s = 2,
   eps = 1e-3; Wd = 1/Vac_max. The paper sets no Wu; SB10AD needs a nonzero one (D12 of full
-  column rank), and 1e-4 is the value used here (see the README for how it was chosen).
+  column rank); 1e-6 is used here (README: how it was chosen).
 plant:
   kind: l_filter
   parameters: {}
 controller:
   law: hinf
   sensitivity_weight: "((s/2+2*pi*100)/(s+1e-3*2*pi*100))^2"
-  control_weight: "1e-4"
+  control_weight: "1e-6"
   disturbance_weight: "1/120"
   noise_weight: 0.0
 protection:
-  over_current: 60.0
+  # The inverse-based PI lets the current swing to about -61 A on the 120 V grid step (a
+  # finding of this run); the limit sits above it so that all three designs can be compared.
+  over_current: 150.0
   over_voltage: 600.0
 timeline:
   end_time: 30.0
