@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = "scenario_runner"
@@ -6,9 +8,12 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
+    # The paper's experiment files travel with the module that loads them.
+    package_data={package_name: ["experiments/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/experiments", glob("scenario_runner/experiments/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
