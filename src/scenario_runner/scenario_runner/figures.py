@@ -1,0 +1,272 @@
+"""Figures of a run and of its controller design (matplotlib, no display needed).
+
+Each function draws one figure, saves it as PNG and returns the :class:`matplotlib.figure.Figure`
+(closed, so nothing accumulates), so tests can check what it contains. Frequency responses are
+evaluated with :func:`hinf_controller.norms.frequency_response_lu`, which stays accurate on the
+stiff H-infinity controllers where python-control's Hessenberg evaluation does not.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on CI or over ssh
+
+import control as ct  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hinf_controller.design import ControllerDesign  # noqa: E402
+from hinf_controller.generalized_plant import (  # noqa: E402
+    ProblemWeights,
+    build_generalized_plant,
+)
+from hinf_controller.norms import frequency_response_lu  # noqa: E402
+from hinf_controller.synthesis import closed_loop  # noqa: E402
+from hinf_controller.weights import parse_weight  # noqa: E402
+from scenario_runner.closed_loop import Recording  # noqa: E402
+from scenario_runner.experiment import Experiment  # noqa: E402
+
+FREQUENCIES = np.logspace(0, 7, 1400)
+
+
+def _save(figure, path: Path):
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return figure
+
+
+def _magnitude_db(sys, frequencies=FREQUENCIES) -> np.ndarray:
+    response = frequency_response_lu(sys, frequencies)[:, 0, 0]
+    return 20 * np.log10(np.maximum(np.abs(response), 1e-300))
+
+
+def _mark_steps(axis, experiment: Experiment):
+    for start, label in experiment.boundaries()[1:]:
+        axis.axvline(start, color="0.5", linestyle=":", linewidth=1)
+        axis.annotate(
+            label,
+            (start, 1),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            rotation=90,
+            va="top",
+            ha="right",
+            color="0.3",
+        )
+
+
+def plot_time_response(recording: Recording, experiment: Experiment, path: Path):
+    """Reference and output, control, disturbance, and a zoom on the final error.
+
+    Parameters
+    ----------
+    recording : Recording
+    experiment : Experiment
+    path : Path
+        PNG file to write.
+    """
+    t = recording.time
+    reference = recording.column(experiment.reference)
+    output = recording.column(experiment.output)
+    model = experiment.controller.plant_model()
+    control = model.control_inputs[0]
+    disturbance = model.exogenous_inputs[1]
+    figure, axes = plt.subplots(4, 1, figsize=(9, 10))
+    axes[0].plot(t, reference, label=f"{experiment.reference} (reference)", linewidth=1)
+    axes[0].plot(t, output, label=f"{experiment.output} (measured)", linewidth=1, alpha=0.8)
+    axes[0].set_ylabel("A" if experiment.output.startswith("i") else "V")
+    axes[0].set_title(f"{experiment.name}: tracking")
+    axes[1].plot(t, recording.column(f"command_{control}"), label=f"{control} command", linewidth=1)
+    axes[1].set_ylabel("V")
+    axes[1].set_title("control")
+    axes[2].plot(t, recording.column(disturbance), label=disturbance, linewidth=1)
+    axes[2].set_title("disturbance")
+    # Zoom: the last grid cycles (AC) or last 10 % (DC) of the run.
+    if experiment.frequency_hz > 0:
+        span = 3 / experiment.frequency_hz
+    else:
+        span = 0.1 * (t[-1] - t[0])
+    tail = t >= t[-1] - span
+    axes[3].plot(
+        t[tail],
+        (reference - output)[tail],
+        label=f"{experiment.reference} - {experiment.output}",
+        linewidth=1,
+    )
+    axes[3].set_title("steady-state error (end of run)")
+    axes[3].set_xlabel("time (s)")
+    for axis in axes[:3]:
+        _mark_steps(axis, experiment)
+    for axis in axes:
+        axis.legend(loc="upper right", fontsize=8)
+        axis.grid(True, alpha=0.3)
+    if recording.trip_reason:
+        figure.suptitle(f"TRIPPED: {recording.trip_reason}", color="red")
+    return _save(figure, path)
+
+
+def plot_weights(weights: ProblemWeights, path: Path):
+    """Magnitude of the three weights over frequency."""
+    figure, axis = plt.subplots(figsize=(8, 4.5))
+    for role, weight in (
+        ("sensitivity", weights.sensitivity),
+        ("control", weights.control),
+        ("disturbance", weights.disturbance),
+    ):
+        axis.semilogx(FREQUENCIES, _magnitude_db(ct.ss(weight.tf)), label=f"{weight.name} ({role})")
+    axis.set_xlabel("frequency (rad/s)")
+    axis.set_ylabel("magnitude (dB)")
+    axis.set_title("weighting functions")
+    axis.legend()
+    axis.grid(True, which="both", alpha=0.3)
+    return _save(figure, path)
+
+
+def plot_controller_channels(design: ControllerDesign, path: Path):
+    """Bode plot of the controller's channels; for grid-forming ``K1, K2, K3`` and ``-K3``."""
+    controller = design.continuous
+    response = frequency_response_lu(controller, FREQUENCIES)
+    figure, (magnitude, phase) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    channels = [
+        (f"K{j + 1} ({name})", response[:, 0, j]) for j, name in enumerate(controller.input_labels)
+    ]
+    if controller.ninputs == 3:
+        channels.append(("-K3", -response[:, 0, 2]))
+    for label, values in channels:
+        magnitude.semilogx(FREQUENCIES, 20 * np.log10(np.abs(values) + 1e-300), label=label)
+        phase.semilogx(FREQUENCIES, np.degrees(np.angle(values)), label=label)
+    magnitude.set_ylabel("magnitude (dB)")
+    magnitude.set_title(f"controller channels ({design.config.law}, order {controller.nstates})")
+    phase.set_ylabel("phase (deg)")
+    phase.set_xlabel("frequency (rad/s)")
+    for axis in (magnitude, phase):
+        axis.legend(fontsize=8)
+        axis.grid(True, which="both", alpha=0.3)
+    return _save(figure, path)
+
+
+def plot_loops(design: ControllerDesign, path: Path):
+    """Loop gains ``l_i``, ``l_v`` and closed loops ``l/(1+l)`` with the bandwidths marked."""
+    icov = design.icov
+    if icov is None:
+        raise ValueError("loop plots need the ICOV analysis of a grid-forming controller")
+    w = icov.frequencies
+    figure, (open_axis, closed_axis) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for label, loop, bandwidth in (
+        ("l_i (inner, current)", icov.inner_loop, icov.omega_i),
+        ("l_v (outer, voltage)", icov.outer_loop, icov.omega_v),
+    ):
+        open_axis.semilogx(w, 20 * np.log10(np.abs(loop) + 1e-300), label=label)
+        closed = np.abs(loop / (1 + loop))
+        (line,) = closed_axis.semilogx(
+            w, 20 * np.log10(closed + 1e-300), label=f"{label.split()[0]}/(1+{label.split()[0]})"
+        )
+        if math.isfinite(bandwidth):
+            closed_axis.axvline(
+                bandwidth,
+                color=line.get_color(),
+                linestyle="--",
+                label=f"{'omega_i' if 'inner' in label else 'omega_v'} = {bandwidth:.4g} rad/s",
+            )
+    closed_axis.axhline(-3, color="0.5", linewidth=0.8)
+    open_axis.set_ylabel("loop gain (dB)")
+    open_axis.set_title(f"ICOV loops: omega_i/omega_v = {icov.ratio:.3g}")
+    closed_axis.set_ylabel("closed loop (dB)")
+    closed_axis.set_xlabel("frequency (rad/s)")
+    closed_axis.set_ylim(-60, 20)
+    for axis in (open_axis, closed_axis):
+        axis.legend(fontsize=8)
+        axis.grid(True, which="both", alpha=0.3)
+    return _save(figure, path)
+
+
+def achieved_maps(design: ControllerDesign) -> dict[str, np.ndarray]:
+    """Magnitudes of ``S`` (r to e), ``KS`` (r to v_inv) and the disturbance map (d to e).
+
+    The controller closes the loop around the plant with unit weights and no noise channels, so
+    the maps are the unweighted closed-loop transfer functions.
+    """
+    config = design.config
+    one = parse_weight("1", "1")
+    unit = ProblemWeights(one, one, one)
+    gp = build_generalized_plant(config.plant_model(), unit, 0.0)
+    cl = closed_loop(gp, design.continuous)
+    response = np.abs(frequency_response_lu(cl, FREQUENCIES))
+    return {"S": response[:, 0, 0], "KS": response[:, 1, 0], "disturbance": response[:, 0, 1]}
+
+
+def plot_specification(design: ControllerDesign, path: Path):
+    """The achieved maps against ``gamma/|W|``: where each weight binds."""
+    if design.synthesis is None:
+        raise ValueError("a specification plot needs an H-infinity design")
+    gamma = design.synthesis.gamma
+    weights = design.synthesis.generalized_plant.weights
+    maps = achieved_maps(design)
+
+    def db(values):
+        return 20 * np.log10(np.maximum(values, 1e-300))
+
+    ws = np.abs(frequency_response_lu(ct.ss(weights.sensitivity.tf), FREQUENCIES)[:, 0, 0])
+    wu = np.abs(frequency_response_lu(ct.ss(weights.control.tf), FREQUENCIES)[:, 0, 0])
+    wd = np.abs(frequency_response_lu(ct.ss(weights.disturbance.tf), FREQUENCIES)[:, 0, 0])
+    figure, axes = plt.subplots(3, 1, figsize=(8, 10), sharex=True)
+    for axis, name, bound, label in (
+        (axes[0], "S", gamma / ws, "gamma/|Ws|"),
+        (axes[1], "KS", gamma / wu, "gamma/|Wu|"),
+        (axes[2], "disturbance", gamma / (ws * wd), "gamma/(|Ws||Wd|)"),
+    ):
+        axis.semilogx(FREQUENCIES, db(maps[name]), label=f"|{name}| achieved")
+        axis.semilogx(FREQUENCIES, db(bound), "--", label=label)
+        axis.set_ylabel("dB")
+        axis.legend(fontsize=8)
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0].set_title(f"specification: achieved maps against gamma/|W| (gamma = {gamma:.4g})")
+    axes[2].set_xlabel("frequency (rad/s)")
+    return _save(figure, path)
+
+
+def plot_comparison(recordings: dict[str, Recording], experiment: Experiment, path: Path):
+    """Several controllers' runs of the same timeline on one axis (the paper's PI vs H-inf)."""
+    figure, (tracking, control) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    first = next(iter(recordings.values()))
+    tracking.plot(
+        first.time,
+        first.column(experiment.reference),
+        "k:",
+        linewidth=1,
+        label=f"{experiment.reference} (reference)",
+    )
+    model = experiment.controller.plant_model()
+    command = f"command_{model.control_inputs[0]}"
+    for label, recording in recordings.items():
+        tracking.plot(recording.time, recording.column(experiment.output), linewidth=1, label=label)
+        control.plot(recording.time, recording.column(command), linewidth=1, label=label)
+    tracking.set_ylabel(experiment.output)
+    tracking.set_title("controllers compared on the same timeline")
+    control.set_ylabel(command)
+    control.set_xlabel("time (s)")
+    for axis in (tracking, control):
+        _mark_steps(axis, experiment)
+        axis.legend(fontsize=8)
+        axis.grid(True, alpha=0.3)
+    return _save(figure, path)
+
+
+def design_figures(design: ControllerDesign, directory: Path) -> list[Path]:
+    """Every design figure that applies to a design; returns the files written."""
+    written = []
+    if design.synthesis is not None:
+        plot_weights(design.synthesis.generalized_plant.weights, directory / "weights.png")
+        plot_specification(design, directory / "specification.png")
+        written += [directory / "weights.png", directory / "specification.png"]
+    plot_controller_channels(design, directory / "controller.png")
+    written.append(directory / "controller.png")
+    if design.icov is not None:
+        plot_loops(design, directory / "loops.png")
+        written.append(directory / "loops.png")
+    return written
