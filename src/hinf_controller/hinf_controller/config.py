@@ -121,16 +121,26 @@ class ControllerConfig:
             fail("law", "the inverse-based PI is designed for the l_filter plant only")
         if self.law == "icov" and self.plant != "grid_forming":
             fail("law", "the classical ICOV design is for the grid_forming plant only")
+
+        def number(value) -> bool:
+            return (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+            )
+
         for name in ("noise_weight", "fast_mode_limit"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            if not (number(value) and value >= 0):
                 fail(name, f"must be a finite number >= 0, got {value!r}")
         for name in ("synthesis_timeout", "pi_bandwidth", "icov_omega_i", "icov_omega_v"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if not (number(value) and value > 0):
                 fail(name, f"must be a positive finite number, got {value!r}")
-        if not (math.isfinite(self.gamma_backoff) and self.gamma_backoff >= 1):
-            fail("gamma_backoff", f"must be >= 1, got {self.gamma_backoff!r}")
+        if not (number(self.gamma_backoff) and self.gamma_backoff >= 1):
+            fail("gamma_backoff", f"must be a number >= 1, got {self.gamma_backoff!r}")
+        if not isinstance(self.plant_parameters, dict):
+            fail("plant_parameters", f"must be a mapping, got {self.plant_parameters!r}")
         for name in ("reduction_order", "computation_delay_samples"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):

@@ -77,7 +77,7 @@ class ControllerDesign:
         return DiscreteController.from_statespace(self.discrete)
 
     def summary(self) -> dict:
-        """JSON-safe figures of the design."""
+        """Figures of the design, strict-JSON safe (non-finite values are None)."""
         summary = {
             "law": self.config.law,
             "plant": self.config.plant,
@@ -95,7 +95,7 @@ class ControllerDesign:
             summary.update(self.synthesis.summary())
         if self.icov is not None:
             summary.update(self.icov.summary())
-        return summary
+        return json_safe(summary)
 
 
 def plant_loop(config: ControllerConfig) -> ct.StateSpace:
@@ -219,6 +219,14 @@ def design_controller_guarded(
         raise DesignError(f"{exc.exception_type}: {exc}") from exc
 
 
-def finite_or_none(value: float) -> float | None:
-    """JSON has no inf or nan: map them to None."""
-    return float(value) if math.isfinite(value) else None
+def json_safe(value):
+    """A copy with every non-finite float replaced by None (JSON has no inf or nan)."""
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(item) for item in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer | np.bool_):
+        return value.item()
+    return value

@@ -126,6 +126,8 @@ def call_with_timeout(
                 f"the computation process died (exit code {process.exitcode})", "ProcessDied"
             ) from exc
     finally:
+        # A child that answered is exiting on its own: let it, and kill only one that hangs.
+        process.join(1.0)
         if process.is_alive():
             process.kill()
         process.join(5)

@@ -133,7 +133,8 @@ def _format(value) -> str:
         if not math.isfinite(value):
             return str(value)
         return f"{value:.4g}"
-    return "" if value is None else str(value)
+    # A cell's own pipes (trip reasons such as "|i_inv| = 75 A") must not split the row.
+    return "" if value is None else str(value).replace("|", "\\|")
 
 
 def markdown_table(rows: list[dict]) -> str:

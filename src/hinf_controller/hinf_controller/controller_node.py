@@ -1,0 +1,436 @@
+"""ROS 2 node ``hinf_controller``: the digital controller of the inverter.
+
+A thin adapter: its parameters are the fields of
+:class:`hinf_controller.config.ControllerConfig` (same names; ``plant_parameters.<field>`` for
+the plant's circuit values, NaN meaning the plant's default), checked through the core when
+they are set; the service ``/hinf_controller/synthesize`` designs a controller from the current
+parameters with :func:`hinf_controller.design.design_controller_guarded` (in a child process,
+waited for by a worker thread, so measurements keep being served), and each measurement is
+passed to :meth:`hinf_controller.discretization.DiscreteController.step`. The protocol is
+described in :mod:`inverter_plant.ros_interface`.
+
+Extra parameter: ``synthesize_on_start`` (bool, default true) designs a controller from the
+start-up parameters as soon as the node spins.
+
+A new design replaces the running controller between two samples, started with
+``bumpless_start(last_output, last_measurement)`` so that the control output does not jump;
+a failed design leaves the running controller in place. A measurement with sample index 0
+starts a run: the controller's state is reset to zero, as in the in-process simulation.
+
+The synthesis service is a coroutine: spin this node with rclpy's SingleThreadedExecutor (or
+MultiThreadedExecutor); rclpy's EventsExecutor does not run coroutine callbacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from hinf_controller.config import ConfigError, ControllerConfig
+from hinf_controller.design import ControllerDesign, DesignError, design_controller_guarded
+from inverter_plant.ros_interface import (
+    CONTROL_TOPIC,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
+    LATCHED_QOS,
+    MEASUREMENT_TOPIC,
+    PLANT_PARAMETER_FIELDS,
+    PLANT_PARAMETER_PREFIX,
+    STREAM_QOS,
+    SYNTHESIS_TOPIC,
+    SYNTHESIZE_SERVICE,
+    NamedArray,
+    diagnostic_array,
+    json_message,
+    json_safe,
+    make_executor,
+    plant_parameter_overrides,
+    spin_until,
+)
+
+#: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
+CONFIG_FIELDS = tuple(
+    f.name for f in dataclasses.fields(ControllerConfig) if f.name != "plant_parameters"
+)
+
+#: Anomaly diagnostics published before they are only counted (then one in 1000).
+_ANOMALY_REPORTS = 50
+
+
+def controller_config(values: dict[str, Any]) -> ControllerConfig:
+    """The controller configuration the node's parameter values describe.
+
+    Raises
+    ------
+    ConfigError
+        Naming the field and the reason.
+    """
+    mapping = {name: values[name] for name in CONFIG_FIELDS}
+    mapping["plant_parameters"] = plant_parameter_overrides(values)
+    try:
+        return ControllerConfig.from_mapping(mapping)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(str(exc)) from None
+
+
+@dataclasses.dataclass
+class _Active:
+    """The controller in use and the message layout it expects."""
+
+    controller: Any
+    design: ControllerDesign
+    config: ControllerConfig
+    measurement_names: list[str]
+    control: NamedArray
+    summary: dict
+
+
+class ControllerNode(Node):
+    """The ``hinf_controller`` node (see the module docstring)."""
+
+    def __init__(self, **node_options):
+        super().__init__(CONTROLLER_NODE, **node_options)
+        self._parameter_names: list[str] = []
+        defaults = ControllerConfig()
+        for name in CONFIG_FIELDS:
+            self._declare(name, getattr(defaults, name), f"ControllerConfig.{name}")
+        for field in PLANT_PARAMETER_FIELDS:
+            self._declare(PLANT_PARAMETER_PREFIX + field, math.nan, "plant value; NaN: default")
+        self.declare_parameter(
+            "synthesize_on_start",
+            True,
+            ParameterDescriptor(description="design a controller as soon as the node spins"),
+        )
+        # Refuses to start on an invalid configuration (a params file with a bad value).
+        controller_config(self._parameter_values())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._control_pub = self.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
+        self._synthesis_pub = self.create_publisher(String, SYNTHESIS_TOPIC, LATCHED_QOS)
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
+        )
+        self.create_subscription(JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_QOS)
+        # Its own callback group: while the coroutine waits for a design, the default group
+        # (measurements, parameters) must stay free.
+        self.create_service(
+            Trigger,
+            SYNTHESIZE_SERVICE,
+            self._on_synthesize,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
+
+        self._lock = threading.Lock()
+        self._active: _Active | None = None
+        self._running: Future | None = None
+        self._last_output: np.ndarray | None = None
+        self._last_measurement: np.ndarray | None = None
+        self._last_sample = -1
+        self._expected = 0
+        self.anomalies = {
+            "refused_measurements": 0,
+            "mislabelled_measurements": 0,
+            "lost_measurements": 0,
+            "duplicate_measurements": 0,
+            "measurements_without_controller": 0,
+        }
+        self._reported = 0
+        self._start_timer = None
+        if self.get_parameter("synthesize_on_start").value:
+            self._start_timer = self.create_timer(
+                0.0, self._synthesize_on_start, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
+
+    # --- parameters ------------------------------------------------------------------------
+
+    def _declare(self, name: str, default: Any, description: str) -> None:
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        self._parameter_names.append(name)
+
+    def _parameter_values(self) -> dict[str, Any]:
+        return {p.name: p.value for p in self.get_parameters(self._parameter_names)}
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        values = self._parameter_values()
+        changed = False
+        for parameter in parameters:
+            if parameter.name in values:
+                values[parameter.name] = parameter.value
+                changed = True
+        if changed:
+            try:
+                controller_config(values)
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    @property
+    def config(self) -> ControllerConfig:
+        """The configuration the next synthesis uses (the current parameters)."""
+        return controller_config(self._parameter_values())
+
+    @property
+    def active_summary(self) -> dict | None:
+        """Summary of the design in use, or None."""
+        active = self._active
+        return None if active is None else active.summary
+
+    # --- measurements ----------------------------------------------------------------------
+
+    def _on_measurement(self, message: JointState) -> None:
+        with self._lock:
+            active = self._active
+            if active is None:
+                self._anomaly(
+                    "measurements_without_controller",
+                    "measurement received but no controller has been designed yet "
+                    "(nothing published)",
+                )
+                return
+            if message.name != active.measurement_names:
+                self._anomaly(
+                    "mislabelled_measurements",
+                    f"refused measurement {list(message.name)}: the controller expects "
+                    f"{active.measurement_names} (nothing published)",
+                )
+                return
+            try:
+                sample = NamedArray.sample_of(message)
+            except ValueError as exc:
+                self._anomaly("mislabelled_measurements", f"refused measurement: {exc}")
+                return
+            controller = active.controller
+            if sample == 0:
+                controller.reset()
+            elif sample != self._expected:
+                if sample < self._expected:
+                    self._anomaly(
+                        "duplicate_measurements",
+                        f"duplicate or late measurement {sample} (expected {self._expected}; "
+                        "ignored)",
+                    )
+                    return
+                self.anomalies["lost_measurements"] += sample - self._expected
+                self._anomaly(
+                    "lost_measurements",
+                    f"measurements {self._expected}..{sample - 1} never arrived",
+                    count=False,
+                )
+            measurement = NamedArray.values_of(message)
+            self._expected = sample + 1
+            try:
+                output = controller.step(measurement)
+            except ValueError as exc:
+                self._anomaly(
+                    "refused_measurements",
+                    f"refused measurement {sample}: {exc} (controller not advanced, nothing "
+                    "published)",
+                )
+                return
+            control = active.control
+            control_message = control.encode_row(
+                np.concatenate(([float(sample)], output)), message.header.stamp
+            )
+            self._control_pub.publish(control_message)
+            self._last_output = output
+            self._last_measurement = measurement.copy()
+            self._last_sample = sample
+
+    def _anomaly(self, kind: str, text: str, count: bool = True) -> None:
+        if count:
+            self.anomalies[kind] += 1
+        self._reported += 1
+        if self._reported <= _ANOMALY_REPORTS or self._reported % 1000 == 0:
+            self._diagnose("warn", text, dict(self.anomalies))
+
+    # --- synthesis -------------------------------------------------------------------------
+
+    def _synthesize_on_start(self) -> None:
+        if self._start_timer is not None:
+            self._start_timer.cancel()
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
+        self.start_synthesis("synthesize_on_start")
+
+    async def _on_synthesize(self, request, response):
+        while self._running is not None:
+            await self._running
+        outcome = await self.start_synthesis("service")
+        response.success, response.message = outcome
+        return response
+
+    def start_synthesis(self, trigger: str) -> Future:
+        """Design from the current parameters in a worker thread.
+
+        Returns
+        -------
+        rclpy.task.Future
+            Done with ``(success, message)``, ``message`` being the JSON summary or the JSON
+            ``{"error": reason}``, once the new controller is in place (or the design failed).
+        """
+        future = Future()
+        if self._running is not None:
+            future.set_result((False, _json({"error": "a synthesis is already running"})))
+            return future
+        try:
+            config = self.config
+        except ConfigError as exc:
+            future.set_result((False, _json({"error": str(exc)})))
+            return future
+        self._running = future
+        worker = threading.Thread(
+            target=self._synthesis_worker,
+            args=(config, future, trigger),
+            name="hinf_controller-synthesis",
+            daemon=True,
+        )
+        worker.start()
+        return future
+
+    def _synthesis_worker(self, config: ControllerConfig, future: Future, trigger: str) -> None:
+        started = time.monotonic()
+        try:
+            design: ControllerDesign | str = design_controller_guarded(config)
+        except DesignError as exc:
+            design = str(exc)
+        except Exception as exc:  # noqa: BLE001 - reported, never a dead worker
+            design = f"{type(exc).__name__}: {exc}"
+        elapsed = time.monotonic() - started
+        executor = self.executor
+        if executor is None:  # not spun: install from this thread (under the lock)
+            self._finish_synthesis(config, design, elapsed, future, trigger)
+        else:
+            executor.create_task(self._finish_synthesis, config, design, elapsed, future, trigger)
+
+    def _finish_synthesis(
+        self,
+        config: ControllerConfig,
+        design: ControllerDesign | str,
+        elapsed: float,
+        future: Future,
+        trigger: str,
+    ) -> None:
+        try:
+            if isinstance(design, str):
+                self._diagnose(
+                    "error",
+                    f"synthesis failed ({trigger}); the previous controller stays in place: "
+                    f"{design}",
+                    {"wall_time": f"{elapsed:.3f}"},
+                )
+                self.get_logger().error(f"synthesis failed: {design}")
+                outcome = (False, _json({"error": design, "wall_time": elapsed}))
+            else:
+                outcome = (True, _json(self._install(config, design, elapsed, trigger)))
+        except Exception as exc:  # noqa: BLE001
+            outcome = (False, _json({"error": f"{type(exc).__name__}: {exc}"}))
+        finally:
+            self._running = None
+        future.set_result(outcome)
+
+    def _install(
+        self, config: ControllerConfig, design: ControllerDesign, elapsed: float, trigger: str
+    ) -> dict:
+        controller = design.discrete_controller()
+        model = config.plant_model()
+        summary = json_safe(design.summary())
+        with self._lock:
+            residual = None
+            swapped_at = None
+            if self._last_output is not None:
+                try:
+                    residual = controller.bumpless_start(self._last_output, self._last_measurement)
+                    swapped_at = self._last_sample + 1
+                except ValueError as exc:  # another plant: nothing to match
+                    self._diagnose("warn", f"no bumpless start for the new controller: {exc}")
+            summary.update(
+                {
+                    "trigger": trigger,
+                    "synthesis_wall_time": elapsed,
+                    "swapped_at_sample": swapped_at,
+                    "bumpless_residual": residual,
+                    "config": json_safe(config.as_dict()),
+                }
+            )
+            self._active = _Active(
+                controller=controller,
+                design=design,
+                config=config,
+                measurement_names=["sample", *model.measurements],
+                control=NamedArray(model.control_inputs),
+                summary=summary,
+            )
+        self._synthesis_pub.publish(json_message(summary))
+        stable = summary.get("discrete_stable")
+        self._diagnose(
+            "ok" if stable else "warn",
+            f"controller designed ({trigger}): {config.law} for {config.plant}, "
+            f"gamma {summary.get('gamma', 'n/a')}, discrete loop "
+            f"{'stable' if stable else 'reported UNSTABLE'}"
+            + ("" if swapped_at is None else f", in use from sample {swapped_at}"),
+            {
+                "gamma": summary.get("gamma"),
+                "controller_order": summary.get("controller_order"),
+                "discrete_order": summary.get("discrete_order"),
+                "discrete_spectral_radius": summary.get("discrete_spectral_radius"),
+                "wall_time": f"{elapsed:.3f}",
+            },
+        )
+        self.get_logger().info(
+            f"controller designed in {elapsed:.2f} s ({trigger}); discrete stable: {stable}"
+        )
+        return summary
+
+    def _diagnose(self, level: str, message: str, values: dict | None = None) -> None:
+        self._diagnostics_pub.publish(
+            diagnostic_array(f"{CONTROLLER_NODE}: controller", level, message, values)
+        )
+
+
+def _json(content: dict) -> str:
+    return json_message(json_safe(content)).data
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the controller node until SIGINT or SIGTERM."""
+    rclpy.init(args=args)
+    try:
+        node = ControllerNode()
+    except ConfigError as exc:
+        print(f"{CONTROLLER_NODE}: invalid parameters: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor("single")
+    executor.add_node(node)
+    try:
+        spin_until(executor, lambda: False, None)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
