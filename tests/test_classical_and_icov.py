@@ -28,7 +28,7 @@ def evaluate(sys: ct.StateSpace, omega: np.ndarray) -> np.ndarray:
     return np.array([C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D for w in omega])
 
 
-def resonant_kv(s, kp, h=10.0, w_c=10.0, w_r=W_R):
+def resonant_kv(s, kp, h=100.0, w_c=20.0, w_r=W_R):
     """The PR outer gain of the classical_icov docstring, from its formula."""
     return kp * (1 + h * 2 * w_c * s / (s**2 + 2 * w_c * s + w_r**2))
 

@@ -55,8 +55,8 @@ def classical_icov(
     omega_v: float,
     grid_frequency: float,
     control_input: str = "v_inv",
-    resonant_gain_ratio: float = 10.0,
-    resonant_bandwidth: float = 10.0,
+    resonant_gain_ratio: float = 100.0,
+    resonant_bandwidth: float = 20.0,
 ) -> ct.StateSpace:
     """A classical ICOV controller designed from the two target bandwidths.
 

@@ -5,7 +5,7 @@ description: >-
   bandwidths omega_i = 2 pi 2000 rad/s and omega_v = 2 pi 200 rad/s (the factor-of-ten rule).
 plant:
   kind: grid_forming
-  formulation: physical
+  formulation: paper
   parameters: {}
 controller:
   law: icov
