@@ -32,6 +32,9 @@ class SampleLoop:
     limits : ProtectionLimits
     computation_delay_samples : int
         See :class:`inverter_plant.discrete.DiscretePlant`.
+    plant : DiscretePlant or SwitchedPlant, optional
+        The plant implementation; by default the averaged model, exactly discretized. It must
+        be built for ``model`` at the timeline's sample time.
 
     Attributes
     ----------
@@ -61,6 +64,7 @@ class SampleLoop:
         timeline: Timeline,
         limits: ProtectionLimits,
         computation_delay_samples: int = 1,
+        plant=None,
     ):
         if tuple(timeline.signal_names) != tuple(model.exogenous_inputs):
             raise ValueError(
@@ -70,7 +74,11 @@ class SampleLoop:
         self.model = model
         self.timeline = timeline
         self.limits = limits
-        self.plant = DiscretePlant(model, timeline.sample_time, computation_delay_samples)
+        if plant is None:
+            plant = DiscretePlant(model, timeline.sample_time, computation_delay_samples)
+        elif plant.model is not model or plant.sample_time != timeline.sample_time:
+            raise ValueError("the plant must be built for this model at the timeline's rate")
+        self.plant = plant
         self.record_names = (
             ("sample", "time")
             + tuple(model.exogenous_inputs)

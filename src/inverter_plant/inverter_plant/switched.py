@@ -1,0 +1,711 @@
+"""Switched (PWM) simulation of a plant: an H-bridge instead of an ideal voltage source.
+
+`SwitchedPlant` is a drop-in alternative to `inverter_plant.discrete.DiscretePlant` for the
+physical formulation of a `PlantModel`: the controller's ``v_inv`` is not applied as is, but
+turned into a duty ``m = v_inv / Vdc`` (clamped to [-1, 1]) that a sine-triangle modulator
+compares with a triangular carrier. The bridge output is then a pulse train of ``+-Vdc``
+(bipolar) or ``+Vdc / 0 / -Vdc`` (unipolar), and the filter sees the switching ripple that the
+averaged model leaves out. The controller still gets one sample per control period.
+
+Timing (regular-sampled, single-update symmetric PWM, as on a DSP)
+-------------------------------------------------------------------
+* The carrier is a triangle between -1 and +1 with period ``Tc = 1 / switching_frequency_hz``.
+  The control period Ts must hold a whole number ``N = Ts / Tc`` of carrier periods; the carrier
+  phase is chosen so that every sampling instant ``k Ts`` is a carrier **peak**. There the
+  ripple of a regular-sampled PWM crosses its average (the peak is the centre of a pulse), so
+  the sampled current is the average current, as on a DSP that samples synchronously with the
+  carrier. This holds for the inductor currents (the integral of the pulse pattern); a filter
+  capacitor integrates that triangular current once more, so its voltage is at a ripple
+  *extremum* at the peak: with bipolar PWM the sampled capacitor voltage exceeds its period
+  mean by up to ``Vdc Tc^2 / (32 L_i C)`` (1.04 V for the default LCL at ``m = 0``, 0.8 V at
+  ``m = 0.6``), with unipolar PWM by about a tenth of that. A real DSP sees the same offset.
+* The duty applied over ``[k, k+1)`` is fixed for the whole control period (the compare
+  register is loaded once per period), so the N carrier periods of a control period are
+  identical. The computation delay is the one of `DiscretePlant`.
+* Bipolar: leg A is high while ``m > carrier``, leg B is its complement; the bridge voltage is
+  ``-Vdc`` for ``(1 - m) Tc / 4``, ``+Vdc`` for ``(1 + m) Tc / 2``, ``-Vdc`` for ``(1 - m) Tc / 4``
+  in each carrier period (starting at the peak). Average: ``m Vdc``.
+* Unipolar: leg A compares ``m``, leg B the mirrored ``-m``, with the same carrier; the bridge
+  voltage is ``sign(m) Vdc`` for ``|m| Tc / 2`` twice per carrier period and 0 otherwise, so
+  the ripple is at twice the carrier frequency. Average: ``m Vdc``.
+
+Integration (exact)
+-------------------
+Between switching instants the state equation ``dx/dt = A x + B_u v(t) + B_w w`` has a
+constant input, so the state is advanced exactly: by superposition of steps,
+``x(t) = e^{A t} x_k + G_w(t) w_k + Vdc sum_j dp_j G_u(t - t_j)`` with ``G(tau) = int_0^tau
+e^{A s} ds B``, the switching instants ``t_j`` computed analytically from the carrier and the
+duty, and ``dp_j`` the jumps of the normalised bridge voltage. At the end of the period this
+is ``x_{k+1} = Ad x_k + Bd_w w_k + S_N f_c(m)``, where ``f_c`` is the forcing of one carrier
+period and ``S_N = sum_{i<N} e^{A Tc i}`` is precomputed. ``G_u(tau)`` is evaluated either in
+modal coordinates (``A = V diag(lambda) V^-1``, ``G_u = V ((e^{lambda tau} - 1)/lambda * V^-1
+B_u)``: a few vectorised complex exponentials, no matrix exponential per step) or, for a state
+matrix without a well-conditioned eigenvector basis, by the matrix exponential of
+``[[A, B_u], [0, 0]] tau``, cached by interval length (constant and saturated duties repeat
+their lengths). Measured on this project's 2-core machine: about 15-20 us per control period
+in modal coordinates (DiscretePlant: 4 us), 50-110 us with matrix exponentials; recording 32
+points per period adds about 50 us (modal) or 1-3 ms (matrix exponentials). A fixed grid of
+100 sub-steps per period would cost about 400 us and still misplace every edge by up to a
+sub-step, so the exact instants are both cheaper and exact.
+
+Waveform
+--------
+With ``record_waveform=True`` every `step` also stores all outputs at
+`waveform_points_per_sample` uniformly spaced instants ``k Ts + p Ts / P`` of the period it
+advances over (``p = 0`` is the sampling instant), evaluated exactly from the same formula.
+`waveform` returns them for a THD analysis (`inverter_plant.thd`). The ``v_inv`` output of the
+waveform is the instantaneous bridge voltage at those instants; the pulse edges do not lie on
+the grid, so its sampled spectrum aliases: analyse currents and capacitor voltages.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+import scipy.linalg
+
+from .discrete import zoh_discretize
+from .models import PlantModel
+
+__all__ = ["EXOGENOUS_HOLDS", "MODULATIONS", "METHODS", "SwitchedPlant", "ramp_response"]
+
+#: Modulation schemes of the H-bridge.
+MODULATIONS: tuple[str, ...] = ("bipolar", "unipolar")
+
+#: Ways of evaluating the exact sub-interval responses (see the module docstring).
+METHODS: tuple[str, ...] = ("auto", "modal", "expm")
+
+#: How the exogenous inputs move within a control period (see `SwitchedPlant`).
+EXOGENOUS_HOLDS: tuple[str, ...] = ("zoh", "ramp")
+
+# "auto" uses modal coordinates when the eigenvector matrix is at most this ill-conditioned
+# (the modal results then lose at most about cond * 1e-16 relative accuracy).
+_MAX_MODAL_CONDITION = 1e6
+# Carriers per control period: accept Ts * fsw within this relative distance of an integer.
+_RATIO_TOLERANCE = 1e-9
+# Bound on the cached matrix exponentials of the "expm" method.
+_MAX_CACHE = 20_000
+
+
+def _positive_finite(name: str, value: object, unit: str) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not math.isfinite(value)
+        or value <= 0.0
+    ):
+        raise ValueError(f"{name} must be a positive finite number in {unit}, got {value!r}")
+    return float(value)
+
+
+def ramp_response(a: np.ndarray, b: np.ndarray, duration: float) -> np.ndarray:
+    """``int_0^tau e^{A (tau - s)} B s ds``: the state reached from 0 under the input ramp ``s``.
+
+    The top-right block of ``expm([[A, B, 0], [0, 0, I], [0, 0, 0]] tau)``.
+
+    Parameters
+    ----------
+    a : array_like, shape (n, n)
+    b : array_like, shape (n, m)
+    duration : float
+        tau in s (0 gives zeros).
+
+    Returns
+    -------
+    ndarray, shape (n, m)
+
+    Examples
+    --------
+    >>> float(ramp_response([[0.0]], [[1.0]], 2.0)[0, 0])  # integral of s from 0 to 2
+    2.0
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    b = np.atleast_2d(np.asarray(b, dtype=float))
+    n, m = b.shape
+    augmented = np.zeros((n + 2 * m, n + 2 * m))
+    augmented[:n, :n] = a * duration
+    augmented[:n, n : n + m] = b * duration
+    augmented[n : n + m, n + m :] = np.eye(m) * duration
+    return scipy.linalg.expm(augmented)[:n, n + m :].copy()
+
+
+def _positive_int(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+class SwitchedPlant:
+    """A PWM H-bridge and its filter, stepped at the control rate like `DiscretePlant`.
+
+    At sample k the state is ``x_k`` (at a carrier peak); `measurement` and `signals` give the
+    outputs at that instant, and `step` advances exactly through the switching instants of the
+    period to ``x_{k+1}``. The control passed to `step` is applied `computation_delay_samples`
+    calls later (zero before that), as a duty ``clip(v_inv / Vdc, -1, 1)`` held over the
+    period; the exogenous inputs are held over the period as in `DiscretePlant` (or ramped,
+    see `exogenous_hold`).
+
+    Parameters
+    ----------
+    model : PlantModel
+        Plant in the physical formulation, with the single control input ``v_inv``.
+    sample_time : float
+        Control sample time Ts in s.
+    computation_delay_samples : int, default 1
+        As in `DiscretePlant`.
+    dc_link_voltage : float
+        DC-link voltage Vdc in V (keyword only; ``params.dc_link_voltage``).
+    modulation : {"bipolar", "unipolar"}, default "bipolar"
+        Sine-triangle scheme, see the module docstring.
+    switching_frequency_hz : float, default 20e3
+        Carrier frequency. ``switching_frequency_hz * sample_time`` must be a positive
+        integer: a whole number of carrier periods per control period keeps every sampling
+        instant on a carrier peak. 20 kHz is the control rate of the LCL plants (one carrier
+        period per sample) and four carrier periods per sample of the 5 kHz L-filter plant.
+    record_waveform : bool, default False
+        Store the outputs at `waveform_points_per_sample` instants per period (see `waveform`).
+    waveform_points_per_sample : int, default 32
+        Points P per control period of the recorded waveform.
+    method : {"auto", "modal", "expm"}, default "auto"
+        How the exact sub-interval responses are evaluated; ``"auto"`` picks ``"modal"``
+        unless the eigenvector matrix of A has a condition number above 1e6.
+    exogenous_hold : {"zoh", "ramp"}, default "zoh"
+        ``"zoh"``: ``w_k`` is held over ``[k, k+1)``, exactly as in `DiscretePlant` (use it to
+        compare the two). The staircase of a held grid voltage then has images at the control
+        rate (about ``V_g f_1 / f_s`` each side of it: 0.36 V near 20 kHz for 120 V, 60 Hz),
+        which an L_g sees directly and which fall in the first switching band of a THD
+        analysis. ``"ramp"``: ``w(t) = w_k + (w_k - w_{k-1}) (t - k Ts) / Ts``, a linear
+        extrapolation from the last two samples (``w_{k-1} = w_k`` after `reset`), which is
+        continuous up to second differences of the signal and removes that artefact for
+        smooth signals; at a step of an exogenous input it overshoots by the step size for one
+        period. Use it for ripple and THD studies with a sinusoidal grid.
+
+    Attributes
+    ----------
+    model, sample_time, computation_delay_samples, sample
+        As in `DiscretePlant`.
+    dc_link_voltage : float
+        Vdc in V.
+    exogenous_hold : str
+        ``"zoh"`` or ``"ramp"``.
+    modulation : str
+        ``"bipolar"`` or ``"unipolar"``.
+    switching_frequency_hz : float
+        Carrier frequency in Hz.
+    carriers_per_sample : int
+        Carrier periods per control period, N.
+    method : str
+        ``"modal"`` or ``"expm"``, as resolved from ``"auto"``.
+    saturated_samples : int
+        Control periods whose command exceeded the DC link (``|v_inv| > Vdc``) and whose duty
+        was therefore clamped to +-1. Counted when the command is applied (after the delay).
+    saturation_events : int
+        Number of saturation episodes: periods that are saturated while the previous one was
+        not.
+
+    Raises
+    ------
+    ValueError
+        If the model is in the paper's formulation or its control input is not ``v_inv``, a
+        measurement depends directly on ``v_inv``, or a number, modulation, method or the
+        carrier/control ratio is invalid.
+    TypeError
+        If `model` is not a `PlantModel`.
+
+    Examples
+    --------
+    >>> from inverter_plant.models import l_filter_plant
+    >>> from inverter_plant.parameters import LFilterParameters
+    >>> params = LFilterParameters()
+    >>> plant = SwitchedPlant(
+    ...     l_filter_plant(params), params.sample_time, dc_link_voltage=params.dc_link_voltage
+    ... )
+    >>> plant.carriers_per_sample
+    4
+    >>> for _ in range(3):
+    ...     plant.step([500.0], [0.0, 0.0])  # beyond the 400 V DC link
+    >>> plant.applied_control.tolist(), plant.saturated_samples, plant.saturation_events
+    ([400.0], 2, 1)
+    """
+
+    def __init__(
+        self,
+        model: PlantModel,
+        sample_time: float,
+        computation_delay_samples: int = 1,
+        *,
+        dc_link_voltage: float,
+        modulation: str = "bipolar",
+        switching_frequency_hz: float = 20e3,
+        record_waveform: bool = False,
+        waveform_points_per_sample: int = 32,
+        method: str = "auto",
+        exogenous_hold: str = "zoh",
+    ) -> None:
+        if not isinstance(model, PlantModel):
+            raise TypeError(f"model must be a PlantModel, got {type(model).__name__}")
+        if model.formulation != "physical":
+            raise ValueError(
+                f"{model.name}: SwitchedPlant needs the physical formulation. The bridge holds "
+                f"its output voltage v_inv over each PWM pulse, while the {model.formulation!r} "
+                f"formulation's control input {model.control_inputs} (u = v_inv - v) moves with "
+                "the capacitor voltage within the period, so it cannot be turned into a duty. "
+                "Build the model with formulation='physical' and convert the controller output "
+                "with v_inv = u + v."
+            )
+        if model.control_inputs != ("v_inv",):
+            raise ValueError(
+                f"{model.name}: SwitchedPlant modulates a single bridge voltage 'v_inv'; the "
+                f"model's control inputs are {model.control_inputs}"
+            )
+        self.sample_time = _positive_finite("sample_time", sample_time, "s")
+        if (
+            isinstance(computation_delay_samples, bool)
+            or not isinstance(computation_delay_samples, numbers.Integral)
+            or computation_delay_samples < 0
+        ):
+            raise ValueError(
+                "computation_delay_samples must be a non-negative integer, "
+                f"got {computation_delay_samples!r}"
+            )
+        self.dc_link_voltage = _positive_finite("dc_link_voltage", dc_link_voltage, "V")
+        if modulation not in MODULATIONS:
+            raise ValueError(f"modulation must be one of {MODULATIONS}, got {modulation!r}")
+        self.switching_frequency_hz = _positive_finite(
+            "switching_frequency_hz", switching_frequency_hz, "Hz"
+        )
+        ratio = self.switching_frequency_hz * self.sample_time
+        carriers = round(ratio)
+        if carriers < 1 or abs(ratio - carriers) > _RATIO_TOLERANCE * max(ratio, 1.0):
+            raise ValueError(
+                "switching_frequency_hz / control rate must be a positive integer (a whole "
+                "number of carrier periods per control period keeps every sampling instant on "
+                f"a carrier peak); got {self.switching_frequency_hz:g} Hz * {self.sample_time:g}"
+                f" s = {ratio:.6g}"
+            )
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if exogenous_hold not in EXOGENOUS_HOLDS:
+            raise ValueError(
+                f"exogenous_hold must be one of {EXOGENOUS_HOLDS}, got {exogenous_hold!r}"
+            )
+        if not isinstance(record_waveform, bool):
+            raise ValueError(f"record_waveform must be a bool, got {record_waveform!r}")
+        points = _positive_int("waveform_points_per_sample", waveform_points_per_sample)
+
+        system = model.system
+        n_control = model.n_control
+        n_meas = model.n_measurements
+        feedthrough = np.asarray(system.D, dtype=float)
+        if np.any(feedthrough[:n_meas, :n_control] != 0.0):
+            raise ValueError(
+                f"{model.name}: measurements {model.measurements} depend directly on the "
+                f"control inputs {model.control_inputs}; a sampled controller cannot see them"
+            )
+
+        self.model = model
+        self.computation_delay_samples = int(computation_delay_samples)
+        self.modulation = modulation
+        self.carriers_per_sample = int(carriers)
+        self.record_waveform = record_waveform
+        self.waveform_points_per_sample = points
+        self.exogenous_hold = exogenous_hold
+
+        a = np.array(system.A, dtype=float)
+        b = np.array(system.B, dtype=float)
+        n_states = model.n_states
+        self._n_states = n_states
+        self._n_exogenous = model.n_exogenous
+        self._a = a
+        self._b_u = b[:, 0].copy()
+        self._b_w = b[:, 1:].copy()
+        self._c = np.array(system.C, dtype=float)
+        self._d_u = feedthrough[:, 0].copy()
+        self._d_w = feedthrough[:, 1:].copy()
+        self._c_meas = self._c[:n_meas]
+        self._d_meas_w = self._d_w[:n_meas]
+        self._carrier_period = self.sample_time / self.carriers_per_sample
+
+        # The state transition and the exogenous input over one control period are those of
+        # the averaged model: only the bridge voltage is switched.
+        self._ad, bd = zoh_discretize(a, b, self.sample_time)
+        self._bd_w = bd[:, 1:].copy()
+        # Response to the per-period ramp (w_k - w_{k-1}) (t - k Ts) / Ts of "ramp".
+        self._ramp_w = ramp_response(a, self._b_w, self.sample_time) / self.sample_time
+
+        self._expm_cache: dict[float, np.ndarray] = {}
+        self.method = self._choose_method(method)
+
+        # Forcing of the carrier periods of one control period: S_N = sum_{i<N} e^{A Tc i}.
+        phi_carrier = scipy.linalg.expm(a * self._carrier_period)
+        repeat = np.zeros((n_states, n_states))
+        power = np.eye(n_states)
+        for _ in range(self.carriers_per_sample):
+            repeat += power
+            power = phi_carrier @ power
+        self._carrier_repeat = repeat
+
+        # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1.
+        self._wave_offsets = np.arange(points) * (self.sample_time / points)
+        n_w = self._n_exogenous
+        self._wave_phi = np.empty((points, n_states, n_states))
+        self._wave_gw = np.empty((points, n_states, n_w))
+        self._wave_ramp = np.empty((points, n_states, n_w))
+        for p, offset in enumerate(self._wave_offsets):
+            phi_p, gamma_p = zoh_discretize(a, b, offset)  # identity and zero at offset 0
+            self._wave_phi[p] = phi_p
+            self._wave_gw[p] = gamma_p[:, 1:]
+            self._wave_ramp[p] = ramp_response(a, self._b_w, offset) / self.sample_time
+        self._wave_times: list[np.ndarray] = []
+        self._wave_values: list[np.ndarray] = []
+
+        self._previous_exogenous: np.ndarray | None = None
+        self._state = np.zeros(n_states)
+        self._state_view = self._state.view()
+        self._state_view.flags.writeable = False
+        self._delay_line = np.zeros(max(self.computation_delay_samples, 1))
+        self._delay_head = 0
+        self._applied_duty = 0.0
+        self._previous_saturated = False
+        self.saturated_samples = 0
+        self.saturation_events = 0
+        self.sample = 0
+
+    # --- exact sub-interval responses -----------------------------------------------------
+
+    def _choose_method(self, method: str) -> str:
+        if method == "expm":
+            return "expm"
+        eigenvalues, vectors = np.linalg.eig(self._a)
+        condition = np.linalg.cond(vectors)
+        if not np.isfinite(condition) or condition > _MAX_MODAL_CONDITION:
+            if method == "modal":
+                raise ValueError(
+                    f"{self.model.name}: the eigenvector matrix of A has condition number "
+                    f"{condition:.3g} > {_MAX_MODAL_CONDITION:g} (A is not safely "
+                    "diagonalizable); use method='expm' or 'auto'"
+                )
+            return "expm"
+        self._eigenvalues = eigenvalues
+        self._vectors = vectors
+        self._modal_b_u = np.linalg.solve(vectors, self._b_u.astype(complex))
+        # Safe divisor for (e^{lambda tau} - 1) / lambda; lambda == 0 gives tau.
+        self._zero_eigenvalue = eigenvalues == 0.0
+        self._eigenvalue_divisor = np.where(self._zero_eigenvalue, 1.0, eigenvalues)
+        return "modal"
+
+    def _modal_weights(self, taus: np.ndarray) -> np.ndarray:
+        """``(e^{lambda tau} - 1) / lambda`` for every tau (last axis: the eigenvalues)."""
+        taus = np.asarray(taus, dtype=float)[..., np.newaxis]
+        phi = np.expm1(taus * self._eigenvalues) / self._eigenvalue_divisor
+        return np.where(self._zero_eigenvalue, taus, phi)
+
+    def _gamma_u_expm(self, tau: float) -> np.ndarray:
+        """``G_u(tau) = int_0^tau e^{A s} ds B_u`` by a cached matrix exponential."""
+        cached = self._expm_cache.get(tau)
+        if cached is None:
+            if tau <= 0.0:
+                cached = np.zeros(self._n_states)
+            else:
+                _, gamma = zoh_discretize(self._a, self._b_u[:, np.newaxis], tau)
+                cached = gamma[:, 0]
+            if len(self._expm_cache) >= _MAX_CACHE:
+                self._expm_cache.clear()
+            self._expm_cache[tau] = cached
+        return cached
+
+    def _forced_response(self, taus: np.ndarray, jumps: np.ndarray) -> np.ndarray:
+        """``sum_j jumps_j G_u(taus[..., j])`` for a stack of lag arrays; shape (..., n)."""
+        if self.method == "modal":
+            weights = self._modal_weights(taus)  # (..., J, n)
+            modal = np.einsum("...jn,j->...n", weights, jumps.astype(complex))
+            return ((modal * self._modal_b_u) @ self._vectors.T).real
+        flat = np.asarray(taus, dtype=float).reshape(-1, taus.shape[-1])
+        result = np.zeros((flat.shape[0], self._n_states))
+        for row, lags in zip(result, flat, strict=True):
+            for lag, jump in zip(lags, jumps, strict=True):
+                if lag > 0.0 and jump != 0.0:
+                    row += jump * self._gamma_u_expm(float(lag))
+        return result.reshape(*taus.shape[:-1], self._n_states)
+
+    # --- the modulator --------------------------------------------------------------------
+
+    def _carrier_jumps(self, duty: float) -> tuple[np.ndarray, np.ndarray]:
+        """Instants (from the carrier peak) and sizes of the jumps of ``v_bridge / Vdc``.
+
+        One carrier period, starting from the level 0 just before the period; the level at
+        the end of the period equals the level at its start.
+        """
+        tc = self._carrier_period
+        if self.modulation == "bipolar":
+            # -1 until the falling carrier meets m, +1 until it meets m again rising.
+            a = 0.25 * (1.0 - duty) * tc
+            return np.array([0.0, a, tc - a]), np.array([-1.0, 2.0, -2.0])
+        sign = math.copysign(1.0, duty) if duty != 0.0 else 0.0
+        magnitude = abs(duty)
+        # Leg A switches where the carrier meets m, leg B where it meets -m.
+        alpha = 0.25 * (1.0 - magnitude) * tc
+        beta = 0.25 * (1.0 + magnitude) * tc
+        return (
+            np.array([alpha, beta, tc - beta, tc - alpha]),
+            sign * np.array([1.0, -1.0, 1.0, -1.0]),
+        )
+
+    def _period_jumps(self, duty: float) -> tuple[np.ndarray, np.ndarray]:
+        """Jumps of ``v_bridge / Vdc`` over a whole control period, from level 0 at its start."""
+        times, jumps = self._carrier_jumps(duty)
+        if self.carriers_per_sample == 1:
+            return times, jumps
+        tc = self._carrier_period
+        if self.modulation == "bipolar":
+            # Only the first carrier period starts with a jump (from 0 to -1).
+            inner_times, inner_jumps = times[1:], jumps[1:]
+            all_times = [times[:1]] + [
+                inner_times + i * tc for i in range(self.carriers_per_sample)
+            ]
+            all_jumps = [jumps[:1]] + [inner_jumps] * self.carriers_per_sample
+        else:
+            all_times = [times + i * tc for i in range(self.carriers_per_sample)]
+            all_jumps = [jumps] * self.carriers_per_sample
+        return np.concatenate(all_times), np.concatenate(all_jumps)
+
+    # --- public interface (as DiscretePlant) ------------------------------------------------
+
+    @property
+    def state(self) -> np.ndarray:
+        """State ``x_k`` (read-only view, names in ``model.state_names``); set it with `reset`."""
+        return self._state_view
+
+    @property
+    def applied_duty(self) -> float:
+        """Duty ``m`` in [-1, 1] held over the current interval (see `applied_control`)."""
+        if self.computation_delay_samples == 0:
+            return self._applied_duty
+        return self._duty(self._delay_line[self._delay_head])[0]
+
+    @property
+    def applied_control(self) -> np.ndarray:
+        """Average bridge voltage ``m Vdc`` over the current interval ``[k, k+1)``, as a copy.
+
+        This is the command after the clamp at the DC link. As in `DiscretePlant`, without a
+        computation delay it is the control of the previous interval until `step` is called.
+        """
+        return np.array([self.applied_duty * self.dc_link_voltage])
+
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """Return to sample 0 with the given state, an empty delay line and no waveform.
+
+        Also clears the saturation counters.
+
+        Parameters
+        ----------
+        state : array_like, optional
+            Initial state in ``model.state_names`` order; zero when omitted.
+
+        Raises
+        ------
+        ValueError
+            If `state` has the wrong length or is not finite.
+        """
+        if state is None:
+            self._state[:] = 0.0
+        else:
+            values = np.asarray(state, dtype=float)
+            if values.shape != self._state.shape or not np.all(np.isfinite(values)):
+                raise ValueError(
+                    f"state must be {self._state.size} finite values "
+                    f"{self.model.state_names}, got {state!r}"
+                )
+            self._state[:] = values
+        self._delay_line[:] = 0.0
+        self._delay_head = 0
+        self._applied_duty = 0.0
+        self._previous_saturated = False
+        self._previous_exogenous = None
+        self.saturated_samples = 0
+        self.saturation_events = 0
+        self.clear_waveform()
+        self.sample = 0
+
+    def _exogenous_vector(self, exogenous: np.ndarray) -> np.ndarray:
+        values = np.asarray(exogenous, dtype=float)
+        if values.shape != (self._n_exogenous,):
+            raise ValueError(
+                f"exogenous must have shape ({self._n_exogenous},) for "
+                f"{self.model.exogenous_inputs}, got {values.shape}"
+            )
+        return values
+
+    def _control_value(self, control: np.ndarray) -> float:
+        values = np.asarray(control, dtype=float).reshape(-1)
+        if values.shape != (1,):
+            raise ValueError(f"control must have shape (1,) for ('v_inv',), got {values.shape}")
+        if not math.isfinite(values[0]):
+            raise ValueError(f"control must be finite, got {values[0]!r}")
+        return float(values[0])
+
+    def _duty(self, command: float) -> tuple[float, bool]:
+        duty = command / self.dc_link_voltage
+        if duty > 1.0:
+            return 1.0, True
+        if duty < -1.0:
+            return -1.0, True
+        return duty, False
+
+    def measurement(self, exogenous: np.ndarray) -> np.ndarray:
+        """Measurements ``y_k`` sampled at the carrier peak ``k Ts``.
+
+        Parameters
+        ----------
+        exogenous : array_like, shape (n_exogenous,)
+            ``w_k`` in ``model.exogenous_inputs`` order.
+
+        Returns
+        -------
+        ndarray, shape (n_measurements,)
+            In ``model.measurements`` order.
+        """
+        w = self._exogenous_vector(exogenous)
+        return self._c_meas @ self._state + self._d_meas_w @ w
+
+    def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
+        """All outputs at sample k; ``v_inv`` is the average bridge voltage of ``[k, k+1)``.
+
+        Parameters
+        ----------
+        exogenous : array_like, shape (n_exogenous,)
+            ``w_k`` in ``model.exogenous_inputs`` order.
+        control : array_like, shape (1,), optional
+            As in `DiscretePlant.signals`: only used without computation delay, where it is the
+            command about to be applied (clamped at the DC link here).
+
+        Returns
+        -------
+        ndarray, shape (n_outputs,)
+            In ``model.output_names`` order.
+        """
+        w = self._exogenous_vector(exogenous)
+        if control is not None and self.computation_delay_samples == 0:
+            voltage = self._duty(self._control_value(control))[0] * self.dc_link_voltage
+        else:
+            voltage = self.applied_duty * self.dc_link_voltage
+        return self._c @ self._state + self._d_u * voltage + self._d_w @ w
+
+    def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
+        """Advance from ``x_k`` to ``x_{k+1}`` through the switching instants of the period.
+
+        Parameters
+        ----------
+        control : array_like, shape (1,)
+            ``v_inv`` command computed at sample k, applied over ``[k+d, k+d+1)`` with ``d =
+            computation_delay_samples`` as the duty ``clip(v_inv / Vdc, -1, 1)``.
+        exogenous : array_like, shape (n_exogenous,)
+            ``w_k``, held over ``[k, k+1)``.
+
+        Raises
+        ------
+        ValueError
+            If an argument has the wrong shape or the control is not finite.
+        """
+        w = self._exogenous_vector(exogenous)
+        command = self._control_value(control)
+        if self.computation_delay_samples == 0:
+            applied = command
+        else:
+            head = self._delay_head
+            applied = float(self._delay_line[head])
+            self._delay_line[head] = command
+            self._delay_head = (head + 1) % self.computation_delay_samples
+        duty, saturated = self._duty(applied)
+        self._applied_duty = duty
+        if saturated:
+            self.saturated_samples += 1
+            if not self._previous_saturated:
+                self.saturation_events += 1
+        self._previous_saturated = saturated
+        if self.exogenous_hold == "ramp" and self._previous_exogenous is not None:
+            ramp = w - self._previous_exogenous
+        else:
+            ramp = None
+        self._previous_exogenous = w.copy()
+
+        if self.record_waveform:
+            self._record(duty, w, ramp)
+        times, jumps = self._carrier_jumps(duty)
+        carrier_forcing = self._forced_response(self._carrier_period - times, jumps)
+        next_state = (
+            self._ad @ self._state
+            + self._bd_w @ w
+            + self.dc_link_voltage * (self._carrier_repeat @ carrier_forcing)
+        )
+        if ramp is not None:
+            next_state += self._ramp_w @ ramp
+        self._state[:] = next_state
+        self.sample += 1
+
+    # --- waveform -----------------------------------------------------------------------------
+
+    def _record(self, duty: float, w: np.ndarray, ramp: np.ndarray | None) -> None:
+        times, jumps = self._period_jumps(duty)
+        offsets = self._wave_offsets
+        lags = np.maximum(offsets[:, np.newaxis] - times[np.newaxis, :], 0.0)  # (P, J)
+        states = (
+            self._wave_phi @ self._state
+            + self._wave_gw @ w
+            + self.dc_link_voltage * self._forced_response(lags, jumps)
+        )
+        exogenous = np.broadcast_to(w, (offsets.size, w.size))
+        if ramp is not None:
+            states += self._wave_ramp @ ramp
+            exogenous = exogenous + np.multiply.outer(offsets / self.sample_time, ramp)
+        # Right-continuous level: a jump at t_j belongs to the pulse that starts there.
+        level = (offsets[:, np.newaxis] >= times[np.newaxis, :]) @ jumps
+        bridge = self.dc_link_voltage * level
+        outputs = (
+            states @ self._c.T + np.multiply.outer(bridge, self._d_u) + exogenous @ self._d_w.T
+        )
+        self._wave_times.append((self.sample * self.sample_time) + offsets)
+        self._wave_values.append(outputs)
+
+    @property
+    def waveform_names(self) -> tuple[str, ...]:
+        """Column names of `waveform` values: ``model.output_names``."""
+        return self.model.output_names
+
+    @property
+    def waveform_time_step(self) -> float:
+        """Spacing of the recorded points, ``sample_time / waveform_points_per_sample``."""
+        return self.sample_time / self.waveform_points_per_sample
+
+    def waveform(self) -> tuple[np.ndarray, np.ndarray]:
+        """The recorded ripple-resolved outputs since the last `reset` or `clear_waveform`.
+
+        Returns
+        -------
+        times : ndarray, shape (M,)
+            Instants in s (``M = P * steps recorded``), uniformly spaced by
+            `waveform_time_step` when recording was never interrupted.
+        values : ndarray, shape (M, n_outputs)
+            Outputs in `waveform_names` order; ``v_inv`` is the instantaneous bridge voltage.
+
+        Raises
+        ------
+        RuntimeError
+            If the plant was built with ``record_waveform=False``.
+        """
+        if not self.record_waveform:
+            raise RuntimeError("the waveform is only recorded with record_waveform=True")
+        if not self._wave_times:
+            return np.empty(0), np.empty((0, len(self.waveform_names)))
+        return np.concatenate(self._wave_times), np.concatenate(self._wave_values)
+
+    def waveform_signal(self, name: str) -> np.ndarray:
+        """One column of `waveform`, by output name (e.g. ``"i_g"``)."""
+        return self.waveform()[1][:, self.model.output_index(name)]
+
+    def clear_waveform(self) -> None:
+        """Drop the recorded waveform (recording continues with the next `step`)."""
+        self._wave_times.clear()
+        self._wave_values.clear()
