@@ -26,6 +26,7 @@ setup(
             "scenario_node = scenario_runner.scenario_node:main",
             "run_experiment = scenario_runner.run_experiment:main",
             "table2 = scenario_runner.table2:main",
+            "bandwidth_study = scenario_runner.study:main",
         ],
     },
 )

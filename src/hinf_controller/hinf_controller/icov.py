@@ -122,7 +122,8 @@ def bandwidth(loop_gain: np.ndarray, frequencies: np.ndarray) -> float:
     >>> round(bandwidth(100 / (1j * w), w))
     100
     """
-    closed = np.abs(loop_gain / (1 + loop_gain))
+    with np.errstate(invalid="ignore", divide="ignore"):  # infinite gains where K3 = 0
+        closed = np.abs(loop_gain / (1 + loop_gain))
     above = np.nonzero(closed >= 1 / math.sqrt(2))[0]
     if above.size == 0:
         return math.nan

@@ -49,8 +49,9 @@ class SynthesisOptions:
     max_iterations : int
         Bound on the number of levels tried.
     initial_gamma : float
-        Where SB10AD starts its own search (``control.hinfsyn`` uses 1e100; a neighbour's gamma
-        is a much better start in a sweep).
+        Where SB10AD starts its own search; it must be above the optimum (SB10AD fails when
+        started below it). ``control.hinfsyn`` uses 1e100; a few times a neighbour's gamma is a
+        much cheaper start in a sweep.
     """
 
     backoff: float = 1.01

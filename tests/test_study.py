@@ -1,0 +1,208 @@
+"""The bandwidth study core: cache, failures, bisection, discrete synthesis, parallel runs."""
+
+import math
+
+import control as ct
+import numpy as np
+import pytest
+
+from hinf_controller.config import ControllerConfig
+from hinf_controller.design import plant_loop
+from hinf_controller.discretization import discrete_closed_loop, discrete_stability
+from hinf_controller.norms import hinf_norm_sweep
+from hinf_controller.synthesis import closed_loop
+from scenario_runner import study
+from scenario_runner.study_cache import PointCache, point_key
+
+# The 10-state problem synthesizes in ~0.1 s; no Table I runs in these tests (0.6 s each).
+WD_POLES = (100.0, 1000.0, 3147.0)
+
+
+def line(parameter, values, name="test", **kwargs):
+    return {
+        name: [
+            study.make_point(parameter, v, line=name, simulate_run=False, **kwargs) for v in values
+        ]
+    }
+
+
+def without_timing(record):
+    return {k: v for k, v in record.items() if k not in ("elapsed_s", "cached")}
+
+
+@pytest.fixture
+def synthesis_calls(monkeypatch):
+    """Counts the continuous and discrete syntheses the study runs in this process."""
+    calls = []
+    original, original_discrete = study.synthesize, study.discrete_synthesis
+
+    def counting(*args, **kwargs):
+        calls.append("continuous")
+        return original(*args, **kwargs)
+
+    def counting_discrete(*args, **kwargs):
+        calls.append("discrete")
+        return original_discrete(*args, **kwargs)
+
+    monkeypatch.setattr(study, "synthesize", counting)
+    monkeypatch.setattr(study, "discrete_synthesis", counting_discrete)
+    return calls
+
+
+def test_a_cache_hit_recomputes_nothing_and_an_extended_sweep_only_the_new_points(
+    tmp_path, synthesis_calls
+):
+    lines = line("wd_pole", WD_POLES[:2])
+    first = study.StudyRunner(PointCache(tmp_path), workers=0).run_lines(lines)
+    assert len(synthesis_calls) == 2
+    assert all(r["status"] == "ok" and not r["cached"] for r in first["test"])
+
+    again = study.StudyRunner(PointCache(tmp_path), workers=0)
+    second = again.run_lines(lines)
+    assert len(synthesis_calls) == 2  # nothing synthesized again
+    assert again.computed == 0 and again.cache.hits == 2
+    assert all(r["cached"] for r in second["test"])
+    assert [without_timing(r) for r in second["test"]] == [without_timing(r) for r in first["test"]]
+
+    extended = study.StudyRunner(PointCache(tmp_path), workers=0)
+    extended.run_lines(line("wd_pole", WD_POLES))
+    assert len(synthesis_calls) == 3 and extended.computed == 1
+
+
+def test_the_cache_key_covers_the_full_configuration():
+    a = study.make_point("wd_pole", 10.0, simulate_run=False)
+    b = study.make_point("wd_pole", 10.0, simulate_run=False, config_changes={"noise_weight": 2e-5})
+    c = study.make_point("wd_pole", 10.0, simulate_run=False, line="another line")
+    assert a["config"] == ControllerConfig.from_mapping(a["config"]).as_dict()
+    key = point_key(study.cache_identity(a))
+    assert key != point_key(study.cache_identity(b))
+    assert key == point_key(study.cache_identity(c))  # the line's name is not part of it
+
+
+def test_a_failing_point_is_recorded_with_its_reason_and_the_sweep_goes_on(tmp_path):
+    name = "with a failure"
+    points = [
+        study.make_point("wd_pole", 100.0, line=name, simulate_run=False),
+        # A strictly proper Wu: D12 = 0, which SLICOT cannot handle.
+        study.make_point(
+            "wd_pole",
+            300.0,
+            line=name,
+            simulate_run=False,
+            config_changes={"control_weight": "0.01/(s/100+1)"},
+        ),
+        study.make_point("wd_pole", 1000.0, line=name, simulate_run=False),
+    ]
+    records = study.StudyRunner(PointCache(tmp_path), workers=0).run_lines({name: points})[name]
+    assert [r["status"] for r in records] == ["ok", "failed", "ok"]
+    assert "D12" in records[1]["reason"] and "SynthesisError" in records[1]["reason"]
+    # The point after the failure is seeded from the last good one.
+    assert records[2]["seed_gamma"] == pytest.approx(records[0]["gamma_sb10ad"])
+    # The failure is cached like any result.
+    rerun = study.StudyRunner(PointCache(tmp_path), workers=0).run_lines({name: points})[name]
+    assert rerun[1]["cached"] and rerun[1]["reason"] == records[1]["reason"]
+
+
+@pytest.mark.parametrize("log_scale", [False, True])
+@pytest.mark.parametrize("per_round", [1, 2, 3])
+def test_bisection_finds_the_threshold_of_a_monotone_predicate(log_scale, per_round):
+    threshold = 0.37 if not log_scale else 37.0
+    good, bad = (0.0, 1.0) if not log_scale else (1.0, 1e4)
+    seen = []
+
+    def predicate(xs):
+        seen.append(len(xs))
+        return [x < threshold for x in xs]
+
+    tolerance = 1e-4
+    result = study.bisect_threshold(
+        predicate, good, bad, tolerance, log_scale=log_scale, points_per_round=per_round
+    )
+    assert result.good < threshold <= result.bad
+    width = math.log10(result.bad / result.good) if log_scale else result.bad - result.good
+    assert width <= tolerance
+    assert set(seen) == {per_round}
+    # More points per round, fewer rounds.
+    span = 4 if log_scale else 1
+    assert result.rounds <= math.ceil(math.log(span / tolerance) / math.log(per_round + 1)) + 1
+    # The bracket may also be given high-to-low (a predicate true above the threshold).
+    flipped = study.bisect_threshold(
+        lambda xs: [x >= threshold for x in xs], bad, good, tolerance, log_scale=log_scale
+    )
+    assert flipped.bad < threshold <= flipped.good
+
+
+def test_bisection_on_a_real_sweep_brackets_the_stability_boundary(tmp_path):
+    """The corner of Wu: at 1e3 rad/s the discretized controller is stable with the delay, at
+    1e4 rad/s it is not (the continuous design ignores the delay)."""
+    runner = study.StudyRunner(PointCache(tmp_path), workers=0)
+    records = runner.run_lines(line("wu_corner", (1e3, 1e4)))["test"]
+    assert [study.stable_as_implemented(r) for r in records] == [True, False]
+    boundary = study.refine_boundary(
+        runner, records[0], records[0], records[1], study.stable_as_implemented, tolerance=0.05
+    )
+    good, bad = boundary["good"], boundary["bad"]
+    assert study.stable_as_implemented(good) and good["discrete_spectral_radius"] < 1
+    assert not study.stable_as_implemented(bad) and bad["discrete_spectral_radius"] >= 1
+    assert 1e3 <= good["value"] < bad["value"] <= 1e4
+    assert math.log10(bad["value"] / good["value"]) <= 0.05
+    # Every trial on the stable side of the final bracket is stable and vice versa.
+    for trial in boundary["evaluations"]:
+        expected = trial["value"] <= good["value"]
+        assert study.stable_as_implemented(trial) == expected
+
+
+def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_as_implemented():
+    config = ControllerConfig()
+    gp = study.discrete_generalized_plant(config)
+    assert gp.system.dt == config.sample_time
+    # Plant (3) + delay (1) + Ws (5) + Wu (1) + Wd (1).
+    assert gp.system.nstates == 11
+    result = study.discrete_synthesis(gp)
+    K = result.controller
+    assert K.dt == config.sample_time and (K.ninputs, K.noutputs) == (3, 1)
+    # The implemented loop: exact ZOH plant, the controller as synthesized, one sample delay.
+    plant_d = ct.c2d(plant_loop(config), config.sample_time, "zoh")
+    stable, radius = discrete_stability(plant_d, K, config.computation_delay_samples)
+    assert stable and radius < 1
+    # The weighted discrete closed loop, rebuilt here, has the norm the search reports.
+    lft = closed_loop(gp, K)
+    cl = ct.ss(lft.A, lft.B, lft.C, lft.D, config.sample_time)
+    sweep, peak = hinf_norm_sweep(cl)
+    assert 0 < peak <= math.pi / config.sample_time
+    assert sweep == pytest.approx(result.norm.ab13dd, rel=0.01)
+    assert result.norm.value <= result.gamma * 1.01
+    assert result.norm.value >= result.gamma / 1.01**3  # gamma is near-optimal, not loose
+    # The implemented loop's poles are among the weighted closed loop's (weights add poles).
+    implemented = np.linalg.eigvals(
+        discrete_closed_loop(plant_d, K, config.computation_delay_samples).A
+    )
+    weighted = np.linalg.eigvals(cl.A)
+    for pole in implemented:
+        assert np.min(np.abs(weighted - pole)) < 1e-6 * max(1.0, abs(pole))
+    # Below the optimum no level verifies.
+    trial, outcome = study._discrete_level(
+        gp, result.gamma / 1.05, study.DiscreteSynthesisOptions(), False
+    )
+    assert outcome is None and not trial.verified
+
+
+def test_parallel_and_serial_sweeps_give_identical_results():
+    values = (10.0, 31.6, 100.0, 316.0, 1000.0, 3147.0, 1e4, 3.16e4)  # two chunks
+    lines = line("wd_pole", values)
+    serial = study.StudyRunner(None, workers=0).run_lines(lines)["test"]
+    with study.StudyRunner(None, workers=2, timeout=60) as runner:
+        parallel = runner.run_lines(lines)["test"]
+    assert len(serial) == len(parallel) == len(values)
+    assert [without_timing(r) for r in serial] == [without_timing(r) for r in parallel]
+    # The second chunk starts without a seed, as in the serial run.
+    assert serial[study.CHUNK_SIZE]["seed_gamma"] is None
+    assert serial[1]["seed_gamma"] == serial[0]["gamma_sb10ad"]
+
+
+def test_progress_is_quiet_when_not_a_terminal(capsys):
+    progress = study.Progress()
+    progress.add(3, "x")
+    progress.advance(False, False)
+    progress.close()
+    assert capsys.readouterr().err == ""
