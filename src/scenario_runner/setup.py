@@ -27,6 +27,7 @@ setup(
             "run_experiment = scenario_runner.run_experiment:main",
             "table2 = scenario_runner.table2:main",
             "bandwidth_study = scenario_runner.study:main",
+            "thd_study = scenario_runner.power_quality:main",
         ],
     },
 )

@@ -31,11 +31,14 @@ class Recording:
         Shape ``(samples, len(names))``.
     trip_reason : str or None
         Why the plant tripped, if it did.
+    plant : object, optional
+        The plant object of an in-process run (not written to CSV).
     """
 
     names: tuple[str, ...]
     data: np.ndarray
     trip_reason: str | None = None
+    plant: object = None
 
     def column(self, name: str) -> np.ndarray:
         """One signal over the run.
@@ -83,13 +86,16 @@ def simulate(experiment: Experiment, design: ControllerDesign) -> Recording:
     Returns
     -------
     Recording
-        Ends early, with the reason, when the plant trips.
+        Ends early, with the reason, when the plant trips. On the switched model the plant
+        object (with its ripple-resolved waveform) is :attr:`Recording.plant`.
     """
+    plant = experiment.build_plant()
     loop = SampleLoop(
-        experiment.controller.plant_model(),
+        plant.model,
         experiment.timeline,
         experiment.protection,
         experiment.controller.computation_delay_samples,
+        plant=plant,
     )
     controller = design.discrete_controller()
     rows = np.empty((experiment.timeline.end_sample + 1, len(loop.record_names)))
@@ -101,4 +107,4 @@ def simulate(experiment: Experiment, design: ControllerDesign) -> Recording:
             break
         rows[count] = loop.apply(controller.step(measurement))
         count += 1
-    return Recording(loop.record_names, rows[:count], loop.trip_reason)
+    return Recording(loop.record_names, rows[:count], loop.trip_reason, plant)

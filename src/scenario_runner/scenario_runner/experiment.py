@@ -18,11 +18,13 @@ import yaml
 
 from hinf_controller.config import ConfigError, ControllerConfig
 from inverter_plant.exogenous import Timeline
+from inverter_plant.implementation import PlantImplementation
 from inverter_plant.protection import ProtectionLimits
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent / "experiments"
 DEFAULT_EXPERIMENT = "grid_forming_case_iv"
 SECTIONS = ("name", "description", "plant", "controller", "protection", "timeline", "metrics")
+PLANT_KEYS = ("kind", "formulation", "parameters", *PlantImplementation.__dataclass_fields__)
 
 
 class ExperimentError(ValueError):
@@ -39,6 +41,8 @@ class Experiment:
     controller : ControllerConfig
         Including the plant it is designed for and runs against.
     protection : ProtectionLimits
+    implementation : PlantImplementation
+        Averaged or switched model of the inverter the run simulates.
     timeline : Timeline
         At the plant's control rate.
     reference, output : str
@@ -55,6 +59,7 @@ class Experiment:
     description: str
     controller: ControllerConfig
     protection: ProtectionLimits
+    implementation: PlantImplementation
     timeline: Timeline
     reference: str
     output: str
@@ -78,6 +83,23 @@ class Experiment:
     def with_controller(self, **changes) -> Experiment:
         """The same run with some controller settings changed (validated)."""
         return Experiment(**{**self.__dict__, "controller": self.controller.replace(**changes)})
+
+    def with_implementation(self, **changes) -> Experiment:
+        """The same run on another implementation of the plant (averaged or switched)."""
+        implementation = PlantImplementation.from_mapping(
+            {**self.implementation.as_dict(), **changes}
+        )
+        return Experiment(**{**self.__dict__, "implementation": implementation})
+
+    def build_plant(self):
+        """The plant object the run steps (see :mod:`inverter_plant.implementation`)."""
+        config = self.controller
+        return self.implementation.build(
+            config.plant_model(),
+            config.sample_time,
+            config.parameters.dc_link_voltage,
+            config.computation_delay_samples,
+        )
 
 
 def experiment_names() -> list[str]:
@@ -152,6 +174,17 @@ def experiment_from_mapping(content: Any, origin: str = "<mapping>") -> Experime
         return value
 
     plant = section("plant")
+    unknown = sorted(set(plant) - set(PLANT_KEYS))
+    if unknown:
+        raise ExperimentError(
+            f"{origin}: plant: unknown key(s) {', '.join(unknown)}; known: {', '.join(PLANT_KEYS)}"
+        )
+    try:
+        implementation = PlantImplementation.from_mapping(
+            {k: plant[k] for k in PlantImplementation.__dataclass_fields__ if k in plant}
+        )
+    except (TypeError, ValueError) as exc:
+        raise ExperimentError(f"{origin}: plant: {exc}") from exc
     try:
         controller = ControllerConfig.from_mapping(
             {
@@ -191,6 +224,7 @@ def experiment_from_mapping(content: Any, origin: str = "<mapping>") -> Experime
         description=str(content.get("description", "")).strip(),
         controller=controller,
         protection=protection,
+        implementation=implementation,
         timeline=timeline,
         reference=reference,
         output=output,

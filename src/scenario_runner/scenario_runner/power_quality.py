@@ -1,0 +1,203 @@
+"""THD of AC runs, averaged beside switched, and the LCL active-damping comparison.
+
+:func:`run_thd` measures a run's output distortion: on the averaged model from the sampled
+signal, on the switched model from the ripple-resolved waveform (the PWM ripple is what sets
+the current's THD). :func:`active_damping_study` (command ``thd_study``) answers the paper's
+argument for the LCL grid-following case: how THD and tracking change with and without the
+high-frequency penalty of ``Wu`` and with and without the resonant peak of ``Ws1`` at the LCL
+resonance, on the switched model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from hinf_controller.design import DesignError, design_controller_guarded, json_safe
+from inverter_plant.thd import thd
+from scenario_runner.closed_loop import Recording, simulate
+from scenario_runner.experiment import Experiment, load_experiment
+from scenario_runner.metrics import segment_metrics
+
+ANALYSIS_CYCLES = 3  # the last three grid cycles of a run: steady state after the last step
+
+
+@dataclass(frozen=True)
+class DistortionFigures:
+    """Distortion of one signal over the last cycles of a run.
+
+    Attributes
+    ----------
+    signal : str
+    implementation : str
+        ``averaged`` or ``switched``.
+    thd : float
+        IEC 61000-4-7 / IEEE 519: harmonics 2 to 50 over the fundamental.
+    thd_switching : float or None
+        The switching-frequency bands over the fundamental (switched model only).
+    fundamental : float
+        Peak amplitude of the fundamental.
+    """
+
+    signal: str
+    implementation: str
+    thd: float
+    thd_switching: float | None
+    fundamental: float
+
+
+def run_thd(recording: Recording, experiment: Experiment, signal: str) -> DistortionFigures:
+    """THD of a signal over the last :data:`ANALYSIS_CYCLES` grid cycles of a run.
+
+    Raises
+    ------
+    ValueError
+        For a DC experiment, or a run too short for the window.
+    """
+    fundamental = experiment.frequency_hz
+    if fundamental <= 0:
+        raise ValueError("THD needs an AC experiment")
+    implementation = experiment.implementation
+    plant = recording.plant
+    if implementation.implementation == "switched" and plant is not None:
+        waveform = plant.waveform_signal(signal)
+        step = plant.waveform_time_step
+        switching = implementation.switching_frequency_hz
+    else:
+        waveform = recording.column(signal)
+        step = experiment.sample_time
+        switching = None
+    result = thd(
+        waveform,
+        step,
+        fundamental,
+        switching_frequency_hz=switching,
+        cycles=ANALYSIS_CYCLES,
+    )
+    return DistortionFigures(
+        signal=signal,
+        implementation=implementation.implementation,
+        thd=float(result.thd),
+        thd_switching=None if result.thd_switching is None else float(result.thd_switching),
+        fundamental=float(result.fundamental),
+    )
+
+
+LCL_VARIANTS = {
+    "paper weights": {},
+    "no Wu high-frequency penalty": {"control_weight": "0.01"},
+    "no Ws1 peak at w_res": {
+        "sensitivity_weight": "100/(s/1e3+1)*(s^2+2*w_r*s+w_r^2)/(s^2+0.002*w_r*s+w_r^2)"
+    },
+    "neither": {
+        "control_weight": "0.01",
+        "sensitivity_weight": "100/(s/1e3+1)*(s^2+2*w_r*s+w_r^2)/(s^2+0.002*w_r*s+w_r^2)",
+    },
+}
+COLUMNS = (
+    "variant",
+    "delay",
+    "implementation",
+    "gamma",
+    "discrete_stable",
+    "trip",
+    "max_settling_cycles",
+    "final_error_rms",
+    "thd_i_g",
+    "thd_switching_i_g",
+    "saturated_samples",
+    "note",
+)
+
+
+def variant_row(experiment: Experiment, variant: str, changes: dict, implementation: str) -> dict:
+    """Design one variant, run it on one implementation, measure tracking and THD."""
+    experiment = experiment.with_controller(**changes).with_implementation(
+        implementation=implementation, record_waveform=implementation == "switched"
+    )
+    row = {
+        "variant": variant,
+        "delay": experiment.controller.computation_delay_samples,
+        "implementation": implementation,
+        "note": "",
+    }
+    try:
+        design = design_controller_guarded(experiment.controller)
+    except DesignError as exc:
+        return {**row, "note": f"design failed: {exc}"}
+    summary = design.summary()
+    recording = simulate(experiment, design)
+    metrics = segment_metrics(
+        recording.time,
+        recording.column(experiment.reference),
+        recording.column(experiment.output),
+        experiment.boundaries(),
+        experiment.timeline.end_sample * experiment.sample_time,
+        experiment.frequency_hz,
+        experiment.tolerance,
+    )
+    row.update(
+        gamma=summary.get("gamma"),
+        discrete_stable=summary["discrete_stable"],
+        trip=recording.trip_reason or "",
+        max_settling_cycles=max((m.settling_cycles for m in metrics), default=math.nan),
+        final_error_rms=metrics[-1].steady_state_error if metrics else math.nan,
+        saturated_samples=getattr(recording.plant, "saturated_samples", 0),
+    )
+    if recording.trip_reason is None:
+        figures = run_thd(recording, experiment, experiment.output)
+        row.update(thd_i_g=figures.thd, thd_switching_i_g=figures.thd_switching)
+    return row
+
+
+def active_damping_study(
+    experiments: tuple[str, ...] = ("lcl_grid_following_ideal_sampling", "lcl_grid_following"),
+    implementations: tuple[str, ...] = ("averaged", "switched"),
+) -> list[dict]:
+    """Every LCL weight variant, with and without the delay, on each implementation."""
+    rows = []
+    for name in experiments:
+        experiment = load_experiment(name)
+        for variant, changes in LCL_VARIANTS.items():
+            for implementation in implementations:
+                rows.append(variant_row(experiment, variant, changes, implementation))
+    return rows
+
+
+def _format(value) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}" if math.isfinite(value) else "-"
+    return "" if value is None else str(value).replace("|", "\\|")
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """Rows as a Markdown table in :data:`COLUMNS` order."""
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(_format(row.get(c)) for c in COLUMNS) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``thd_study [--output DIR]``."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--output", type=Path, help="also write thd_study.{md,json} here")
+    args = parser.parse_args(argv)
+    rows = active_damping_study()
+    table = markdown_table(rows)
+    print(table)
+    if args.output:
+        args.output.mkdir(parents=True, exist_ok=True)
+        (args.output / "thd_study.md").write_text(table + "\n")
+        (args.output / "thd_study.json").write_text(json.dumps(json_safe(rows), indent=2) + "\n")
+        print(f"written to {args.output}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
