@@ -167,6 +167,29 @@ def design_controller(config: ControllerConfig) -> ControllerDesign:
         When the H-infinity synthesis fails.
     """
     controller, synthesis = continuous_controller(config)
+    return implement_controller(config, controller, synthesis)
+
+
+def implement_controller(
+    config: ControllerConfig,
+    controller: ct.StateSpace,
+    synthesis: SynthesisResult | None = None,
+) -> ControllerDesign:
+    """The chain after the continuous controller: ICOV reading (grid-forming), continuous loop
+    poles, discretization at the control rate, discrete stability with the computation delay.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+    controller : control.StateSpace
+        Continuous, ``u = K y`` on the plant's measurements.
+    synthesis : SynthesisResult, optional
+        The evidence of an H-infinity controller.
+
+    Returns
+    -------
+    ControllerDesign
+    """
     poles = loop_poles(plant_loop(config), controller)
     icov = None
     if config.plant == "grid_forming":

@@ -178,3 +178,29 @@ def segment_metrics(
             )
         )
     return metrics
+
+
+def experiment_metrics(experiment, recording) -> list[SegmentMetrics]:
+    """:func:`segment_metrics` of an experiment's reference and output over a recorded run.
+
+    Parameters
+    ----------
+    experiment : scenario_runner.experiment.Experiment
+    recording : scenario_runner.closed_loop.Recording
+
+    Returns
+    -------
+    list of SegmentMetrics
+        Empty when fewer than two samples were recorded.
+    """
+    if recording.data.shape[0] < 2:
+        return []
+    return segment_metrics(
+        recording.time,
+        recording.column(experiment.reference),
+        recording.column(experiment.output),
+        experiment.boundaries(),
+        experiment.timeline.end_sample * experiment.sample_time,
+        experiment.frequency_hz,
+        experiment.tolerance,
+    )

@@ -21,7 +21,7 @@ from hinf_controller.design import DesignError, design_controller_guarded, json_
 from inverter_plant.thd import thd
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.experiment import Experiment, load_experiment
-from scenario_runner.metrics import segment_metrics
+from scenario_runner.metrics import experiment_metrics
 
 ANALYSIS_CYCLES = 3  # the last three grid cycles of a run: steady state after the last step
 
@@ -131,15 +131,7 @@ def variant_row(experiment: Experiment, variant: str, changes: dict, implementat
         return {**row, "note": f"design failed: {exc}"}
     summary = design.summary()
     recording = simulate(experiment, design)
-    metrics = segment_metrics(
-        recording.time,
-        recording.column(experiment.reference),
-        recording.column(experiment.output),
-        experiment.boundaries(),
-        experiment.timeline.end_sample * experiment.sample_time,
-        experiment.frequency_hz,
-        experiment.tolerance,
-    )
+    metrics = experiment_metrics(experiment, recording)
     row.update(
         gamma=summary.get("gamma"),
         discrete_stable=summary["discrete_stable"],

@@ -53,15 +53,14 @@ import slycot
 
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
-from hinf_controller.design import ControllerDesign, loop_poles, plant_loop
+from hinf_controller.design import implement_controller, plant_loop
 from hinf_controller.discretization import (
     DiscreteController,
     discrete_stability,
-    discretize_controller,
 )
 from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
 from hinf_controller.guard import ComputationFailed, ComputationTimeout
-from hinf_controller.icov import analyze_icov, bandwidth, default_frequencies, loop_margins
+from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
 from hinf_controller.norms import (
     NormCheck,
     NormMismatchError,
@@ -706,36 +705,10 @@ def _seeded_synthesis(gp: GeneralizedPlant, config: ControllerConfig, seed: floa
 def _implement(config: ControllerConfig, controller: ct.StateSpace, synthesis=None):
     """The design chain after the continuous controller: ICOV reading, continuous loop poles,
     discretization at the control rate, discrete stability with the computation delay."""
-    plant = plant_loop(config)
     parameters = config.parameters
-    icov = analyze_icov(
-        controller,
-        parameters.inverter_inductance,
-        parameters.inverter_resistance,
-        parameters.capacitance,
-    )
-    ts = config.sample_time
-    discrete, report = discretize_controller(
-        controller,
-        ts,
-        method=config.discretization,
-        fast_mode_limit=config.fast_mode_limit or None,
-        reduction_order=config.reduction_order or None,
-    )
-    stable, radius = discrete_stability(
-        ct.c2d(plant, ts, "zoh"), discrete, config.computation_delay_samples
-    )
-    design = ControllerDesign(
-        config=config,
-        continuous=controller,
-        discrete=discrete,
-        discretization=report,
-        synthesis=synthesis,
-        icov=icov,
-        continuous_poles=loop_poles(plant, controller),
-        discrete_stable=bool(stable),
-        discrete_spectral_radius=float(radius),
-    )
+    design = implement_controller(config, controller, synthesis)
+    icov = design.icov
+    report = design.discretization
     fields = design.summary()
     fields.pop("discretization")
     fields["n_fast_modes_removed"] = report.n_fast_modes_removed
@@ -745,7 +718,7 @@ def _implement(config: ControllerConfig, controller: ct.StateSpace, synthesis=No
     for name in ("crossover",):
         fields[f"inner_{name}"] = icov.inner_margins.crossover
         fields[f"outer_{name}"] = icov.outer_margins.crossover
-    fields.update(icov_reading(discrete, parameters, prefix="impl_"))
+    fields.update(icov_reading(design.discrete, parameters, prefix="impl_"))
     return fields, design
 
 
@@ -813,18 +786,9 @@ def _run_experiment(point: dict, config: ControllerConfig, design):
 
 def run_fields(experiment, recording) -> dict:
     """The verdict's inputs from a recorded run (in process or through the ROS nodes)."""
-    from scenario_runner.metrics import segment_metrics
+    from scenario_runner.metrics import experiment_metrics
 
-    end_time = experiment.timeline.end_sample * experiment.sample_time
-    metrics = segment_metrics(
-        recording.time,
-        recording.column(experiment.reference),
-        recording.column(experiment.output),
-        experiment.boundaries(),
-        end_time,
-        experiment.frequency_hz,
-        experiment.tolerance,
-    )
+    metrics = experiment_metrics(experiment, recording)
     complete = recording.trip_reason is None and bool(metrics)
     tracking = [m for m in metrics if experiment.reference in m.event]
     disturbance = [m for m in metrics if experiment.reference not in m.event]

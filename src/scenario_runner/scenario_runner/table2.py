@@ -21,7 +21,7 @@ from pathlib import Path
 from hinf_controller.design import DesignError, design_controller_guarded
 from scenario_runner.closed_loop import simulate
 from scenario_runner.experiment import load_experiment
-from scenario_runner.metrics import segment_metrics
+from scenario_runner.metrics import experiment_metrics
 
 WU_CASES = {"1": "1", "lead": "0.01*(s/100+1)/(s/1e6+1)"}
 WD_CASES = {"1": "1", "lowpass": "1/(s/3147+1)"}
@@ -89,15 +89,7 @@ def table2_row(case: PaperCase, formulation: str, experiment_name: str) -> dict:
         return row
     summary = design.summary()
     recording = simulate(experiment, design)
-    metrics = segment_metrics(
-        recording.time,
-        recording.column(experiment.reference),
-        recording.column(experiment.output),
-        experiment.boundaries(),
-        experiment.timeline.end_sample * experiment.sample_time,
-        experiment.frequency_hz,
-        experiment.tolerance,
-    )
+    metrics = experiment_metrics(experiment, recording)
     cycles = [m.settling_cycles for m in metrics]
     works = recording.trip_reason is None and all(math.isfinite(c) for c in cycles)
     row.update(
