@@ -15,10 +15,16 @@ start-up parameters as soon as the node spins.
 A new design replaces the running controller between two samples, started with
 ``bumpless_start(last_output, last_measurement)`` so that the control output does not jump;
 a failed design leaves the running controller in place. A measurement with sample index 0
-starts a run: the controller's state is reset to zero, as in the in-process simulation.
+starts a run: the controller's state is reset to zero, as in the in-process simulation, and
+the anomaly counters (published with every anomaly on /diagnostics) restart.
 
-The synthesis service is a coroutine: spin this node with rclpy's SingleThreadedExecutor (or
-MultiThreadedExecutor); rclpy's EventsExecutor does not run coroutine callbacks.
+The synthesis service answers when the design is done, without holding the executor: its
+callback starts the worker and returns a "deferred" marker; the node keeps the request's header
+and sends the response (:meth:`rclpy.service.Service.send_response`) from the executor thread
+once the worker is done. This works with every rclpy executor, including the EventsExecutor,
+which runs neither coroutine callbacks nor guard conditions; it relies on rclpy's executors
+passing a service callback's return value to ``service.send_response(response, header)``,
+which is how rclpy 7.1 (Jazzy) does it (tests/test_ros_nodes.py checks it for both executors).
 """
 
 from __future__ import annotations
@@ -34,9 +40,9 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.service import Service
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -58,6 +64,7 @@ from inverter_plant.ros_interface import (
     SYNTHESIZE_SERVICE,
     NamedArray,
     diagnostic_array,
+    init_ros,
     json_message,
     json_safe,
     make_executor,
@@ -69,6 +76,9 @@ from inverter_plant.ros_interface import (
 CONFIG_FIELDS = tuple(
     f.name for f in dataclasses.fields(ControllerConfig) if f.name != "plant_parameters"
 )
+
+#: What the service callback returns: "the answer comes later" (see the module docstring).
+_DEFERRED = Trigger.Response(success=False, message="deferred")
 
 #: Anomaly diagnostics published before they are only counted (then one in 1000).
 _ANOMALY_REPORTS = 50
@@ -130,18 +140,14 @@ class ControllerNode(Node):
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
         self.create_subscription(JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_QOS)
-        # Its own callback group: while the coroutine waits for a design, the default group
-        # (measurements, parameters) must stay free.
-        self.create_service(
-            Trigger,
-            SYNTHESIZE_SERVICE,
-            self._on_synthesize,
-            callback_group=MutuallyExclusiveCallbackGroup(),
-        )
+        self._service = self.create_service(Trigger, SYNTHESIZE_SERVICE, self._on_synthesize)
+        self._service.send_response = self._send_or_defer
+        self._deferred: list = []  # headers of requests answered when the design is done
 
         self._lock = threading.Lock()
         self._active: _Active | None = None
         self._running: Future | None = None
+        self._queued = False
         self._last_output: np.ndarray | None = None
         self._last_measurement: np.ndarray | None = None
         self._last_sample = -1
@@ -219,8 +225,9 @@ class ControllerNode(Node):
                 self._anomaly("mislabelled_measurements", f"refused measurement: {exc}")
                 return
             controller = active.controller
-            if sample == 0:
+            if sample == 0:  # a new run: from rest, with its own anomaly counts
                 controller.reset()
+                self.anomalies = dict.fromkeys(self.anomalies, 0)
             elif sample != self._expected:
                 if sample < self._expected:
                     self._anomaly(
@@ -271,12 +278,37 @@ class ControllerNode(Node):
             self._start_timer = None
         self.start_synthesis("synthesize_on_start")
 
-    async def _on_synthesize(self, request, response):
-        while self._running is not None:
-            await self._running
-        outcome = await self.start_synthesis("service")
-        response.success, response.message = outcome
-        return response
+    def _on_synthesize(self, request, response):
+        """Start a design; answered by `_answer_deferred` once it is in place (or failed)."""
+        if self._running is not None:
+            # A design is running (from older parameters, maybe): answer with the next one.
+            self._queued = True
+            return _DEFERRED
+        future = self.start_synthesis("service")
+        if future.done():  # refused at once (invalid parameters)
+            response.success, response.message = future.result()
+            return response
+        return _DEFERRED
+
+    def _send_or_defer(self, response, header) -> None:
+        if response is _DEFERRED:
+            self._deferred.append(header)
+        else:
+            Service.send_response(self._service, response, header)
+
+    def _answer_deferred(self, future: Future) -> None:
+        """Answer the waiting requests (executor thread), or start the design they queued."""
+        if self._queued:
+            self._queued = False
+            future = self.start_synthesis("service")
+            if not future.done():
+                return  # answered when this one is done
+        success, message = future.result()
+        headers, self._deferred = self._deferred, []
+        for header in headers:
+            Service.send_response(
+                self._service, Trigger.Response(success=success, message=message), header
+            )
 
     def start_synthesis(self, trigger: str) -> Future:
         """Design from the current parameters in a worker thread.
@@ -297,6 +329,7 @@ class ControllerNode(Node):
             future.set_result((False, _json({"error": str(exc)})))
             return future
         self._running = future
+        future.add_done_callback(self._answer_deferred)
         worker = threading.Thread(
             target=self._synthesis_worker,
             args=(config, future, trigger),
@@ -412,19 +445,17 @@ def _json(content: dict) -> str:
 
 def main(args: list[str] | None = None) -> int:
     """Run the controller node until SIGINT or SIGTERM."""
-    rclpy.init(args=args)
+    stop = init_ros(args)
     try:
         node = ControllerNode()
     except ConfigError as exc:
         print(f"{CONTROLLER_NODE}: invalid parameters: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = make_executor("single")
+    executor = make_executor()
     executor.add_node(node)
     try:
-        spin_until(executor, lambda: False, None)
-    except KeyboardInterrupt:
-        pass
+        spin_until(executor, stop.is_set, None)
     finally:
         executor.remove_node(node)
         node.destroy_node()

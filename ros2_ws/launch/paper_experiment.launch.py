@@ -1,0 +1,72 @@
+"""Launch one paper experiment on a full ROS 2 Jazzy install (this repository's environment has
+no ``ros2 launch``; use ``run_experiment`` there).
+
+Build the workspace (``colcon build`` with ``src`` linked into ``ros2_ws/src``), source it, then::
+
+    ros2 launch ros2_ws/launch/paper_experiment.launch.py experiment:=lcl_grid_following
+
+Arguments: ``experiment`` (a shipped experiment's name or a YAML path; default
+``grid_forming_case_iv``), ``report_dir`` (default ``reports/<experiment>-<timestamp>``),
+``params_dir`` (default: ``../params`` next to this file). The launch ends when the scenario
+node has written its report. Set ``ROS_DOMAIN_ID`` and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` yourself if other ROS users share the network.
+"""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+PARAMS_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "params"))
+
+
+def generate_launch_description():
+    params_dir = LaunchConfiguration("params_dir")
+    plant = Node(
+        package="inverter_plant",
+        executable="plant_node",
+        name="inverter_plant",
+        parameters=[PathJoinSubstitution([params_dir, "plant.yaml"])],
+        output="screen",
+    )
+    controller = Node(
+        package="hinf_controller",
+        executable="controller_node",
+        name="hinf_controller",
+        parameters=[PathJoinSubstitution([params_dir, "controller.yaml"])],
+        output="screen",
+    )
+    scenario = Node(
+        package="scenario_runner",
+        executable="scenario_node",
+        name="scenario_runner",
+        parameters=[
+            PathJoinSubstitution([params_dir, "scenario.yaml"]),
+            {
+                "experiment": ParameterValue(LaunchConfiguration("experiment"), value_type=str),
+                "report_dir": ParameterValue(LaunchConfiguration("report_dir"), value_type=str),
+            },
+        ],
+        output="screen",
+    )
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument("experiment", default_value="grid_forming_case_iv"),
+            DeclareLaunchArgument("report_dir", default_value=""),
+            DeclareLaunchArgument("params_dir", default_value=PARAMS_DIR),
+            plant,
+            controller,
+            scenario,
+            RegisterEventHandler(
+                OnProcessExit(
+                    target_action=scenario,
+                    on_exit=[EmitEvent(event=Shutdown(reason="the scenario has ended"))],
+                )
+            ),
+        ]
+    )

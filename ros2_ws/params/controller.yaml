@@ -1,0 +1,25 @@
+# Parameters of the hinf_controller node (standard --params-file format): the fields of
+# hinf_controller.config.ControllerConfig, with its defaults (the paper's grid-forming Table II
+# case IV). The scenario node overwrites them from the experiment file before each run.
+hinf_controller:
+  ros__parameters:
+    law: hinf                      # hinf | icov | pi
+    plant: grid_forming
+    formulation: physical
+    # Circuit values of the plant the design is for (SI); a missing value is the default.
+    # plant_parameters:
+    #   capacitance: 2.0e-5
+    sensitivity_weight: "50/(s/1e3+1)*(s^2+2*w_r*s+w_r^2)/(s^2+0.002*w_r*s+w_r^2)*(s^2+2*w_lc*s+w_lc^2)/(s^2+20*w_lc*s+w_lc^2)"
+    control_weight: "0.01*(s/100+1)/(s/1e6+1)"
+    disturbance_weight: "1/(s/3147+1)"
+    noise_weight: 1.0e-5
+    gamma_backoff: 1.01
+    synthesis_timeout: 120.0       # s
+    discretization: tustin         # tustin | zoh
+    reduction_order: 0             # 0: full order
+    fast_mode_limit: 0.0           # rad/s; 0: the sampling frequency
+    computation_delay_samples: 1
+    pi_bandwidth: 628.3185307179587
+    icov_omega_i: 12566.370614359172
+    icov_omega_v: 1256.6370614359173
+    synthesize_on_start: true

@@ -1,0 +1,18 @@
+# Parameters of the inverter_plant node (standard --params-file format). The scenario node
+# overwrites the plant, protection and delay values from the experiment file before each run;
+# mode, real_time_factor, controller_timeout and clock_period are only set here.
+inverter_plant:
+  ros__parameters:
+    plant: grid_forming            # l_filter | lcl_grid_following | grid_forming
+    formulation: physical          # physical | paper (grid_forming only)
+    # Circuit values (SI); a missing value is the plant's default. For example:
+    # plant_parameters:
+    #   capacitance: 2.0e-5
+    #   load_resistance: 20.0
+    over_current: 60.0             # A
+    over_voltage: 600.0            # V
+    computation_delay_samples: 1
+    mode: lockstep                 # lockstep (deterministic) | free_running (watch live)
+    real_time_factor: 0.01         # free_running: simulated s per wall s
+    controller_timeout: 2.0        # wall s without a control before the plant trips
+    clock_period: 0.001            # simulated s between /clock messages

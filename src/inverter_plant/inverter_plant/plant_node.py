@@ -1,0 +1,608 @@
+"""ROS 2 node ``inverter_plant``: the simulated inverter, advanced only through SampleLoop.
+
+The node turns ROS parameters into the core's plant, protection and delay objects, and topics
+into numpy arrays and back; every sample goes through
+:class:`inverter_plant.sample_loop.SampleLoop`, so a lock-step run equals the in-process
+simulation bit for bit. The protocol is described in :mod:`inverter_plant.ros_interface`.
+
+Parameters
+----------
+plant : str
+    Plant kind (``l_filter``, ``lcl_grid_following``, ``grid_forming``).
+formulation : str
+    ``physical`` or ``paper`` (grid-forming only).
+plant_parameters.<field> : double
+    Overrides of the plant's circuit values (the union of the L-filter and LCL fields); NaN
+    (the default) keeps the plant's default. A field the chosen plant does not have must be
+    NaN.
+over_current, over_voltage : double
+    Protection limits, A and V.
+computation_delay_samples : int
+    Samples between a control's arrival and its application (1: the next PWM period).
+mode : str
+    ``lockstep`` (default): the plant waits for the control of each sample; deterministic.
+    ``free_running``: a wall-clock timer advances the plant at ``real_time_factor`` times real
+    time, holding the last control received. This is for watching a run live: it depends on
+    timing and is not deterministic.
+real_time_factor : double
+    Simulated seconds per wall second in free-running mode (default 0.01).
+controller_timeout : double
+    Wall seconds the plant waits for a controller (to subscribe, then for each control) before
+    it trips.
+clock_period : double
+    Simulation seconds between /clock messages.
+
+Every change is checked through the core (a bad one is refused with the reason) and takes
+effect at the next timeline: a run in progress is never changed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMessage
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from inverter_plant.discrete import DiscretePlant
+from inverter_plant.exogenous import Timeline
+from inverter_plant.models import PLANT_KINDS, PlantModel, make_plant
+from inverter_plant.parameters import LclParameters, LFilterParameters
+from inverter_plant.protection import ProtectionLimits
+from inverter_plant.ros_interface import (
+    CLOCK_QOS,
+    CLOCK_TOPIC,
+    CONTROL_TOPIC,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
+    EVENT_QOS,
+    EVENT_TOPIC,
+    LATCHED_QOS,
+    MEASUREMENT_TOPIC,
+    PLANT_NODE,
+    PLANT_PARAMETER_FIELDS,
+    PLANT_PARAMETER_PREFIX,
+    STATE_QOS,
+    STATE_TOPIC,
+    STREAM_QOS,
+    TIMELINE_TOPIC,
+    NamedArray,
+    diagnostic_array,
+    init_ros,
+    json_message,
+    json_safe,
+    make_executor,
+    parse_json,
+    plant_parameter_overrides,
+    samples_to_stamp,
+    spin_until,
+)
+from inverter_plant.sample_loop import SampleLoop
+
+MODES = ("lockstep", "free_running")
+
+#: Anomaly diagnostics published per run before they are only counted (then one in 1000).
+_ANOMALY_REPORTS = 50
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """What the plant node runs with, validated by the core."""
+
+    kind: str
+    formulation: str
+    parameters: LFilterParameters | LclParameters
+    limits: ProtectionLimits
+    computation_delay_samples: int
+    mode: str
+    real_time_factor: float
+    controller_timeout: float
+    clock_period: float
+
+    def model(self) -> PlantModel:
+        """The plant model."""
+        return make_plant(self.kind, self.parameters, self.formulation)
+
+
+def _positive(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{name}: must be a number, got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
+    """Validate the plant node's parameters through the core.
+
+    Parameters
+    ----------
+    values : mapping
+        Parameter names (as declared by the node) to values.
+
+    Returns
+    -------
+    PlantSettings
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and the reason.
+    """
+    kind = values["plant"]
+    if kind not in PLANT_KINDS:
+        raise ValueError(f"plant: must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
+    cls = LFilterParameters if kind == "l_filter" else LclParameters
+    try:
+        parameters = cls.from_mapping(plant_parameter_overrides(values))
+    except ValueError as exc:
+        raise ValueError(f"plant_parameters: {exc}") from None
+    try:
+        model = make_plant(kind, parameters, values["formulation"])
+    except ValueError as exc:
+        raise ValueError(f"formulation: {exc}") from None
+    try:
+        limits = ProtectionLimits.from_mapping(
+            {"over_current": values["over_current"], "over_voltage": values["over_voltage"]}
+        )
+    except ValueError as exc:
+        raise ValueError(f"protection: {exc}") from None
+    delay = values["computation_delay_samples"]
+    try:
+        DiscretePlant(model, parameters.sample_time, delay)
+    except ValueError as exc:
+        raise ValueError(f"computation_delay_samples: {exc}") from None
+    mode = values["mode"]
+    if mode not in MODES:
+        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    return PlantSettings(
+        kind=kind,
+        formulation=values["formulation"],
+        parameters=parameters,
+        limits=limits,
+        computation_delay_samples=int(delay),
+        mode=mode,
+        real_time_factor=_positive("real_time_factor", values["real_time_factor"]),
+        controller_timeout=_positive("controller_timeout", values["controller_timeout"]),
+        clock_period=_positive("clock_period", values["clock_period"]),
+    )
+
+
+class _Run:
+    """One timeline being simulated."""
+
+    def __init__(
+        self, run_id: str, loop: SampleLoop, settings: PlantSettings, wait_for_recorder: bool
+    ):
+        self.run_id = run_id
+        self.loop = loop
+        self.settings = settings
+        self.sample_time = loop.timeline.sample_time
+        self.wait_for_recorder = wait_for_recorder
+        self.state = "waiting"  # waiting -> running -> ended
+        model = loop.model
+        self.measurement = NamedArray(model.measurements)
+        self.control_names = ["sample", *model.control_inputs]
+        self.n_control = len(model.control_inputs)
+        self.state_codec = NamedArray(loop.record_names, include_sample=False)
+        self.clock_every = max(1, round(settings.clock_period / self.sample_time))
+        self.expected = 0
+        self.rows = 0
+        self.created = time.monotonic()
+        self.pending_since = self.created
+        self.wall_start = self.created
+        self.held = np.zeros(self.n_control)
+        self.last_control_wall = self.created
+        self.anomalies = {
+            "duplicate_controls": 0,
+            "future_controls": 0,
+            "mislabelled_controls": 0,
+        }
+        self.reported = 0
+        self.timer = None
+
+
+class PlantNode(Node):
+    """The ``inverter_plant`` node (see the module docstring)."""
+
+    def __init__(self, **node_options):
+        super().__init__(PLANT_NODE, **node_options)
+        self._parameter_names: list[str] = []
+        limits = ProtectionLimits()
+        self._declare("plant", "grid_forming", "plant kind: " + ", ".join(PLANT_KINDS))
+        self._declare("formulation", "physical", "physical | paper (grid_forming only)")
+        for field in PLANT_PARAMETER_FIELDS:
+            self._declare(
+                PLANT_PARAMETER_PREFIX + field, math.nan, "circuit value (SI); NaN: default"
+            )
+        self._declare("over_current", limits.over_current, "over-current trip, A")
+        self._declare("over_voltage", limits.over_voltage, "over-voltage trip, V")
+        self._declare("computation_delay_samples", 1, "control delay, samples")
+        self._declare("mode", "lockstep", "lockstep | free_running")
+        self._declare("real_time_factor", 0.01, "free-running: sim s per wall s")
+        self._declare("controller_timeout", 2.0, "wall s without a control before a trip")
+        self._declare("clock_period", 1e-3, "sim s between /clock messages")
+        # Refuses to start on invalid parameters (a params file with a bad value).
+        plant_settings(self._parameter_values())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._measurement_pub = self.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+        self._state_pub = self.create_publisher(JointState, STATE_TOPIC, STATE_QOS)
+        self._event_pub = self.create_publisher(String, EVENT_TOPIC, EVENT_QOS)
+        self._clock_pub = self.create_publisher(ClockMessage, CLOCK_TOPIC, CLOCK_QOS)
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
+        )
+        self._control_sub = self.create_subscription(
+            JointState, CONTROL_TOPIC, self._on_control, STREAM_QOS
+        )
+        self.create_subscription(String, TIMELINE_TOPIC, self._on_timeline, LATCHED_QOS)
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.05, self._watchdog, clock=self._steady)
+        self.create_timer(1.0, self._publish_status, clock=self._steady)
+
+        self._run: _Run | None = None
+        self._last_run: _Run | None = None
+        self._seen_runs: set[str] = set()
+        self._stray_controls = 0
+        self._clock_message = ClockMessage()
+
+    # --- parameters ------------------------------------------------------------------------
+
+    def _declare(self, name: str, default: Any, description: str) -> None:
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        self._parameter_names.append(name)
+
+    def _parameter_values(self) -> dict[str, Any]:
+        return {p.name: p.value for p in self.get_parameters(self._parameter_names)}
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        values = self._parameter_values()
+        for parameter in parameters:
+            if parameter.name in values:
+                values[parameter.name] = parameter.value
+        try:
+            plant_settings(values)
+        except (ValueError, TypeError, KeyError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    @property
+    def settings(self) -> PlantSettings:
+        """The settings the next run will use."""
+        return plant_settings(self._parameter_values())
+
+    # --- runs ------------------------------------------------------------------------------
+
+    def _on_timeline(self, message: String) -> None:
+        try:
+            content = parse_json(message)
+            run_id = str(content["run_id"])
+        except (ValueError, KeyError, TypeError) as exc:
+            self._diagnose("error", f"refused timeline: {exc}")
+            return
+        if run_id in self._seen_runs:
+            return
+        self._seen_runs.add(run_id)
+        if self._run is not None:
+            run = self._run
+            run.loop.trip(f"superseded by run {run_id}")
+            self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+        try:
+            timeline = Timeline.from_dict(content["timeline"])
+            settings = self.settings
+            if timeline.sample_time != settings.parameters.sample_time:
+                raise ValueError(
+                    f"timeline sample time {timeline.sample_time!r} s differs from the plant's "
+                    f"{settings.parameters.sample_time!r} s (control_rate_hz)"
+                )
+            loop = SampleLoop(
+                settings.model(),
+                timeline,
+                settings.limits,
+                settings.computation_delay_samples,
+            )
+        except (ValueError, KeyError, TypeError) as exc:
+            reason = f"refused timeline of run {run_id}: {exc}"
+            self._diagnose("error", reason)
+            self._publish_event("tripped", 0, reason, run_id, 0, {})
+            return
+        self._run = _Run(run_id, loop, settings, bool(content.get("wait_for_recorder", False)))
+        self._try_start(self._run)
+
+    def _connected(self, run: _Run) -> bool:
+        return (
+            self._measurement_pub.get_subscription_count() > 0
+            and self._control_sub.get_publisher_count() > 0
+            and (not run.wait_for_recorder or self._state_pub.get_subscription_count() > 0)
+        )
+
+    def _try_start(self, run: _Run) -> None:
+        if not self._connected(run):
+            return
+        run.state = "running"
+        now = time.monotonic()
+        run.wall_start = run.pending_since = run.last_control_wall = now
+        self._publish_event("started", 0, "", run.run_id, 0, {})
+        if run.settings.mode == "lockstep":
+            if not self._publish_measurement(run):
+                self._end_run(run, "tripped", 0, run.loop.trip_reason)
+        else:  # a wall-clock timer for this run only: the lock-step path has none
+            run.timer = self.create_timer(0.005, self._free_running_tick, clock=self._steady)
+
+    def _publish_measurement(self, run: _Run) -> bool:
+        """Publish the pending sample's measurement; a non-finite one trips the plant instead.
+
+        The same check and reason as ``closed_loop.simulate``, so that such a run ends the
+        same way in both (rather than by the controller refusing it and timing out).
+        """
+        sample, measurement = run.loop.measurement()
+        if not np.isfinite(measurement).all():
+            run.loop.trip(f"non-finite measurement at sample {sample}")
+            return False
+        self._measurement_pub.publish(run.measurement.encode(sample, measurement, run.sample_time))
+        if sample % run.clock_every == 0:
+            self._clock_message.clock = samples_to_stamp(sample, run.sample_time)
+            self._clock_pub.publish(self._clock_message)
+        return True
+
+    def _apply(self, run: _Run, control: np.ndarray, lockstep: bool) -> None:
+        """Apply a control and publish its row; in lock-step, then the next measurement.
+
+        The next measurement goes out before the state row, so that the controller computes
+        while the plant publishes the row.
+        """
+        loop = run.loop
+        sample = loop.sample
+        row = loop.apply(control)
+        run.rows += 1
+        going_on = loop.trip_reason is None and not loop.finished
+        if going_on and lockstep:
+            run.expected = sample + 1
+            run.pending_since = time.monotonic()
+            self._publish_measurement(run)
+        self._state_pub.publish(
+            run.state_codec.encode_row(row, samples_to_stamp(sample, run.sample_time))
+        )
+        if loop.trip_reason is not None:
+            # The tripping sample: this one, or the next if its measurement was not finite.
+            self._end_run(run, "tripped", loop.sample, loop.trip_reason)
+        elif loop.finished:
+            self._end_run(run, "finished", sample, "")
+
+    def _on_control(self, message: JointState) -> None:
+        run = self._run
+        if run is None or run.state != "running":
+            self._stray_controls += 1
+            if self._stray_controls <= _ANOMALY_REPORTS or self._stray_controls % 1000 == 0:
+                self._diagnose(
+                    "warn",
+                    "control received while no run is in progress (ignored)",
+                    {"stray_controls": self._stray_controls},
+                )
+            return
+        if run.settings.mode == "free_running":
+            self._hold_control(run, message)
+            return
+        position = message.position
+        if (
+            len(position) != run.n_control + 1
+            or position[0] != run.expected
+            or message.name != run.control_names
+        ):
+            self._control_anomaly(run, message)
+            return
+        try:
+            self._apply(run, NamedArray.values_of(message), lockstep=True)
+        except Exception as exc:  # noqa: BLE001 - a run ends with a reason, never a dead node
+            run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
+            self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+
+    def _control_anomaly(self, run: _Run, message: JointState) -> None:
+        """A control that is not the one pending: report, count, and ignore or trip."""
+        if message.name != run.control_names or len(message.position) != run.n_control + 1:
+            run.anomalies["mislabelled_controls"] += 1
+            reason = (
+                f"control message {list(message.name)} with {len(message.position)} values "
+                f"does not match the plant's {run.control_names} at sample {run.expected}"
+            )
+            run.loop.trip(reason)
+            self._end_run(run, "tripped", run.expected, reason)
+            return
+        try:
+            sample = NamedArray.sample_of(message)
+        except ValueError as exc:
+            reason = f"control with an invalid sample index at sample {run.expected}: {exc}"
+            run.loop.trip(reason)
+            self._end_run(run, "tripped", run.expected, reason)
+            return
+        if sample < run.expected:
+            run.anomalies["duplicate_controls"] += 1
+            self._anomaly(
+                run,
+                f"duplicate or late control for sample {sample} while sample {run.expected} is "
+                "pending (ignored)",
+            )
+            return
+        run.anomalies["future_controls"] += 1
+        reason = (
+            f"control for sample {sample} arrived while sample {run.expected} was pending: "
+            f"{sample - run.expected} sample(s) lost"
+        )
+        run.loop.trip(reason)
+        self._end_run(run, "tripped", run.expected, reason)
+
+    def _hold_control(self, run: _Run, message: JointState) -> None:
+        if message.name != run.control_names or len(message.position) != run.n_control + 1:
+            run.anomalies["mislabelled_controls"] += 1
+            self._anomaly(run, f"mislabelled control {list(message.name)} (ignored)")
+            return
+        run.held = NamedArray.values_of(message).copy()
+        run.last_control_wall = time.monotonic()
+
+    def _free_running_tick(self) -> None:
+        run = self._run
+        if run is None or run.state != "running" or run.settings.mode != "free_running":
+            return
+        elapsed = time.monotonic() - run.wall_start
+        due = min(
+            int(elapsed * run.settings.real_time_factor / run.sample_time) + 1,
+            run.loop.timeline.end_sample + 1,
+        )
+        try:
+            while run.state == "running" and run.loop.sample < due:
+                run.expected = run.loop.sample
+                if not self._publish_measurement(run):
+                    self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+                    break
+                self._apply(run, run.held, lockstep=False)
+        except Exception as exc:  # noqa: BLE001
+            run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
+            self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+
+    def _watchdog(self) -> None:
+        run = self._run
+        if run is None:
+            return
+        now = time.monotonic()
+        timeout = run.settings.controller_timeout
+        if run.state == "waiting":
+            self._try_start(run)
+            if run.state == "waiting" and now - run.created > timeout:
+                missing = []
+                if self._measurement_pub.get_subscription_count() == 0:
+                    missing.append(f"no subscriber of {MEASUREMENT_TOPIC}")
+                if self._control_sub.get_publisher_count() == 0:
+                    missing.append(f"no publisher of {CONTROL_TOPIC}")
+                if run.wait_for_recorder and self._state_pub.get_subscription_count() == 0:
+                    missing.append(f"no subscriber of {STATE_TOPIC}")
+                reason = (
+                    f"run {run.run_id} could not start within {timeout:g} s: "
+                    f"{', '.join(missing)} (controller missing?)"
+                )
+                run.loop.trip(reason)
+                self._end_run(run, "tripped", 0, reason)
+            return
+        if run.state != "running":
+            return
+        if run.settings.mode == "lockstep" and now - run.pending_since > timeout:
+            reason = (
+                f"no control for sample {run.expected} within {timeout:g} s (controller missing?)"
+            )
+        elif run.settings.mode == "free_running" and now - run.last_control_wall > timeout:
+            reason = (
+                f"no control received for {timeout:g} s (at sample {run.expected}; controller "
+                "missing?)"
+            )
+        else:
+            return
+        run.loop.trip(reason)
+        self._end_run(run, "tripped", run.expected, reason)
+
+    def _end_run(self, run: _Run, event: str, sample: int, reason: str | None) -> None:
+        if run.state == "ended":
+            return
+        run.state = "ended"
+        if run.timer is not None:
+            self.destroy_timer(run.timer)
+            run.timer = None
+        self._publish_event(event, sample, reason or "", run.run_id, run.rows, run.anomalies)
+        level = "ok" if event == "finished" else "error"
+        text = f"run {run.run_id} {event} at sample {sample}" + (f": {reason}" if reason else "")
+        self._diagnose(level, text, {"rows": run.rows, **run.anomalies})
+        if event == "tripped":
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+        if self._run is run:
+            self._run = None
+        self._last_run = run
+
+    # --- reporting -------------------------------------------------------------------------
+
+    def _publish_event(
+        self, event: str, sample: int, reason: str, run_id: str, rows: int, anomalies: dict
+    ) -> None:
+        self._event_pub.publish(
+            json_message(
+                json_safe(
+                    {
+                        "event": event,
+                        "sample": int(sample),
+                        "reason": reason,
+                        "run_id": run_id,
+                        "rows": int(rows),
+                        "anomalies": dict(anomalies),
+                    }
+                )
+            )
+        )
+
+    def _anomaly(self, run: _Run, text: str) -> None:
+        run.reported += 1
+        if run.reported <= _ANOMALY_REPORTS or run.reported % 1000 == 0:
+            self._diagnose("warn", text, {"run_id": run.run_id, **run.anomalies})
+
+    def _diagnose(self, level: str, message: str, values: dict | None = None) -> None:
+        self._diagnostics_pub.publish(
+            diagnostic_array(f"{PLANT_NODE}: run", level, message, values)
+        )
+
+    def _publish_status(self) -> None:
+        run = self._run or self._last_run
+        values: dict[str, Any] = {"stray_controls": self._stray_controls}
+        if run is None:
+            message = "idle: waiting for a timeline"
+        else:
+            values.update(
+                {
+                    "run_id": run.run_id,
+                    "mode": run.settings.mode,
+                    "sample": run.loop.sample,
+                    "end_sample": run.loop.timeline.end_sample,
+                    "rows": run.rows,
+                    **run.anomalies,
+                }
+            )
+            message = f"run {run.run_id} {run.state}"
+            if run.loop.trip_reason:
+                message += f" (tripped: {run.loop.trip_reason})"
+        self._diagnostics_pub.publish(
+            diagnostic_array(f"{PLANT_NODE}: status", "ok", message, values)
+        )
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the plant node until SIGINT or SIGTERM."""
+    stop = init_ros(args)
+    try:
+        node = PlantNode()
+    except ValueError as exc:
+        print(f"{PLANT_NODE}: invalid parameters: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        spin_until(executor, stop.is_set, None)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,267 @@
+"""``run_experiment``: run one experiment through the three ROS 2 nodes and write its report.
+
+Usage::
+
+    run_experiment [EXPERIMENT] [--report-dir DIR] [--composed] [--timeout S] [--params-dir DIR]
+
+``EXPERIMENT`` is a shipped experiment's name (default ``grid_forming_case_iv``) or a YAML
+file. The report goes to ``DIR`` (default ``reports/<experiment>-<timestamp>``).
+
+The command picks a ROS domain for its children (``ROS_DOMAIN_ID``: a random free one in
+1..101 unless already set) and keeps discovery on this machine
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless already set). It starts ``inverter_plant``,
+``hinf_controller`` and ``scenario_runner`` as three processes, each with ``--ros-args
+--params-file <params-dir>/<node>.yaml`` (``plant.yaml``, ``controller.yaml``,
+``scenario.yaml``; the directory is ``ros2_ws/params``, found by walking up from the current
+directory and from this file), waits for the scenario to end (bounded), then ends the other
+two by their process ids (SIGINT, then SIGTERM and SIGKILL after a bound). With ``--composed``
+the same three node classes run in this one process under one executor, on the same topics,
+with the same results. The scenario node prints where the report is.
+
+Exit code: 0 when the run finished, 1 when it tripped or failed, 2 on a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from scenario_runner.experiment import DEFAULT_EXPERIMENT
+from scenario_runner.report import add_note
+from scenario_runner.scenario_node import default_report_dir
+
+#: The node processes: (name, module, params file).
+NODES = (
+    ("inverter_plant", "inverter_plant.plant_node", "plant.yaml"),
+    ("hinf_controller", "hinf_controller.controller_node", "controller.yaml"),
+    ("scenario_runner", "scenario_runner.scenario_node", "scenario.yaml"),
+)
+#: Wall seconds a node gets to end after SIGINT, then after SIGTERM.
+STOP_GRACE = (5.0, 3.0)
+#: Wall seconds added to --timeout for start-up, parameters and synthesis.
+START_MARGIN = 180.0
+
+_domain_locks: dict[int, object] = {}  # lock files of the claimed domains, open for life
+
+
+def claim_domain_id(low: int = 1, high: int = 101, keep: bool = False) -> int:
+    """A random ROS domain id in ``[low, high]`` that no other run of this tool holds.
+
+    Each claim locks ``/tmp/inverter_ros_domain_<id>.lock`` (flock, released when the process
+    ends), so concurrent runs and test sessions on one machine do not share a domain. With
+    `keep`, the domains this process claimed before stay claimed too (a test session that
+    needs several); otherwise the previous claim is released.
+    """
+    if not keep:
+        for handle in _domain_locks.values():
+            handle.close()
+        _domain_locks.clear()
+    candidates = [d for d in range(low, high + 1) if d not in _domain_locks]
+    random.SystemRandom().shuffle(candidates)
+    for domain in candidates:
+        handle = open(f"/tmp/inverter_ros_domain_{domain}.lock", "a")  # noqa: SIM115
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _domain_locks[domain] = handle
+        return domain
+    return candidates[0]
+
+
+def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment for the node processes (domain id and localhost discovery set)."""
+    env = dict(os.environ if base is None else base)
+    if not env.get("ROS_DOMAIN_ID"):
+        env["ROS_DOMAIN_ID"] = str(claim_domain_id())
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # The nodes print their logs as they go.
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def find_params_dir(explicit: str | None = None) -> Path:
+    """``ros2_ws/params``: the given directory, or found walking up from cwd and this file.
+
+    Raises
+    ------
+    FileNotFoundError
+    """
+    if explicit:
+        path = Path(explicit)
+        if not (path / "plant.yaml").is_file():
+            raise FileNotFoundError(f"{path} has no plant.yaml")
+        return path
+    for start in (Path.cwd(), Path(__file__).resolve().parent):
+        for folder in (start, *start.parents):
+            candidate = folder / "ros2_ws" / "params"
+            if (candidate / "plant.yaml").is_file():
+                return candidate
+    raise FileNotFoundError(
+        "ros2_ws/params not found above the current directory or the installed package; "
+        "pass --params-dir"
+    )
+
+
+def node_command(module: str, params_file: Path, overrides: dict[str, str] | None = None):
+    """The command line of one node process."""
+    command = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file)]
+    for name, value in (overrides or {}).items():
+        command += ["-p", f"{name}:={value}"]
+    return command
+
+
+def scenario_overrides(experiment: str, report_dir: str, timeout: float) -> dict[str, str]:
+    """The scenario node's ``-p`` values (strings in ROS's YAML syntax)."""
+    return {
+        "experiment": _yaml_string(experiment),
+        "report_dir": _yaml_string(report_dir),
+        "run_timeout": repr(float(timeout)),
+    }
+
+
+def _yaml_string(text: str) -> str:
+    """A YAML double-quoted string, so that names like ``1e3`` or ``true`` stay strings."""
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def stop_process(process: subprocess.Popen, grace=STOP_GRACE) -> int | None:
+    """End one process by its pid: SIGINT, then SIGTERM, then SIGKILL; returns its code."""
+    for signum, wait in ((signal.SIGINT, grace[0]), (signal.SIGTERM, grace[1])):
+        if process.poll() is not None:
+            return process.returncode
+        process.send_signal(signum)
+        try:
+            return process.wait(wait)
+        except subprocess.TimeoutExpired:
+            pass
+    if process.poll() is None:
+        process.kill()
+    return process.wait(5.0)
+
+
+def run_processes(
+    experiment: str, report_dir: str, timeout: float, params_dir: Path, env: dict[str, str]
+) -> int:
+    """The three nodes as separate processes; returns the scenario's exit code."""
+    processes: dict[str, subprocess.Popen] = {}
+    try:
+        for name, module, params in NODES:
+            overrides = None
+            if name == "scenario_runner":
+                overrides = scenario_overrides(experiment, report_dir, timeout)
+            processes[name] = subprocess.Popen(
+                node_command(module, params_dir / params, overrides), env=env
+            )
+        scenario = processes["scenario_runner"]
+        deadline = time.monotonic() + timeout + START_MARGIN
+        interrupted = None
+        while scenario.poll() is None:
+            if time.monotonic() > deadline:
+                interrupted = f"the scenario did not end within {timeout + START_MARGIN:g} s"
+            for name in ("inverter_plant", "hinf_controller"):
+                code = processes[name].poll()
+                if code is not None and interrupted is None:
+                    interrupted = f"{name} exited early with code {code}"
+            if interrupted:
+                print(f"run_experiment: {interrupted}; stopping the scenario", file=sys.stderr)
+                stop_process(scenario, (30.0, 5.0))
+                if Path(report_dir, "metrics.json").is_file():
+                    add_note(report_dir, f"run_experiment stopped the scenario: {interrupted}")
+                break
+            time.sleep(0.1)
+        code = scenario.returncode
+        return 1 if interrupted or code is None else code
+    except KeyboardInterrupt:
+        return 1
+    finally:
+        for process in processes.values():
+            stop_process(process)
+
+
+def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: Path) -> int:
+    """The three node classes in this process under one executor; returns the exit code."""
+    os.environ.update(ros_environment())
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from hinf_controller.controller_node import ControllerNode
+    from inverter_plant.plant_node import PlantNode
+    from inverter_plant.ros_interface import init_ros, make_executor
+    from scenario_runner.scenario_node import ScenarioNode, run_with_executor
+
+    args = ["run_experiment", "--ros-args"]
+    for _, _, params in NODES:
+        args += ["--params-file", str(params_dir / params)]
+    stop = init_ros(args)
+    nodes = []
+    try:
+        nodes.append(PlantNode())
+        nodes.append(ControllerNode())
+        scenario = ScenarioNode(
+            parameter_overrides=[
+                Parameter("experiment", value=experiment),
+                Parameter("report_dir", value=report_dir),
+                Parameter("run_timeout", value=float(timeout)),
+            ]
+        )
+        nodes.append(scenario)
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        outcome = run_with_executor(scenario, executor, stop)
+        for node in nodes:
+            executor.remove_node(node)
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''}")
+    if scenario.report_path is not None:
+        print(f"report: {scenario.report_path}")
+    return outcome.exit_code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command (see the module docstring)."""
+    parser = argparse.ArgumentParser(
+        prog="run_experiment",
+        description="Run an experiment through the inverter_plant, hinf_controller and "
+        "scenario_runner ROS 2 nodes and write its report.",
+    )
+    parser.add_argument(
+        "experiment", nargs="?", default=DEFAULT_EXPERIMENT, help="name or YAML file"
+    )
+    parser.add_argument("--report-dir", help="default: reports/<experiment>-<timestamp>")
+    parser.add_argument("--composed", action="store_true", help="all three nodes in this process")
+    parser.add_argument(
+        "--timeout", type=float, default=600.0, help="wall seconds for the run (default 600)"
+    )
+    parser.add_argument("--params-dir", help="folder of plant.yaml, controller.yaml, ...")
+    args = parser.parse_args(argv)
+    try:
+        params_dir = find_params_dir(args.params_dir)
+    except FileNotFoundError as exc:
+        parser.error(str(exc))
+    report_dir = str(Path(args.report_dir or default_report_dir(args.experiment)).resolve())
+    if args.composed:
+        code = run_composed(args.experiment, report_dir, args.timeout, params_dir)
+    else:
+        env = ros_environment()
+        code = run_processes(args.experiment, report_dir, args.timeout, params_dir, env)
+    if not Path(report_dir, "summary.md").is_file():
+        print(f"run_experiment: no report was written (expected in {report_dir})", file=sys.stderr)
+        code = code or 1
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,378 @@
+"""The plant and controller nodes in this process, driven through their topics and services:
+parameters are checked through the core, anomalies are reported and counted (never silently
+absorbed), the synthesis service answers under both executors, and a failed design leaves the
+running controller in place."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+from ros_helpers import Spinner, call, isolated_context, ros_env, wait_until  # noqa: F401
+
+from inverter_plant.exogenous import SignalStep, Timeline
+from inverter_plant.ros_interface import (
+    CONTROL_TOPIC,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
+    EVENT_QOS,
+    EVENT_TOPIC,
+    LATCHED_QOS,
+    MEASUREMENT_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
+    STREAM_QOS,
+    SYNTHESIZE_SERVICE,
+    TIMELINE_TOPIC,
+    NamedArray,
+    json_message,
+    make_executor,
+    samples_to_stamp,
+)
+
+pytestmark = pytest.mark.ros
+
+
+def test_named_array_round_trip():
+    codec = NamedArray(["v_err", "i", "i_inv"])
+    values = np.array([1.5, -2.25, math.pi])
+    message = codec.encode(7, values, 5e-5)
+    assert list(message.name) == ["sample", "v_err", "i", "i_inv"]
+    assert NamedArray.sample_of(message) == 7
+    assert NamedArray.values_of(message).tolist() == values.tolist()  # exact float64
+    assert (message.header.stamp.sec, message.header.stamp.nanosec) == (0, 350_000)
+    stamp = samples_to_stamp(150_000, 2e-4)
+    assert (stamp.sec, stamp.nanosec) == (30, 0)
+    message.position[0] = 2.5
+    with pytest.raises(ValueError, match="not a non-negative integer"):
+        NamedArray.sample_of(message)
+
+
+class Harness:
+    """Nodes under test plus a test node with the other side's topics, in one executor."""
+
+    def __init__(self, context, nodes, executor_kind="events"):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
+
+        self.nodes = nodes
+        self.node = Node("test_harness", context=context)
+        self.lock = threading.Lock()
+        self.received = {"measurement": [], "control": [], "state": [], "event": []}
+        self.diagnostics: list = []
+        self.control_pub = self.node.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
+        self.measurement_pub = self.node.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+        self.timeline_pub = self.node.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
+        for key, topic, kind, qos in (
+            ("measurement", MEASUREMENT_TOPIC, JointState, STREAM_QOS),
+            ("control", CONTROL_TOPIC, JointState, STREAM_QOS),
+            ("state", STATE_TOPIC, JointState, STATE_QOS),
+            ("event", EVENT_TOPIC, String, EVENT_QOS),
+        ):
+            self.node.create_subscription(kind, topic, self._keeper(key), qos)
+        self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, DIAGNOSTICS_QOS
+        )
+        self.executor = make_executor(executor_kind, context=context)
+        for node in (*nodes, self.node):
+            self.executor.add_node(node)
+        self.spinner = Spinner(self.executor)
+
+    def _keeper(self, key):
+        def keep(message):
+            if key == "event":
+                message = json.loads(message.data)
+            else:
+                message = (list(message.name), list(message.position))
+            with self.lock:
+                self.received[key].append(message)
+
+        return keep
+
+    def _on_diagnostics(self, message):
+        with self.lock:
+            self.diagnostics.extend((s.name, s.level, s.message) for s in message.status)
+
+    def count(self, key):
+        with self.lock:
+            return len(self.received[key])
+
+    def last(self, key):
+        with self.lock:
+            return self.received[key][-1]
+
+    def events(self, name, run_id):
+        with self.lock:
+            return [
+                e for e in self.received["event"] if e["event"] == name and e["run_id"] == run_id
+            ]
+
+    def diagnosed(self, text):
+        with self.lock:
+            return any(text in message for _, _, message in self.diagnostics)
+
+    def close(self):
+        self.spinner.stop()
+        for node in (*self.nodes, self.node):
+            self.executor.remove_node(node)
+            node.destroy_node()
+
+
+def set_parameter(node, name, value):
+    from rclpy.parameter import Parameter
+
+    (result,) = node.set_parameters([Parameter(name, value=value)])
+    return result
+
+
+# --- plant node ----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def plant(isolated_context):  # noqa: F811
+    from inverter_plant.plant_node import PlantNode
+
+    node = PlantNode(context=isolated_context)
+    harness = Harness(isolated_context, [node])
+    yield node, harness
+    harness.close()
+
+
+def l_filter_timeline(end_sample=20, sample_time=2e-4):
+    return Timeline(("i_ref", "v_ac"), sample_time, [SignalStep(0, "i_ref", 5.0)], end_sample)
+
+
+def start_run(harness, run_id, timeline):
+    message = json_message({"timeline": timeline.to_dict(), "run_id": run_id})
+    harness.timeline_pub.publish(message)
+    assert wait_until(
+        lambda: harness.events("started", run_id) or harness.events("tripped", run_id), 10
+    )
+
+
+def send_control(harness, sample, value=1.0, names=("sample", "v_inv")):
+    from sensor_msgs.msg import JointState
+
+    message = JointState(name=list(names), position=[float(sample), value])
+    harness.control_pub.publish(message)
+
+
+def test_plant_refuses_invalid_parameters_with_the_reason(plant):
+    node, _ = plant
+    result = set_parameter(node, "plant_parameters.capacitance", -1e-6)
+    assert not result.successful
+    assert result.reason.startswith("plant_parameters: capacitance must be a positive"), result
+    result = set_parameter(node, "plant", "buck")
+    assert not result.successful and "plant: must be one of" in result.reason
+    result = set_parameter(node, "mode", "fast")
+    assert not result.successful and result.reason.startswith("mode:")
+    result = set_parameter(node, "controller_timeout", 0.0)
+    assert not result.successful and result.reason.startswith("controller_timeout:")
+    result = set_parameter(node, "computation_delay_samples", -1)
+    assert not result.successful and result.reason.startswith("computation_delay_samples:")
+    result = set_parameter(node, "over_current", -5.0)
+    assert not result.successful and "over_current" in result.reason
+    # A grid-forming-only formulation on the L filter, and an LCL value on the L filter.
+    assert set_parameter(node, "plant", "l_filter").successful
+    result = set_parameter(node, "formulation", "paper")
+    assert not result.successful and result.reason.startswith("formulation:")
+    result = set_parameter(node, "plant_parameters.capacitance", 2e-5)
+    assert not result.successful and "valid names are" in result.reason
+    assert node.get_parameter("plant_parameters.capacitance").value != 2e-5
+    assert set_parameter(node, "plant_parameters.inductance", 3e-3).successful
+    assert node.settings.parameters.inductance == 3e-3
+
+
+def test_plant_reports_duplicates_and_trips_on_a_lost_sample(plant):
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    start_run(harness, "run-1", l_filter_timeline())
+    assert wait_until(lambda: harness.count("measurement") == 1, 5)
+    names, values = harness.last("measurement")
+    assert names == ["sample", "i_err"] and values[0] == 0.0
+    send_control(harness, 0)
+    assert wait_until(lambda: harness.count("measurement") == 2 and harness.count("state"), 5)
+    state_names, row = harness.last("state")
+    assert state_names[:2] == ["sample", "time"] and state_names[-1] == "command_v_inv"
+    assert row[0] == 0.0 and row[-1] == 1.0
+    send_control(harness, 0)  # a duplicate: ignored, reported, counted
+    assert wait_until(lambda: harness.diagnosed("duplicate or late control for sample 0"), 5)
+    assert harness.count("state") == 1
+    send_control(harness, 4)  # sample 1 is pending: 3 samples lost
+    assert wait_until(lambda: harness.events("tripped", "run-1"), 5)
+    (event,) = harness.events("tripped", "run-1")
+    assert event["run_id"] == "run-1" and event["sample"] == 1 and event["rows"] == 1
+    assert "control for sample 4 arrived while sample 1 was pending" in event["reason"]
+    assert event["anomalies"]["duplicate_controls"] == 1
+    assert event["anomalies"]["future_controls"] == 1
+
+
+def test_plant_trips_when_no_control_comes(plant):
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    assert set_parameter(node, "controller_timeout", 0.3).successful
+    start_run(harness, "run-timeout", l_filter_timeline())
+    assert wait_until(lambda: harness.events("tripped", "run-timeout"), 5)
+    (event,) = harness.events("tripped", "run-timeout")
+    assert event["reason"] == "no control for sample 0 within 0.3 s (controller missing?)"
+    assert harness.diagnosed("no control for sample 0")
+
+
+def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    timeline = l_filter_timeline(end_sample=5)
+    start_run(harness, "run-end", timeline)
+    for k in range(6):
+        assert wait_until(lambda k=k: harness.count("measurement") == k + 1, 5)
+        # A parameter change during the run is accepted but only applies to the next run.
+        if k == 2:
+            assert set_parameter(node, "over_current", 1e-3).successful
+        send_control(harness, k, value=10.0)
+    assert wait_until(lambda: harness.events("finished", "run-end"), 5)
+    (event,) = harness.events("finished", "run-end")
+    assert event["sample"] == 5 and event["rows"] == 6 and not event["reason"]
+    send_control(harness, 6)  # nothing is pending any more
+    assert wait_until(lambda: harness.diagnosed("no run is in progress"), 5)
+    assert harness.count("state") == 6 and harness.count("measurement") == 6
+    # The same run id again is ignored; a new one uses the new protection limit.
+    start_run(harness, "run-end", timeline)
+    start_run(harness, "run-next", timeline)
+    assert wait_until(lambda: harness.events("started", "run-next"), 5)
+    assert len(harness.events("started", "run-end")) == 1
+    for k in range(6):
+        assert wait_until(lambda k=k: harness.count("measurement") == 7 + k, 5)
+        send_control(harness, k, value=10.0)
+        if wait_until(lambda: harness.events("tripped", "run-next"), 0.5):
+            break
+    (event,) = harness.events("tripped", "run-next")
+    assert event["run_id"] == "run-next" and event["reason"].startswith("over-current")
+
+
+def test_plant_refuses_a_timeline_that_does_not_fit(plant):
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    start_run(harness, "run-rate", l_filter_timeline(sample_time=1e-4))
+    (event,) = harness.events("tripped", "run-rate")
+    assert "differs from the plant's 0.0002 s" in event["reason"]
+    wrong = Timeline(("v_ref", "i_d"), 2e-4, [], end_sample=3)
+    start_run(harness, "run-signals", wrong)
+    (event,) = harness.events("tripped", "run-signals")
+    assert "are not the plant's exogenous inputs" in event["reason"]
+
+
+# --- controller node -----------------------------------------------------------------------
+
+
+def controller_harness(context, executor_kind):
+    from rclpy.parameter import Parameter
+
+    from hinf_controller.controller_node import ControllerNode
+
+    node = ControllerNode(
+        context=context, parameter_overrides=[Parameter("synthesize_on_start", value=False)]
+    )
+    return node, Harness(context, [node], executor_kind)
+
+
+def trigger(harness, timeout=90.0):
+    from std_srvs.srv import Trigger
+
+    client = harness.node.create_client(Trigger, SYNTHESIZE_SERVICE)
+    response = call(client, Trigger.Request(), timeout)
+    harness.node.destroy_client(client)
+    return response.success, json.loads(response.message)
+
+
+def test_controller_refuses_invalid_parameters_with_the_reason(isolated_context):  # noqa: F811
+    node, harness = controller_harness(isolated_context, "events")
+    try:
+        result = set_parameter(node, "sensitivity_weight", "1/(s+")
+        assert not result.successful and result.reason.startswith("sensitivity_weight:")
+        result = set_parameter(node, "law", "pi")
+        assert not result.successful
+        assert result.reason == "law: the inverse-based PI is designed for the l_filter plant only"
+        result = set_parameter(node, "synthesis_timeout", -1.0)
+        assert not result.successful and result.reason.startswith("synthesis_timeout:")
+        result = set_parameter(node, "plant_parameters.inductance", 1e-3)  # an L-filter field
+        assert not result.successful and result.reason.startswith("plant_parameters:")
+        assert node.config.sensitivity_weight.startswith("50/(s/1e3+1)")
+    finally:
+        harness.close()
+
+
+@pytest.mark.parametrize("executor_kind", ["events", "single"])
+def test_synthesis_service_and_a_failed_design(isolated_context, executor_kind):  # noqa: F811
+    node, harness = controller_harness(isolated_context, executor_kind)
+    try:
+        success, summary = trigger(harness)
+        assert success, summary
+        assert summary["gamma"] > 1 and summary["discrete_stable"] is True
+        assert summary["swapped_at_sample"] is None  # no run yet: a plain start
+        active = node._active
+        # Accepted as a setting, refused by the synthesis (D21 rank).
+        assert set_parameter(node, "noise_weight", 0.0).successful
+        success, answer = trigger(harness)
+        assert not success and "D21 is not of full row rank" in answer["error"]
+        assert node._active is active, "the old controller must stay in place"
+        assert wait_until(lambda: harness.diagnosed("synthesis failed (service)"), 5)
+    finally:
+        harness.close()
+
+
+def test_controller_serves_measurements_and_reports_anomalies(isolated_context):  # noqa: F811
+    from sensor_msgs.msg import JointState
+
+    node, harness = controller_harness(isolated_context, "events")
+    try:
+        names = ["sample", "v_err", "i", "i_inv"]
+
+        def measure(sample, values, message_names=names):
+            harness.measurement_pub.publish(
+                JointState(name=list(message_names), position=[float(sample), *values])
+            )
+
+        measure(0, [1.0, 0.0, 0.0])
+        assert wait_until(lambda: harness.diagnosed("no controller has been designed"), 5)
+        assert harness.count("control") == 0
+        assert trigger(harness)[0]
+        reference = node._active.design.discrete_controller()
+
+        measure(0, [1.0, 0.0, 0.0])
+        assert wait_until(lambda: harness.count("control") == 1, 5)
+        control_names, control = harness.last("control")
+        assert control_names == ["sample", "v_inv"] and control[0] == 0.0
+        assert control[1] == reference.step([1.0, 0.0, 0.0])[0]
+
+        measure(1, [math.nan, 0.0, 0.0])  # refused, not advanced, nothing published
+        assert wait_until(lambda: harness.diagnosed("refused measurement 1"), 5)
+        measure(2, [0.5, 0.1, 0.2])
+        assert wait_until(lambda: harness.count("control") == 2, 5)
+        assert harness.last("control")[1] == [2.0, reference.step([0.5, 0.1, 0.2])[0]]
+        measure(2, [0.5, 0.1, 0.2])  # a duplicate
+        assert wait_until(lambda: harness.diagnosed("duplicate or late measurement 2"), 5)
+        measure(5, [0.5, 0.1, 0.2])  # 3 and 4 lost: reported, then served
+        assert wait_until(lambda: harness.diagnosed("measurements 3..4 never arrived"), 5)
+        assert wait_until(lambda: harness.count("control") == 3, 5)
+        measure(6, [0.5, 0.1], ["sample", "v_err", "i"])
+        assert wait_until(lambda: harness.diagnosed("refused measurement ['sample'"), 5)
+        assert harness.count("control") == 3
+        assert node.anomalies == {
+            "refused_measurements": 1,
+            "mislabelled_measurements": 1,
+            "lost_measurements": 2,
+            "duplicate_measurements": 1,
+            "measurements_without_controller": 0,  # counted before the run started
+        }
+        # Sample 0 starts a new run from rest, with its own counts.
+        measure(0, [1.0, 0.0, 0.0])
+        assert wait_until(lambda: harness.count("control") == 4, 5)
+        assert harness.last("control")[1] == [0.0, control[1]]
+        assert not any(node.anomalies.values())
+    finally:
+        harness.close()

@@ -1,0 +1,340 @@
+"""The ROS 2 stack as separate processes (and composed in one): runs equal the in-process
+simulation, parameters are refused with their reason, re-synthesis is bumpless, and a missing
+or unstable controller ends the run with a report that says so.
+
+Every process is ended by its own pid; the session has a ROS domain of its own, with
+discovery on localhost (see ros_helpers.py). The DC L-filter run is shortened from 30 s
+(150 001 samples) to 3 s of simulated time with the same plant, controller and steps (at 1 s
+and 2 s), unless INVERTER_FULL_RUNS=1.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from ros_helpers import (  # noqa: F401 - fixtures
+    REPO,
+    Spinner,
+    assert_same_run,
+    call,
+    processes,
+    report,
+    ros_context,
+    ros_env,
+    wait_until,
+)
+
+from hinf_controller.design import design_controller_guarded
+from inverter_plant.ros_interface import (
+    CLOCK_QOS,
+    CLOCK_TOPIC,
+    EVENT_QOS,
+    EVENT_TOPIC,
+    SYNTHESIZE_SERVICE,
+    make_executor,
+    parameter_messages,
+)
+from scenario_runner.closed_loop import simulate
+from scenario_runner.experiment import load_experiment
+
+pytestmark = pytest.mark.ros
+
+FULL = os.environ.get("INVERTER_FULL_RUNS") == "1"
+#: Wall seconds a whole run may take here (start-up, two syntheses, the run).
+RUN_LIMIT = 400.0 if FULL else 150.0
+
+
+def experiment_file(tmp_path: Path, name: str, edit=None) -> Path:
+    """A copy of a shipped experiment, optionally edited (``edit(source_dict)``)."""
+    source = copy.deepcopy(load_experiment(name).source)
+    if edit is not None:
+        edit(source)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(source, sort_keys=False))
+    return path
+
+
+def shorten_dc(source: dict) -> None:
+    """The DC L-filter run at 1/10 of its length: steps at 1 s and 2 s, end at 3 s."""
+    source["timeline"]["end_time"] = 3.0
+    for event in source["timeline"]["events"]:
+        event["time"] = event["time"] / 10.0
+
+
+def reference_run(path: Path):
+    """The experiment, its design and the in-process simulation."""
+    experiment = load_experiment(path)
+    design = design_controller_guarded(experiment.controller)
+    return experiment, design, simulate(experiment, design)
+
+
+def run_three_processes(processes, experiment: Path, report_dir: Path, **plant):  # noqa: F811
+    plant_process = processes.plant(**plant)
+    controller_process = processes.controller()
+    scenario = processes.scenario(experiment, report_dir)
+    return plant_process, controller_process, scenario
+
+
+def wait_scenario(processes, scenario, limit: float = RUN_LIMIT) -> int:  # noqa: F811
+    code = scenario.wait(limit)
+    assert code is not None, f"the scenario did not end within {limit} s\n{processes.logs()}"
+    return code
+
+
+class Watcher:
+    """An rclpy node in the test process: sees run events, calls the controller's services."""
+
+    def __init__(self, context):
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import String
+        from std_srvs.srv import Trigger
+
+        self.node = Node("test_watcher", context=context)
+        self.events: list[dict] = []
+        self._lock = threading.Lock()
+        self.node.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
+        self.sim_time = 0.0
+        self.node.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+        self.set_parameters = self.node.create_client(
+            SetParameters, "/hinf_controller/set_parameters"
+        )
+        self.synthesize = self.node.create_client(Trigger, SYNTHESIZE_SERVICE)
+        self.executor = make_executor("events", context=context)
+        self.executor.add_node(self.node)
+        self.spinner = Spinner(self.executor)
+
+    def _on_clock(self, message):
+        self.sim_time = message.clock.sec + 1e-9 * message.clock.nanosec
+
+    def _on_event(self, message):
+        with self._lock:
+            self.events.append(json.loads(message.data))
+
+    def seen(self, event: str) -> bool:
+        with self._lock:
+            return any(e["event"] == event for e in self.events)
+
+    def set(self, **values):
+        from rcl_interfaces.srv import SetParameters
+
+        request = SetParameters.Request(parameters=parameter_messages(values))
+        return call(self.set_parameters, request).results
+
+    def trigger(self, timeout: float = 60.0):
+        from std_srvs.srv import Trigger
+
+        response = call(self.synthesize, Trigger.Request(), timeout)
+        return response.success, json.loads(response.message)
+
+    def close(self):
+        self.spinner.stop()
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def watcher(ros_context):  # noqa: F811
+    w = Watcher(ros_context)
+    yield w
+    w.close()
+
+
+# --- equality with the in-process simulation ------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "grid_forming_case_iv",
+        "lcl_grid_following",  # trips: the one-sample delay destabilizes this design
+        "lcl_grid_following_ideal_sampling",  # the same without delay: runs to its end
+        "dc_l_filter_pi",
+    ],
+)
+def test_lockstep_run_equals_in_process_simulation(processes, tmp_path, name):  # noqa: F811
+    edit = shorten_dc if name == "dc_l_filter_pi" and not FULL else None
+    path = experiment_file(tmp_path, name, edit)
+    experiment, design, reference = reference_run(path)
+    report_dir = tmp_path / "report"
+    _, _, scenario = run_three_processes(processes, path, report_dir)
+    code = wait_scenario(processes, scenario)
+    metrics, summary, ros = report(report_dir)
+    assert ros is not None, processes.logs()
+    assert_same_run(ros, reference)
+    assert np.array_equal(ros.data, reference.data), "not bit for bit"
+    assert metrics["trip_reason"] == reference.trip_reason
+    assert code == (0 if reference.trip_reason is None else 1)
+    assert (
+        metrics["design"]["gamma" if experiment.controller.law == "hinf" else "law"]
+        == (design.summary()["gamma" if experiment.controller.law == "hinf" else "law"])
+    )
+    anomalies = {k: v for k, v in metrics["anomalies"].items() if v}
+    assert not anomalies, anomalies
+    print(f"{name}: {len(ros.data)} samples, {metrics['wall_time']}")
+
+
+def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):  # noqa: F811
+    path = experiment_file(tmp_path, "grid_forming_case_iv")
+    _, _, reference = reference_run(path)
+    results = {}
+    for mode in ("composed", "processes"):
+        report_dir = tmp_path / mode
+        command = [sys.executable, "-m", "scenario_runner.run_experiment", str(path)]
+        command += ["--report-dir", str(report_dir), "--params-dir", str(REPO / "ros2_ws/params")]
+        if mode == "composed":
+            command.append("--composed")
+        runner = processes.start_command(f"run_experiment-{mode}", command)
+        code = wait_scenario(processes, runner)
+        assert code == 0, processes.logs()
+        assert f"report: {report_dir}" in runner.log()
+        _, _, results[mode] = report(report_dir)
+        assert_same_run(results[mode], reference)
+    assert np.array_equal(results["composed"].data, results["processes"].data)
+
+
+# --- parameters and synthesis during a run --------------------------------------------------
+
+
+def test_refused_weight_and_failed_synthesis_leave_the_run_unchanged(
+    processes,  # noqa: F811
+    watcher,
+    tmp_path,
+):
+    # A longer run (1 s, 20 001 samples), so that both requests land while it goes on.
+    def longer(source):
+        source["timeline"]["end_time"] = 1.0
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
+    _, _, reference = reference_run(path)
+    report_dir = tmp_path / "report"
+    _, _, scenario = run_three_processes(processes, path, report_dir)
+    assert wait_until(lambda: watcher.seen("started"), 90), processes.logs()
+
+    (result,) = watcher.set(sensitivity_weight="1/(s-")
+    assert not result.successful
+    assert result.reason.startswith("sensitivity_weight:"), result.reason
+    (result,) = watcher.set(law="pi")  # the PI law exists for the L filter only
+    assert not result.successful and "l_filter" in result.reason, result.reason
+
+    # Valid as a setting, but SB10AD's D21 rank assumption fails on this plant.
+    (result,) = watcher.set(noise_weight=0.0)
+    assert result.successful, result.reason
+    assert not watcher.seen("finished"), "the run ended too early for this test"
+    success, answer = watcher.trigger()
+    assert not success
+    assert "D21" in answer["error"], answer
+
+    assert wait_scenario(processes, scenario) == 0, processes.logs()
+    metrics, _, ros = report(report_dir)
+    assert np.array_equal(ros.data, reference.data), "the run changed"
+    controller_log = processes.started[1].log()
+    assert "synthesis failed" in controller_log
+
+
+def test_resynthesis_during_a_run_is_bumpless(processes, watcher, tmp_path):  # noqa: F811
+    def longer(source):
+        source["timeline"]["end_time"] = 1.0
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
+    experiment, _, reference = reference_run(path)
+    report_dir = tmp_path / "report"
+    _, _, scenario = run_three_processes(processes, path, report_dir)
+    assert wait_until(lambda: watcher.seen("started"), 90), processes.logs()
+    # Another valid design: a larger control weight (gamma and the controller change).
+    (result,) = watcher.set(control_weight="0.02*(s/100+1)/(s/1e6+1)")
+    assert result.successful, result.reason
+    success, summary = watcher.trigger()
+    assert success, summary
+    swap = summary["swapped_at_sample"]
+    assert swap is not None and summary["bumpless_residual"] < 1e-6, summary
+    assert wait_scenario(processes, scenario) == 0, processes.logs()
+    _, _, ros = report(report_dir)
+    assert ros.data.shape == reference.data.shape
+    assert 0 < swap < len(ros.data) - 100, (swap, len(ros.data))
+
+    u = ros.column("command_v_inv")
+    # Before the swap: the same run; after it, another controller.
+    assert np.array_equal(ros.data[:swap], reference.data[:swap])
+    assert not np.array_equal(u[swap:], reference.column("command_v_inv")[swap:])
+    # No jump: the step at the swap is like the steps just before it.
+    steps = np.abs(np.diff(u[swap - 200 : swap]))
+    assert abs(u[swap] - u[swap - 1]) <= 2 * steps.max(), (u[swap - 2 : swap + 2], steps.max())
+    print(
+        f"swap at sample {swap}: |du| = {abs(u[swap] - u[swap - 1]):.3g} V, "
+        f"max |du| over the 200 samples before = {steps.max():.3g} V"
+    )
+
+
+# --- runs that end early ---------------------------------------------------------------------
+
+
+def test_killed_controller_trips_the_plant_and_the_report_says_so(
+    processes,  # noqa: F811
+    watcher,
+    tmp_path,
+):
+    def longer(source):
+        source["timeline"]["end_time"] = 2.0
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
+    report_dir = tmp_path / "report"
+    _, controller, scenario = run_three_processes(processes, path, report_dir)
+    # Mid-run: 0.1 s of the 2 s simulated (the plant's /clock says how far it is).
+    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 90), (
+        processes.logs()
+    )
+    controller.kill()
+    assert wait_scenario(processes, scenario, 60) == 1, processes.logs()
+    metrics, summary, ros = report(report_dir)
+    assert metrics["status"] == "tripped"
+    assert "within 2 s (controller missing?)" in metrics["trip_reason"], metrics["trip_reason"]
+    assert "controller missing?" in summary
+    assert ros is not None and 2000 <= len(ros.data) < 40001
+
+
+def test_unstable_controller_trips_on_over_current(processes, tmp_path):  # noqa: F811
+    # Six samples of computation delay: the design reports its discrete loop unstable.
+    def delayed(source):
+        source["controller"]["computation_delay_samples"] = 6
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", delayed)
+    experiment, design, reference = reference_run(path)
+    assert not design.discrete_stable
+    report_dir = tmp_path / "report"
+    _, _, scenario = run_three_processes(processes, path, report_dir)
+    assert wait_scenario(processes, scenario) == 1, processes.logs()
+    metrics, summary, ros = report(report_dir)
+    assert metrics["status"] == "tripped"
+    assert metrics["trip_reason"].startswith("over-current"), metrics["trip_reason"]
+    assert metrics["design"]["discrete_stable"] is False
+    assert "reported UNSTABLE" in summary and "over-current" in summary
+    assert np.array_equal(ros.data, reference.data)
+
+
+def test_free_running_run_finishes(processes, tmp_path):  # noqa: F811
+    # 0.05 s simulated at 5 % of real time: about 1 s of wall time.
+    def short(source):
+        source["timeline"]["end_time"] = 0.05
+        source["timeline"]["events"] = source["timeline"]["events"][:1]
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", short)
+    report_dir = tmp_path / "report"
+    processes.plant(mode="free_running", real_time_factor=0.05)
+    processes.controller()
+    scenario = processes.scenario(path, report_dir)
+    assert wait_scenario(processes, scenario) == 0, processes.logs()
+    metrics, _, ros = report(report_dir)
+    assert metrics["status"] == "finished"
+    assert len(ros.data) == 1001
+    assert np.array_equal(ros.column("sample"), np.arange(1001.0))
+    assert 0.5 < metrics["wall_time"]["run"] < 30
