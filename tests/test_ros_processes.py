@@ -69,6 +69,15 @@ def shorten_dc(source: dict) -> None:
         event["time"] = event["time"] / 10.0
 
 
+def switched_short(source: dict) -> None:
+    """The grid-forming run on the switched PWM model, its steps at a quarter of their times."""
+    source["plant"]["implementation"] = "switched"
+    source["plant"]["modulation"] = "unipolar"
+    source["timeline"]["end_time"] = 0.125
+    for event in source["timeline"]["events"]:
+        event["time"] = event["time"] / 4.0
+
+
 def reference_run(path: Path):
     """The experiment, its design and the in-process simulation."""
     experiment = load_experiment(path)
@@ -159,11 +168,12 @@ def watcher(ros_context):  # noqa: F811
         "lcl_grid_following",  # trips: the one-sample delay destabilizes this design
         "lcl_grid_following_ideal_sampling",  # the same without delay: runs to its end
         "dc_l_filter_pi",
+        "switched",  # grid-forming on the PWM H-bridge model (unipolar), 0.15 s
     ],
 )
 def test_lockstep_run_equals_in_process_simulation(processes, tmp_path, name):  # noqa: F811
-    edit = shorten_dc if name == "dc_l_filter_pi" and not FULL else None
-    path = experiment_file(tmp_path, name, edit)
+    edit = {"dc_l_filter_pi": None if FULL else shorten_dc, "switched": switched_short}.get(name)
+    path = experiment_file(tmp_path, "grid_forming_case_iv" if name == "switched" else name, edit)
     experiment, design, reference = reference_run(path)
     report_dir = tmp_path / "report"
     _, _, scenario = run_three_processes(processes, path, report_dir)

@@ -1,5 +1,5 @@
 # Parameters of the inverter_plant node (standard --params-file format). The scenario node
-# overwrites the plant, protection and delay values from the experiment file before each run;
+# overwrites the plant, implementation, protection and delay values from the experiment file before each run;
 # mode, real_time_factor, controller_timeout and clock_period are only set here.
 inverter_plant:
   ros__parameters:
@@ -12,6 +12,9 @@ inverter_plant:
     over_current: 60.0             # A
     over_voltage: 600.0            # V
     computation_delay_samples: 1
+    implementation: averaged       # averaged | switched (sine-triangle PWM H-bridge from Vdc)
+    modulation: bipolar            # switched: bipolar | unipolar
+    switching_frequency_hz: 20000.0  # switched: carrier, an integer multiple of the rate
     mode: lockstep                 # lockstep (deterministic) | free_running (watch live)
     real_time_factor: 0.01         # free_running: simulated s per wall s
     controller_timeout: 2.0        # wall s without a control before the plant trips

@@ -10,7 +10,6 @@ time limit, which is how the node and the commands call it.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import control as ct
@@ -28,6 +27,7 @@ from hinf_controller.generalized_plant import build_generalized_plant
 from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
 from hinf_controller.icov import IcovAnalysis, analyze_icov
 from hinf_controller.synthesis import SynthesisOptions, SynthesisResult, synthesize
+from inverter_plant.serialization import json_safe
 
 
 class DesignError(RuntimeError):
@@ -240,16 +240,3 @@ def design_controller_guarded(
         raise DesignError(str(exc)) from exc
     except ComputationFailed as exc:
         raise DesignError(f"{exc.exception_type}: {exc}") from exc
-
-
-def json_safe(value):
-    """A copy with every non-finite float replaced by None (JSON has no inf or nan)."""
-    if isinstance(value, dict):
-        return {key: json_safe(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(item) for item in value]
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    return value

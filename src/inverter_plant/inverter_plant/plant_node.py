@@ -57,6 +57,7 @@ from std_msgs.msg import String
 
 from inverter_plant.discrete import DiscretePlant
 from inverter_plant.exogenous import Timeline
+from inverter_plant.implementation import PlantImplementation
 from inverter_plant.models import PLANT_KINDS, PlantModel, make_plant
 from inverter_plant.parameters import LclParameters, LFilterParameters
 from inverter_plant.protection import ProtectionLimits
@@ -104,6 +105,7 @@ class PlantSettings:
     formulation: str
     parameters: LFilterParameters | LclParameters
     limits: ProtectionLimits
+    implementation: PlantImplementation
     computation_delay_samples: int
     mode: str
     real_time_factor: float
@@ -113,6 +115,15 @@ class PlantSettings:
     def model(self) -> PlantModel:
         """The plant model."""
         return make_plant(self.kind, self.parameters, self.formulation)
+
+    def build_plant(self, model: PlantModel):
+        """The averaged or switched plant object a run steps."""
+        return self.implementation.build(
+            model,
+            self.parameters.sample_time,
+            self.parameters.dc_link_voltage,
+            self.computation_delay_samples,
+        )
 
 
 def _positive(name: str, value: Any) -> float:
@@ -163,6 +174,15 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
         DiscretePlant(model, parameters.sample_time, delay)
     except ValueError as exc:
         raise ValueError(f"computation_delay_samples: {exc}") from None
+    try:
+        implementation = PlantImplementation(
+            implementation=values["implementation"],
+            modulation=values["modulation"],
+            switching_frequency_hz=values["switching_frequency_hz"],
+        )
+        implementation.build(model, parameters.sample_time, parameters.dc_link_voltage, delay)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"implementation: {exc}") from None
     mode = values["mode"]
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
@@ -171,6 +191,7 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
         formulation=values["formulation"],
         parameters=parameters,
         limits=limits,
+        implementation=implementation,
         computation_delay_samples=int(delay),
         mode=mode,
         real_time_factor=_positive("real_time_factor", values["real_time_factor"]),
@@ -229,6 +250,9 @@ class PlantNode(Node):
         self._declare("over_current", limits.over_current, "over-current trip, A")
         self._declare("over_voltage", limits.over_voltage, "over-voltage trip, V")
         self._declare("computation_delay_samples", 1, "control delay, samples")
+        self._declare("implementation", "averaged", "averaged | switched (PWM H-bridge)")
+        self._declare("modulation", "bipolar", "switched: bipolar | unipolar")
+        self._declare("switching_frequency_hz", 20e3, "switched: carrier, a multiple of the rate")
         self._declare("mode", "lockstep", "lockstep | free_running")
         self._declare("real_time_factor", 0.01, "free-running: sim s per wall s")
         self._declare("controller_timeout", 2.0, "wall s without a control before a trip")
@@ -308,11 +332,13 @@ class PlantNode(Node):
                     f"timeline sample time {timeline.sample_time!r} s differs from the plant's "
                     f"{settings.parameters.sample_time!r} s (control_rate_hz)"
                 )
+            model = settings.model()
             loop = SampleLoop(
-                settings.model(),
+                model,
                 timeline,
                 settings.limits,
                 settings.computation_delay_samples,
+                plant=settings.build_plant(model),
             )
         except (ValueError, KeyError, TypeError) as exc:
             reason = f"refused timeline of run {run_id}: {exc}"

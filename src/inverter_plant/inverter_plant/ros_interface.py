@@ -82,6 +82,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from inverter_plant.parameters import LclParameters, LFilterParameters
+from inverter_plant.serialization import json_safe  # noqa: F401 - part of this interface
 
 __all__ = [
     "PLANT_NODE",
@@ -318,21 +319,6 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"{type(value).__name__} is not JSON serializable")
-
-
-def json_safe(value: Any) -> Any:
-    """A copy with NaN and inf floats replaced by None, numpy scalars by Python numbers."""
-    if isinstance(value, Mapping):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return json_safe(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def parse_json(message: String) -> dict[str, Any]:

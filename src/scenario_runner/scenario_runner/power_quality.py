@@ -17,7 +17,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from hinf_controller.design import DesignError, design_controller_guarded, json_safe
+from hinf_controller.design import DesignError, design_controller_guarded
+from inverter_plant.serialization import json_safe
 from inverter_plant.thd import thd
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.experiment import Experiment, load_experiment

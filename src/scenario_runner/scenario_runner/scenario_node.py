@@ -83,6 +83,9 @@ def plant_parameters_of(experiment: Experiment) -> dict[str, Any]:
         "over_current": float(experiment.protection.over_current),
         "over_voltage": float(experiment.protection.over_voltage),
         "computation_delay_samples": int(config.computation_delay_samples),
+        "implementation": experiment.implementation.implementation,
+        "modulation": experiment.implementation.modulation,
+        "switching_frequency_hz": float(experiment.implementation.switching_frequency_hz),
     }
     values.update(_plant_fields(config))
     return values
