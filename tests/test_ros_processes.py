@@ -190,7 +190,26 @@ def test_lockstep_run_equals_in_process_simulation(processes, tmp_path, name):  
     )
     anomalies = {k: v for k, v in metrics["anomalies"].items() if v}
     assert not anomalies, anomalies
+    assert_mcap_holds_the_run(report_dir / "run.mcap", ros)
     print(f"{name}: {len(ros.data)} samples, {metrics['wall_time']}")
+
+
+def assert_mcap_holds_the_run(path: Path, recording) -> None:
+    """The run's MCAP file reads back every state row bit for bit, and the other topics."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        topics: dict[str, list] = {}
+        for _, channel, _, message in reader.iter_decoded_messages():
+            topics.setdefault(channel.topic, []).append(message)
+    rows = np.array([m.position for m in topics["/inverter/state"]])
+    assert np.array_equal(rows, recording.data)
+    assert list(topics["/inverter/state"][0].name) == list(recording.names)
+    assert len(topics["/inverter/measurement"]) == len(recording.data)
+    assert len(topics["/inverter/control"]) == len(recording.data)
+    assert "/scenario/timeline" in topics and "/inverter/event" in topics
 
 
 def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):  # noqa: F811

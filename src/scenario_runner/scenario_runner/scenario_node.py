@@ -18,6 +18,7 @@ means ``reports/<experiment>-<timestamp>``), ``run_timeout`` (wall s for the run
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -34,6 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -41,18 +43,23 @@ from std_srvs.srv import Trigger
 from hinf_controller.config import ControllerConfig
 from hinf_controller.controller_node import CONFIG_FIELDS
 from inverter_plant.ros_interface import (
+    CLOCK_QOS,
+    CLOCK_TOPIC,
+    CONTROL_TOPIC,
     CONTROLLER_NODE,
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
     EVENT_QOS,
     EVENT_TOPIC,
     LATCHED_QOS,
+    MEASUREMENT_TOPIC,
     PLANT_NODE,
     PLANT_PARAMETER_FIELDS,
     PLANT_PARAMETER_PREFIX,
     SCENARIO_NODE,
     STATE_QOS,
     STATE_TOPIC,
+    SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
     NamedArray,
@@ -66,12 +73,29 @@ from inverter_plant.ros_interface import (
 from inverter_plant.sample_loop import SampleLoop
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment, ExperimentError, load_experiment
-from scenario_runner.report import FAILED, FINISHED, TRIPPED, RunOutcome, write_report
+from scenario_runner.mcap_log import McapLog
+from scenario_runner.progress import ProgressLine
+from scenario_runner.report import FAILED, FINISHED, TRIPPED, RunOutcome, add_note, write_report
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
 #: Wall seconds to wait for the last state rows once the plant's final event has arrived.
 _ROWS_GRACE = 10.0
+#: Besides /inverter/state, the topics a run's MCAP recording holds (topic, type, QoS).
+TAPPED_TOPICS = (
+    (MEASUREMENT_TOPIC, JointState, STATE_QOS),  # KEEP_ALL on the reader: none dropped here
+    (CONTROL_TOPIC, JointState, STATE_QOS),
+    (TIMELINE_TOPIC, String, LATCHED_QOS),
+    (EVENT_TOPIC, String, EVENT_QOS),
+    (CLOCK_TOPIC, Clock, CLOCK_QOS),
+    (DIAGNOSTICS_TOPIC, DiagnosticArray, DIAGNOSTICS_QOS),
+    (SYNTHESIS_TOPIC, String, LATCHED_QOS),
+)
+
+
+def type_name(message_type) -> str:
+    """``package/msg/Name`` of a message class."""
+    return f"{message_type.__module__.split('.')[0]}/msg/{message_type.__name__}"
 
 
 def plant_parameters_of(experiment: Experiment) -> dict[str, Any]:
@@ -177,8 +201,15 @@ class ScenarioNode(Node):
         self.declare_parameter("run_timeout", 600.0)
         self.declare_parameter("start_timeout", 30.0)
         self.declare_parameter("synthesis_margin", 15.0)
+        self.declare_parameter("record_mcap", True)
         self._timeline_pub = self.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
         self.create_subscription(JointState, STATE_TOPIC, self._on_state, STATE_QOS, raw=True)
+        # Every other topic of a run, kept serialized for the MCAP file (a list append each).
+        self._tap: list[tuple[str, str, bytes, int]] | None = None
+        self._tap_counts: dict[str, int] = {}
+        for topic, message_type, qos in TAPPED_TOPICS:
+            callback = functools.partial(self._on_tap, topic, type_name(message_type))
+            self.create_subscription(message_type, topic, callback, qos, raw=True)
         self.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
         self.create_subscription(
             DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, DIAGNOSTICS_QOS
@@ -204,6 +235,13 @@ class ScenarioNode(Node):
         recorder = self._recorder
         if recorder is not None:
             recorder.raw.append(message)
+        self._on_tap(STATE_TOPIC, "sensor_msgs/msg/JointState", message)
+
+    def _on_tap(self, topic: str, message_type: str, message: bytes) -> None:
+        tap = self._tap
+        if tap is not None:
+            tap.append((topic, message_type, message, time.time_ns()))
+            self._tap_counts[topic] = self._tap_counts.get(topic, 0) + 1
 
     def _on_event(self, message: String) -> None:
         try:
@@ -291,11 +329,25 @@ class ScenarioNode(Node):
         if recorder is not None and recorder.rows > 0:
             recording = recorder.recording(outcome.reason if outcome.status == TRIPPED else None)
         self.report_path = write_report(report_dir, experiment, recording, outcome, name)
+        if self._tap:
+            self._write_mcap(self.report_path / "run.mcap")
         self.get_logger().info(
             f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''}; "
             f"report in {self.report_path}"
         )
         return outcome
+
+    def _write_mcap(self, path: Path) -> None:
+        tap, self._tap = self._tap, None
+        log = McapLog(path)
+        for topic, message_type, data, stamp in tap:
+            log.write(topic, message_type, data, stamp)
+        log.close()
+        add_note(
+            path.parent,
+            f"every topic of the run is in {path.name} ({len(tap)} messages, ROS 2 schemas: "
+            "PlotJuggler and Foxglove open it, ros2 bag play replays it)",
+        )
 
     def _run(self, experiment: Experiment, wall: dict) -> tuple[RunOutcome, _Recorder | None]:
         start_timeout = float(self._parameter("start_timeout"))
@@ -343,6 +395,8 @@ class ScenarioNode(Node):
         self._recorder = recorder
         self._diagnostics.clear()
         self._collect_diagnostics = True
+        self._tap_counts = {}
+        self._tap = [] if self._parameter("record_mcap") else None
         self._timeline_pub.publish(
             json_message(
                 {
@@ -354,7 +408,17 @@ class ScenarioNode(Node):
         )
         t0 = time.monotonic()
         run_timeout = float(self._parameter("run_timeout"))
-        final = self._wait_event(("finished", "tripped"), "started", start_timeout, run_timeout)
+        progress = ProgressLine()
+        end_time = experiment.timeline.end_sample * experiment.sample_time
+
+        def show_progress():
+            simulated = recorder.count * experiment.sample_time
+            progress.show(f"{experiment.name}: t = {simulated:.4f} s of {end_time:.4g} s")
+
+        final = self._wait_event(
+            ("finished", "tripped"), "started", start_timeout, run_timeout, show_progress
+        )
+        progress.close()
         wall["run"] = time.monotonic() - t0
         outcome = RunOutcome(FAILED, "", run_id=run_id, design=design)
         if final is None:
@@ -368,6 +432,13 @@ class ScenarioNode(Node):
             deadline = time.monotonic() + _ROWS_GRACE
             while recorder.count < rows and time.monotonic() < deadline:
                 time.sleep(0.01)
+            if self._tap is not None:
+                # The recording holds the measurements and controls of every row too.
+                while time.monotonic() < deadline and any(
+                    self._tap_counts.get(topic, 0) < rows
+                    for topic in (MEASUREMENT_TOPIC, CONTROL_TOPIC)
+                ):
+                    time.sleep(0.01)
         self._collect_diagnostics = False
         self._recorder = None
         recorder.decode()
@@ -388,9 +459,13 @@ class ScenarioNode(Node):
         outcome.anomalies.update(self._controller_anomalies())
         return outcome, recorder
 
-    def _wait_event(self, final_events, start_event, start_timeout, run_timeout) -> dict | None:
+    def _wait_event(
+        self, final_events, start_event, start_timeout, run_timeout, tick=None
+    ) -> dict | None:
         deadline = time.monotonic() + start_timeout
         while not self._abort.is_set():
+            if tick is not None:
+                tick()
             for name in final_events:
                 if name in self._events:
                     return self._events[name]
