@@ -75,6 +75,7 @@ from hinf_controller.synthesis import (
     closed_loop,
     synthesize,
 )
+from scenario_runner.progress import ProgressLine
 from scenario_runner.study_cache import PointCache, json_safe, point_key
 
 DEFAULT_EXPERIMENT = "grid_forming_case_iv"
@@ -928,15 +929,18 @@ class _Worker:
 
 
 class Progress:
-    """One status line on a terminal (``\\r``-updated); nothing at all when not a tty."""
+    """How many points of a batch are done (and cached, failed), on one terminal line."""
 
     def __init__(self, stream=None, enabled: bool | None = None):
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.line = ProgressLine(stream, enabled)
         self.total = self.done = self.cached = self.failed = 0
         self.label = ""
         self.start = time.perf_counter()
         self._lock = threading.Lock()
+
+    @property
+    def enabled(self) -> bool:
+        return self.line.enabled
 
     def add(self, count: int, label: str = "") -> None:
         with self._lock:
@@ -952,25 +956,20 @@ class Progress:
         self._render()
 
     def _render(self) -> None:
-        if not self.enabled:
-            return
         with self._lock:
             elapsed = time.perf_counter() - self.start
             computed = self.done - self.cached
             rate = computed / elapsed if elapsed > 0 else 0.0
             left = self.total - self.done
             eta = f"{left / rate:4.0f} s" if rate > 0 and left else "   -"
-            line = (
-                f"\r{self.label[:28]:<28} {self.done:4d}/{self.total:<4d} "
+            text = (
+                f"{self.label[:28]:<28} {self.done:4d}/{self.total:<4d} "
                 f"cached {self.cached:4d}  failed {self.failed:3d}  {rate:5.1f} pts/s  eta {eta}"
             )
-            self.stream.write(line)
-            self.stream.flush()
+        self.line.show(text, force=self.done == self.total)
 
     def close(self) -> None:
-        if self.enabled and self.total:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.line.close()
 
 
 class StudyRunner:

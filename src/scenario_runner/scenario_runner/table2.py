@@ -22,6 +22,7 @@ from hinf_controller.design import DesignError, design_controller_guarded
 from scenario_runner.closed_loop import simulate
 from scenario_runner.experiment import load_experiment
 from scenario_runner.metrics import experiment_metrics
+from scenario_runner.progress import ProgressLine
 
 WU_CASES = {"1": "1", "lead": "0.01*(s/100+1)/(s/1e6+1)"}
 WD_CASES = {"1": "1", "lowpass": "1/(s/3147+1)"}
@@ -110,12 +111,16 @@ def table2_row(case: PaperCase, formulation: str, experiment_name: str) -> dict:
 
 
 def compute_table2(experiment_name: str = "grid_forming_case_iv") -> list[dict]:
-    """Every case in both formulations."""
-    return [
-        table2_row(case, formulation, experiment_name)
-        for formulation in FORMULATIONS
-        for case in PAPER_CASES
-    ]
+    """Every case in both formulations (progress on a terminal)."""
+    progress = ProgressLine()
+    jobs = [(case, formulation) for formulation in FORMULATIONS for case in PAPER_CASES]
+    rows = []
+    for done, (case, formulation) in enumerate(jobs):
+        progress.show(f"table2: {done}/{len(jobs)} designed and run", force=True)
+        rows.append(table2_row(case, formulation, experiment_name))
+    progress.show(f"table2: {len(jobs)}/{len(jobs)} designed and run", force=True)
+    progress.close()
+    return rows
 
 
 def _format(value) -> str:
