@@ -59,10 +59,14 @@ class ComputationFailed(RuntimeError):
 
 def _child(connection, function, args, kwargs):
     try:
-        connection.send(("ok", function(*args, **kwargs)))
-    except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent
-        detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
-        connection.send(("error", (type(exc).__name__, str(exc) or detail)))
+        try:
+            answer = ("ok", function(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent
+            detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            answer = ("error", (type(exc).__name__, str(exc) or detail))
+        connection.send(answer)
+    except (BrokenPipeError, EOFError):
+        pass  # the caller has gone (stopped, or gave up waiting): nobody to answer
     finally:
         connection.close()
 
