@@ -28,6 +28,7 @@ setup(
             "table2 = scenario_runner.table2:main",
             "bandwidth_study = scenario_runner.study:main",
             "thd_study = scenario_runner.power_quality:main",
+            "compare_dc = scenario_runner.comparison:main",
         ],
     },
 )
