@@ -37,7 +37,6 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -64,12 +63,10 @@ from inverter_plant.ros_interface import (
     SYNTHESIZE_SERVICE,
     NamedArray,
     diagnostic_array,
-    init_ros,
     json_message,
     json_safe,
-    make_executor,
     plant_parameter_overrides,
-    spin_until,
+    run_node,
 )
 
 #: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
@@ -445,22 +442,7 @@ def _json(content: dict) -> str:
 
 def main(args: list[str] | None = None) -> int:
     """Run the controller node until SIGINT or SIGTERM."""
-    stop = init_ros(args)
-    try:
-        node = ControllerNode()
-    except ConfigError as exc:
-        print(f"{CONTROLLER_NODE}: invalid parameters: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until(executor, stop.is_set, None)
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(ControllerNode, CONTROLLER_NODE, args)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -80,14 +79,12 @@ from inverter_plant.ros_interface import (
     TIMELINE_TOPIC,
     NamedArray,
     diagnostic_array,
-    init_ros,
     json_message,
     json_safe,
-    make_executor,
     parse_json,
     plant_parameter_overrides,
+    run_node,
     samples_to_stamp,
-    spin_until,
 )
 from inverter_plant.sample_loop import SampleLoop
 
@@ -612,22 +609,7 @@ class PlantNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node until SIGINT or SIGTERM."""
-    stop = init_ros(args)
-    try:
-        node = PlantNode()
-    except ValueError as exc:
-        print(f"{PLANT_NODE}: invalid parameters: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until(executor, stop.is_set, None)
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(PlantNode, PLANT_NODE, args)
 
 
 if __name__ == "__main__":

@@ -69,12 +69,14 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -423,7 +425,6 @@ def spin_until(
     bool
         ``done()`` at the end.
     """
-    import rclpy
 
     deadline = None if timeout is None else time.monotonic() + timeout
     context = getattr(executor, "context", None)
@@ -446,7 +447,6 @@ def init_ros(args: list[str] | None = None) -> threading.Event:
     handlers only set the event, and the process's spin loop (:func:`spin_until`, which
     returns every 50 ms) ends cleanly. Call it from the main thread.
     """
-    import rclpy
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -465,3 +465,38 @@ def parameter_messages(values: Mapping[str, Any]) -> list:
     from rclpy.parameter import Parameter
 
     return [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
+
+
+def run_node(make_node: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
+    """A node's process: build it, spin it until SIGINT or SIGTERM, shut down cleanly.
+
+    Parameters
+    ----------
+    make_node : callable
+        Builds the node; a ``ValueError`` (invalid parameters) ends the process with code 2.
+    name : str
+        For the error message.
+    args : list of str, optional
+        Command-line arguments (``--ros-args ...``).
+
+    Returns
+    -------
+    int
+        The process's exit code.
+    """
+    stop = init_ros(args)
+    try:
+        node = make_node()
+    except ValueError as exc:
+        print(f"{name}: invalid parameters: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        spin_until(executor, stop.is_set, None)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
