@@ -9,6 +9,8 @@ python3 -m venv .venv
 pip() { .venv/bin/python -m pip --quiet "$@" 2>&1 | { grep -v "^WARNING: Location" || true; }; }
 pip install -r requirements.txt
 for pkg in inverter_plant hinf_controller scenario_runner; do
-  pip install --no-deps --no-build-isolation -e "src/$pkg"
+  # PEP 660 editable install (the setup.py develop fallback of older pip chokes on the
+  # ament-style [develop] script_dir in setup.cfg, which colcon needs).
+  pip install --no-deps --no-build-isolation --use-pep517 -e "src/$pkg"
 done
 echo "setup: .venv ready ($(.venv/bin/python --version))"
