@@ -250,11 +250,9 @@ class ControllerNode(Node):
                     "published)",
                 )
                 return
-            control = active.control
-            control_message = control.encode_row(
-                np.concatenate(([float(sample)], output)), message.header.stamp
+            self._control_pub.publish(
+                active.control.encode_stamped(sample, output, message.header.stamp)
             )
-            self._control_pub.publish(control_message)
             self._last_output = output
             self._last_measurement = measurement.copy()
             self._last_sample = sample

@@ -375,7 +375,9 @@ class PlantNode(Node):
         if not np.isfinite(measurement).all():
             run.loop.trip(f"non-finite measurement at sample {sample}")
             return False
-        self._measurement_pub.publish(run.measurement.encode(sample, measurement, run.sample_time))
+        self._measurement_pub.publish(
+            run.measurement.encode_values(sample, measurement, sample, run.sample_time)
+        )
         if sample % run.clock_every == 0:
             self._clock_message.clock = samples_to_stamp(sample, run.sample_time)
             self._clock_pub.publish(self._clock_message)
@@ -396,9 +398,7 @@ class PlantNode(Node):
             run.expected = sample + 1
             run.pending_since = time.monotonic()
             self._publish_measurement(run)
-        self._state_pub.publish(
-            run.state_codec.encode_row(row, samples_to_stamp(sample, run.sample_time))
-        )
+        self._state_pub.publish(run.state_codec.encode_row_at(row, sample, run.sample_time))
         if loop.trip_reason is not None:
             # The tripping sample: this one, or the next if its measurement was not finite.
             self._end_run(run, "tripped", loop.sample, loop.trip_reason)

@@ -79,7 +79,9 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import Executor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -258,26 +260,86 @@ class NamedArray:
             raise ValueError(f"the first name must be {SAMPLE!r}, got {names!r}")
         self.names: list[str] = names
         self.size = len(names)
-        self._buffer = np.empty(self.size)
         self._message = JointState()
         self._message.name = self.names
+        # The message's position array is allocated once and written in place through a
+        # float64 view (an array.array whose buffer is exported cannot be resized); rclpy
+        # serializes it on publish, so no per-sample array or Time object is created.
+        self._adopt_position()
+        self._stamp = self._message.header.stamp
+
+    def _adopt_position(self) -> None:
+        # The setter may copy the array (without field checks it does): view the stored one.
+        self._message.position = array.array("d", bytes(8 * self.size))
+        self._position = self._message.position
+        self._buffer = np.frombuffer(self._position, dtype=np.float64)
 
     def encode(self, sample: int, values: np.ndarray, sample_time: float) -> JointState:
         """The message for ``[sample, *values]`` stamped ``sample * sample_time`` (reused)."""
+        return self.encode_values(sample, values, sample, sample_time)
+
+    def encode_values(
+        self, sample: int, values: np.ndarray, stamp_sample: int, sample_time: float
+    ) -> JointState:
+        """The message for ``[sample, *values]`` stamped ``stamp_sample * sample_time``."""
+        message = self._prepare()
         buffer = self._buffer
         buffer[0] = sample
         buffer[1:] = values
-        return self._fill(buffer, samples_to_stamp(sample, sample_time))
+        self._set_stamp(stamp_sample, sample_time)
+        return message
+
+    def encode_stamped(self, sample: int, values: np.ndarray, stamp: Time) -> JointState:
+        """The message for ``[sample, *values]`` with a copy of ``stamp`` (reused)."""
+        message = self._prepare()
+        if len(values) + 1 == self.size:
+            buffer = self._buffer
+            buffer[0] = sample
+            buffer[1:] = values
+        else:  # not this codec's length: a message of that length, as it is
+            message.position = array.array("d", [float(sample), *map(float, values)])
+        own = self._stamp
+        own.sec = stamp.sec
+        own.nanosec = stamp.nanosec
+        return message
 
     def encode_row(self, row: np.ndarray, stamp: Time) -> JointState:
         """The message for a row that already starts with the sample index (reused)."""
-        return self._fill(np.asarray(row, dtype=np.float64), stamp)
-
-    def _fill(self, values: np.ndarray, stamp: Time) -> JointState:
-        message = self._message
-        message.header.stamp = stamp
-        message.position = array.array("d", values.tobytes())
+        message = self._fill_row(row)
+        own = self._stamp
+        own.sec = stamp.sec
+        own.nanosec = stamp.nanosec
         return message
+
+    def encode_row_at(self, row: np.ndarray, sample: int, sample_time: float) -> JointState:
+        """`encode_row` stamped ``sample * sample_time`` (reused; no Time object created)."""
+        message = self._fill_row(row)
+        self._set_stamp(sample, sample_time)
+        return message
+
+    def _prepare(self) -> JointState:
+        """The reused message, its own name list, stamp and position array in place."""
+        message = self._message
+        if message.position is not self._position:  # replaced: a preallocated one again
+            self._adopt_position()
+        if message.header.stamp is not self._stamp:
+            message.header.stamp = self._stamp
+        return message
+
+    def _fill_row(self, row: np.ndarray) -> JointState:
+        message = self._prepare()
+        if len(row) == self.size:
+            self._buffer[:] = row
+        else:  # not this codec's length: a message of that length, as it is
+            message.position = array.array("d", np.asarray(row, dtype=np.float64).tobytes())
+        return message
+
+    def _set_stamp(self, sample: int, sample_time: float) -> None:
+        """The message's stamp set to ``sample * sample_time``, as `samples_to_stamp` does."""
+        seconds, nanoseconds = divmod(round(sample * sample_time * 1e9), 1_000_000_000)
+        stamp = self._stamp
+        stamp.sec = int(seconds)
+        stamp.nanosec = int(nanoseconds)
 
     def matches(self, message: JointState) -> bool:
         """The message carries exactly this list of names."""
@@ -419,6 +481,9 @@ def spin_until(
 
     ``spin_once`` with a short timeout is used rather than ``spin``: rclpy's EventsExecutor
     does not return from ``spin`` on SIGINT here, and a bounded loop always ends.
+    With the EventsExecutor each round runs every event for up to `step` seconds
+    (``spin_until_future_complete`` on a future that never completes), so ``done()`` is seen
+    at most `step` seconds late.
 
     Returns
     -------
@@ -428,6 +493,11 @@ def spin_until(
 
     deadline = None if timeout is None else time.monotonic() + timeout
     context = getattr(executor, "context", None)
+    # rclpy's EventsExecutor (C++, not an rclpy.executors.Executor) runs one event per
+    # spin_once; with a future that never completes, spin_until_future_complete runs every
+    # event for up to `step` seconds in one call, which saves a Python round per event.
+    slices = not isinstance(executor, Executor) and hasattr(executor, "spin_until_future_complete")
+    never = Future() if slices else None
     while not done():
         if deadline is not None and time.monotonic() >= deadline:
             break
@@ -435,7 +505,11 @@ def spin_until(
             break
         if context is None and not rclpy.ok():
             break
-        executor.spin_once(timeout_sec=step)
+        if slices:
+            wait = step if deadline is None else min(step, max(deadline - time.monotonic(), 1e-3))
+            executor.spin_until_future_complete(never, timeout_sec=wait)
+        else:
+            executor.spin_once(timeout_sec=step)
     return done()
 
 
