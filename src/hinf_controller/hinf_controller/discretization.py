@@ -521,11 +521,17 @@ class DiscreteController:
         self.input_names = tuple(input_names)
         self.output_names = tuple(output_names)
         self.sample_time = sample_time
-        self._state = np.zeros(n)
-        self._next_state = np.zeros(n)
-        self._output = np.zeros(p)
-        self._feedthrough = np.zeros(p)
-        self._input_update = np.zeros(n)
+        # One product per sample: [u_k; x_{k+1}] = [[C, D], [A, B]] @ [x_k; y_k], with
+        # preallocated vectors (the lock-step path runs this at tens of kHz).
+        self._system = np.zeros((p + n, n + m))
+        self._system[:p, :n] = C
+        self._system[:p, n:] = D
+        self._system[p:, :n] = A
+        self._system[p:, n:] = B
+        self._stacked = np.zeros(n + m)  # [x_k; y_k]
+        self._result = np.zeros(p + n)  # [u_k; x_{k+1}]
+        self._state = self._stacked[:n]
+        self._input_shape = (m,)
 
     @classmethod
     def from_statespace(cls, Kd: control.StateSpace) -> DiscreteController:
@@ -565,18 +571,14 @@ class DiscreteController:
         return self._state.copy()
 
     def _measurement(self, measurement) -> np.ndarray:
-        y = np.asarray(measurement, dtype=float).reshape(-1)
-        if y.size != self.n_inputs:
-            raise ValueError(f"expected {self.n_inputs} measurements, got {y.size}")
-        if not np.all(np.isfinite(y)):
+        y = np.asarray(measurement, dtype=float)
+        if y.shape != self._input_shape:
+            y = y.reshape(-1)
+            if y.size != self.n_inputs:
+                raise ValueError(f"expected {self.n_inputs} measurements, got {y.size}")
+        if not all(map(math.isfinite, y)):  # the fastest exact test for a few values
             raise ValueError(f"measurement is not finite: {y}")
         return y
-
-    def _compute_output(self, y: np.ndarray) -> np.ndarray:
-        np.dot(self._C, self._state, out=self._output)
-        np.dot(self._D, y, out=self._feedthrough)
-        self._output += self._feedthrough
-        return self._output
 
     def output(self, measurement) -> np.ndarray:
         """Control output ``C x_k + D y_k`` for the current state, without advancing it.
@@ -586,7 +588,10 @@ class DiscreteController:
         ValueError
             If `measurement` has the wrong size or is not finite.
         """
-        return self._compute_output(self._measurement(measurement)).copy()
+        y = self._measurement(measurement)
+        stacked = self._stacked.copy()
+        stacked[self.n_states :] = y
+        return (self._system @ stacked)[: self.n_outputs]
 
     def step(self, measurement) -> np.ndarray:
         """Control output for this sample, then advance the state one sample.
@@ -608,12 +613,14 @@ class DiscreteController:
             is then left unchanged.
         """
         y = self._measurement(measurement)
-        u = self._compute_output(y).copy()
-        np.dot(self._A, self._state, out=self._next_state)
-        np.dot(self._B, y, out=self._input_update)
-        self._next_state += self._input_update
-        self._state, self._next_state = self._next_state, self._state
-        return u
+        n = self._state.size
+        stacked = self._stacked
+        stacked[n:] = y
+        result = self._result
+        np.matmul(self._system, stacked, out=result)
+        p = result.size - n
+        stacked[:n] = result[p:]
+        return result[:p].copy()
 
     def reset(self, state=None) -> None:
         """Set the state to zero, or to `state`."""

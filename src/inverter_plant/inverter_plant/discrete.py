@@ -156,19 +156,23 @@ class DiscretePlant:
         self.Dd = feedthrough.copy()
 
         n_states = model.n_states
+        n_exogenous = model.n_exogenous
         self._n_control = n_control
-        self._n_inputs = n_control + model.n_exogenous
-        self._n_exogenous = model.n_exogenous
-        # Measurement matrices: no control feedthrough (checked above).
-        self._c_meas = self.Cd[:n_meas]
-        self._d_meas_exo = self.Dd[:n_meas, n_control:]
-        # Preallocated work arrays so that step() allocates nothing.
-        self._state = np.zeros(n_states)
+        self._n_exogenous = n_exogenous
+        # One work vector [x_k; w_k; u_applied] and one product per quantity, so that a sample
+        # costs three small matrix-vector products and allocates only what it returns.
+        self._work = np.zeros(n_states + n_exogenous + n_control)
+        self._state = self._work[:n_states]
+        self._exogenous_slot = self._work[n_states : n_states + n_exogenous]
+        self._control_slot = self._work[n_states + n_exogenous :]
+        self._state_and_exogenous = self._work[: n_states + n_exogenous]
+        self._state_update = np.hstack([self.Ad, self.Bd[:, n_control:], self.Bd[:, :n_control]])
+        self._outputs = np.hstack([self.Cd, self.Dd[:, n_control:], self.Dd[:, :n_control]])
+        # Measurements: no control feedthrough (checked above): they read x_k and w_k only.
+        self._measurements = self._outputs[:n_meas, : n_states + n_exogenous].copy()
         self._state_view = self._state.view()
         self._state_view.flags.writeable = False
         self._next_state = np.zeros(n_states)
-        self._input_term = np.zeros(n_states)
-        self._input = np.zeros(self._n_inputs)  # [u_applied; w_k]
         # Ring buffer of controls waiting to be applied; slot _delay_head is the oldest.
         self._delay_line = np.zeros((max(self.computation_delay_samples, 1), n_control))
         self._delay_head = 0
@@ -188,7 +192,7 @@ class DiscretePlant:
         control of the previous interval (what the PWM register holds until rewritten).
         """
         if self.computation_delay_samples == 0:
-            return self._input[: self._n_control].copy()
+            return self._control_slot.copy()
         return self._delay_line[self._delay_head].copy()
 
     def reset(self, state: np.ndarray | None = None) -> None:
@@ -216,17 +220,25 @@ class DiscretePlant:
             self._state[:] = values
         self._delay_line[:] = 0.0
         self._delay_head = 0
-        self._input[:] = 0.0
+        self._work[self._state.size :] = 0.0  # w and the applied control
         self.sample = 0
 
-    def _exogenous_vector(self, exogenous: np.ndarray) -> np.ndarray:
+    def _set_exogenous(self, exogenous: np.ndarray) -> None:
         values = np.asarray(exogenous, dtype=float)
-        if values.shape != (self._n_exogenous,):
+        if values.shape != self._exogenous_slot.shape:
             raise ValueError(
                 f"exogenous must have shape ({self._n_exogenous},) for "
                 f"{self.model.exogenous_inputs}, got {values.shape}"
             )
-        return values
+        self._exogenous_slot[:] = values
+
+    def _set_applied(self, control: np.ndarray | None) -> None:
+        """The control slot: the control applied over ``[k, k+1)`` (see `signals`)."""
+        if self.computation_delay_samples == 0:
+            if control is not None:
+                self._control_slot[:] = np.asarray(control, dtype=float).reshape(self._n_control)
+        else:
+            self._control_slot[:] = self._delay_line[self._delay_head]
 
     def measurement(self, exogenous: np.ndarray) -> np.ndarray:
         """Measurements ``y_k`` from ``x_k`` and the exogenous inputs ``w_k``.
@@ -241,8 +253,8 @@ class DiscretePlant:
         ndarray, shape (n_measurements,)
             In ``model.measurements`` order.
         """
-        w = self._exogenous_vector(exogenous)
-        return self._c_meas @ self._state + self._d_meas_exo @ w
+        self._set_exogenous(exogenous)
+        return self._measurements @ self._state_and_exogenous
 
     def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
         """All outputs at sample k, including those fed through from the control input.
@@ -262,13 +274,9 @@ class DiscretePlant:
         ndarray, shape (n_outputs,)
             In ``model.output_names`` order.
         """
-        w = self._exogenous_vector(exogenous)
-        if control is not None and self.computation_delay_samples == 0:
-            u = np.asarray(control, dtype=float).reshape(self._n_control)
-        else:
-            u = self.applied_control
-        n_control = self._n_control
-        return self.Cd @ self._state + self.Dd[:, :n_control] @ u + self.Dd[:, n_control:] @ w
+        self._set_exogenous(exogenous)
+        self._set_applied(control)
+        return self._outputs @ self._work
 
     def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
         """Advance from ``x_k`` to ``x_{k+1}``.
@@ -286,19 +294,18 @@ class DiscretePlant:
         ValueError
             If an argument has the wrong shape.
         """
-        n_control = self._n_control
-        w = self._exogenous_vector(exogenous)
+        self._set_exogenous(exogenous)
+        control = np.asarray(control, dtype=float)
+        if control.shape != self._control_slot.shape:
+            control = control.reshape(self._n_control)
         if self.computation_delay_samples == 0:
-            self._input[:n_control] = control
+            self._control_slot[:] = control
         else:
             head = self._delay_head
             # The oldest queued control is applied now; the new one takes its slot.
-            self._input[:n_control] = self._delay_line[head]
+            self._control_slot[:] = self._delay_line[head]
             self._delay_line[head] = control
             self._delay_head = (head + 1) % self.computation_delay_samples
-        self._input[n_control:] = w
-        np.matmul(self.Ad, self._state, out=self._next_state)
-        np.matmul(self.Bd, self._input, out=self._input_term)
-        self._next_state += self._input_term
+        np.matmul(self._state_update, self._work, out=self._next_state)
         self._state[:] = self._next_state
         self.sample += 1

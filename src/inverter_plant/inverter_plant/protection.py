@@ -2,11 +2,14 @@
 
 A real inverter trips (opens its switches) when a current or voltage exceeds the ratings of its
 semiconductors and capacitors; a simulation should also stop once a state has diverged to
-NaN or infinity. `check_trip` applies both checks to the output vector of a plant.
+NaN or infinity. `check_trip` applies both checks to the output vector of a plant; `TripCheck`
+is the same decision prepared once for a plant, for the per-sample path.
 """
 
 from __future__ import annotations
 
+import operator
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,7 +17,7 @@ import numpy as np
 from .models import PlantModel
 from .parameters import POSITIVE, ParameterSet, quantity_field
 
-__all__ = ["ProtectionLimits", "check_trip"]
+__all__ = ["ProtectionLimits", "TripCheck", "check_trip"]
 
 
 @dataclass(frozen=True)
@@ -109,3 +112,50 @@ def check_trip(
         if tripped:
             return f"{kind}: {', '.join(tripped)}"
     return None
+
+
+class TripCheck:
+    """`check_trip` for one plant and one set of limits, prepared for the per-sample path.
+
+    Every output gets a bound: its limit for a current or voltage signal, the largest finite
+    float otherwise. ``|value| <= bound`` for all outputs is then false exactly when
+    `check_trip` reports something (a NaN compares false, an infinity exceeds every bound),
+    and only then is `check_trip` called for the reason.
+
+    Parameters
+    ----------
+    model : PlantModel
+    limits : ProtectionLimits
+
+    Examples
+    --------
+    >>> from inverter_plant.models import lcl_grid_following_plant
+    >>> from inverter_plant.parameters import LclParameters
+    >>> check = TripCheck(lcl_grid_following_plant(LclParameters()), ProtectionLimits())
+    >>> check(np.array([0.0, 75.3, 300.0, 10.0, 320.0]))
+    'over-current: |i_inv| = 75.3 A > 60 A'
+    >>> check(np.array([0.0, 5.0, 300.0, 5.0, 320.0])) is None
+    True
+    """
+
+    def __init__(self, model: PlantModel, limits: ProtectionLimits):
+        self.model = model
+        self.limits = limits
+        bounds = [sys.float_info.max] * len(model.output_names)
+        for signals, limit in (
+            (model.current_signals, limits.over_current),
+            (model.voltage_signals, limits.over_voltage),
+        ):
+            for name in signals:
+                bounds[model.output_index(name)] = float(limit)
+        self._bounds = bounds
+
+    def __call__(self, signal_values: np.ndarray) -> str | None:
+        """The trip reason for these outputs, or None (as `check_trip`)."""
+        values = np.asarray(signal_values, dtype=float)
+        # Plain floats: for a handful of values this is faster than any numpy expression.
+        if values.shape == (len(self._bounds),) and all(
+            map(operator.le, map(abs, values.tolist()), self._bounds)
+        ):
+            return None
+        return check_trip(self.model, values, self.limits)

@@ -13,12 +13,14 @@ floating-point operations in the same order and agree sample by sample. Per samp
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from inverter_plant.discrete import DiscretePlant
 from inverter_plant.exogenous import Timeline
 from inverter_plant.models import PlantModel
-from inverter_plant.protection import ProtectionLimits, check_trip
+from inverter_plant.protection import ProtectionLimits, TripCheck
 
 
 class SampleLoop:
@@ -86,8 +88,13 @@ class SampleLoop:
             + tuple(f"command_{c}" for c in model.control_inputs)
         )
         self.trip_reason: str | None = None
+        self._trip_check = TripCheck(model, limits)
         self._exogenous = timeline.values(0)
         self._row = np.empty(len(self.record_names))
+        n_w, n_y = len(model.exogenous_inputs), len(model.output_names)
+        self._exogenous_columns = slice(2, 2 + n_w)
+        self._signal_columns = slice(2 + n_w, 2 + n_w + n_y)
+        self._control_columns = slice(2 + n_w + n_y, None)
 
     @property
     def sample(self) -> int:
@@ -131,14 +138,13 @@ class SampleLoop:
         row = self._row
         row[0] = k
         row[1] = k * self.timeline.sample_time
-        n_w = len(self._exogenous)
-        row[2 : 2 + n_w] = self._exogenous
-        row[2 + n_w : 2 + n_w + len(signals)] = signals
-        row[2 + n_w + len(signals) :] = control
-        if not np.all(np.isfinite(control)):
+        row[self._exogenous_columns] = self._exogenous
+        row[self._signal_columns] = signals
+        row[self._control_columns] = control
+        if not all(map(math.isfinite, control)):
             self.trip_reason = f"non-finite control at sample {k}: {control.tolist()}"
         else:
-            self.trip_reason = check_trip(self.model, signals, self.limits)
+            self.trip_reason = self._trip_check(signals)
         if self.trip_reason is None:
             self.plant.step(control, self._exogenous)
         return row.copy()
