@@ -22,12 +22,14 @@ from inverter_plant.ros_interface import (
     EVENT_TOPIC,
     LATCHED_QOS,
     MEASUREMENT_TOPIC,
-    STATE_QOS,
+    RECORD_QOS,
+    RECORD_TOPIC,
     STATE_TOPIC,
     STREAM_QOS,
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
     NamedArray,
+    RecordBlock,
     json_message,
     make_executor,
     samples_to_stamp,
@@ -37,18 +39,63 @@ pytestmark = pytest.mark.ros
 
 
 def test_named_array_round_trip():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
     codec = NamedArray(["v_err", "i", "i_inv"])
     values = np.array([1.5, -2.25, math.pi])
-    message = codec.encode(7, values, 5e-5)
+    data = codec.encode(7, values, 7, 5e-5)
+    message = deserialize_message(data, JointState)
     assert list(message.name) == ["sample", "v_err", "i", "i_inv"]
-    assert NamedArray.sample_of(message) == 7
-    assert NamedArray.values_of(message).tolist() == values.tolist()  # exact float64
+    assert list(message.position) == [7.0, *values.tolist()]  # exact float64
     assert (message.header.stamp.sec, message.header.stamp.nanosec) == (0, 350_000)
+    assert codec.decode(data).tolist() == [7.0, *values.tolist()]
+    assert NamedArray.sample_of(codec.decode(data)) == 7
     stamp = samples_to_stamp(150_000, 2e-4)
     assert (stamp.sec, stamp.nanosec) == (30, 0)
-    message.position[0] = 2.5
+    assert codec.decode(codec.encode(150_000, values, 150_000, 2e-4)) is not None
     with pytest.raises(ValueError, match="not a non-negative integer"):
-        NamedArray.sample_of(message)
+        NamedArray.sample_of(np.array([2.5, 0.0]))
+    # Another serialization of the same names (a frame_id): decoded through rclpy.
+    message.header.frame_id = "inverter"
+    other = serialize_message(message)
+    assert len(other) != len(data)
+    assert codec.decode(other).tolist() == [7.0, *values.tolist()]
+    assert codec.stamp_of(other) == codec.stamp_of(data)
+    # Other names, or one name fewer: not this codec's message.
+    assert NamedArray(["v_err", "i", "i_out"]).decode(data) is None
+    assert NamedArray(["v_err", "i"]).decode(data) is None
+
+
+def test_named_array_ignores_alignment_padding():
+    """A serializer leaves CDR padding uninitialized: another process's bytes differ there."""
+    codec = NamedArray(["v_err", "i", "i_inv"])
+    data = bytearray(codec.encode(3, np.array([1.0, 2.0, 3.0]), 3, 5e-5))
+    names = range(codec._stamp_offset + 8, codec._values_offset)  # frame_id, names, count
+    padding = [i for i in names if codec._layout.match(bytes(data[:i] + b"\xab" + data[i + 1 :]))]
+    assert padding, "the layout has padding bytes"  # e.g. after "sample\0"
+    for i in padding:
+        data[i] = 0xAB
+    row = codec.decode(bytes(data))
+    assert row.tolist() == [3.0, 1.0, 2.0, 3.0]
+    # A changed name byte is not padding.
+    name = bytes(data).index(b"v_err")
+    data[name] = ord("w")
+    assert codec.decode(bytes(data)) is None
+
+
+def test_record_block_round_trip():
+    from rclpy.serialization import serialize_message
+
+    block = RecordBlock(["sample", "time", "v"], capacity=3)
+    assert not block.add(np.array([0.0, 0.0, 1.0]), 100.0)
+    assert not block.add(np.array([1.0, 5e-5, 2.0]), 100.5)
+    message = block.message()
+    assert [d.label for d in message.layout.dim] == ["sample", "sample,time,v,wall_time"]
+    rows = RecordBlock.decode(serialize_message(message), ["sample", "time", "v"])
+    assert rows.tolist() == [[0.0, 0.0, 1.0, 100.0], [1.0, 5e-5, 2.0, 100.5]]
+    assert block.count == 0
+    assert RecordBlock.decode(serialize_message(message), ["sample", "time", "w"]) is None
 
 
 class Harness:
@@ -58,12 +105,12 @@ class Harness:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import String
+        from std_msgs.msg import Float64MultiArray, String
 
         self.nodes = nodes
         self.node = Node("test_harness", context=context)
         self.lock = threading.Lock()
-        self.received = {"measurement": [], "control": [], "state": [], "event": []}
+        self.received = {"measurement": [], "control": [], "state": [], "record": [], "event": []}
         self.diagnostics: list = []
         self.control_pub = self.node.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
         self.measurement_pub = self.node.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
@@ -71,7 +118,8 @@ class Harness:
         for key, topic, kind, qos in (
             ("measurement", MEASUREMENT_TOPIC, JointState, STREAM_QOS),
             ("control", CONTROL_TOPIC, JointState, STREAM_QOS),
-            ("state", STATE_TOPIC, JointState, STATE_QOS),
+            ("state", STATE_TOPIC, JointState, STREAM_QOS),
+            ("record", RECORD_TOPIC, Float64MultiArray, RECORD_QOS),
             ("event", EVENT_TOPIC, String, EVENT_QOS),
         ):
             self.node.create_subscription(kind, topic, self._keeper(key), qos)
@@ -87,6 +135,8 @@ class Harness:
         def keep(message):
             if key == "event":
                 message = json.loads(message.data)
+            elif key == "record":
+                message = (message.layout.dim[1].label, list(message.data))
             else:
                 message = (list(message.name), list(message.position))
             with self.lock:
@@ -240,6 +290,15 @@ def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
     send_control(harness, 6)  # nothing is pending any more
     assert wait_until(lambda: harness.diagnosed("no run is in progress"), 5)
     assert harness.count("state") == 6 and harness.count("measurement") == 6
+    # The record holds the same six rows, each with its wall time, out before the final event.
+    with harness.lock:
+        records = list(harness.received["record"])
+        states = [row for _, row in harness.received["state"]]
+    label = records[0][0]
+    assert label.split(",")[-1] == "wall_time" and label.split(",")[:-1] == harness.last("state")[0]
+    width = len(label.split(","))
+    rows = [values[i : i + width] for _, values in records for i in range(0, len(values), width)]
+    assert [row[:-1] for row in rows] == states
     # The same run id again is ignored; a new one uses the new protection limit.
     start_run(harness, "run-end", timeline)
     start_run(harness, "run-next", timeline)

@@ -36,8 +36,11 @@ from hinf_controller.design import design_controller_guarded
 from inverter_plant.ros_interface import (
     CLOCK_QOS,
     CLOCK_TOPIC,
+    CONTROL_TOPIC,
     EVENT_QOS,
     EVENT_TOPIC,
+    MEASUREMENT_TOPIC,
+    STREAM_QOS,
     SYNTHESIZE_SERVICE,
     make_executor,
     parameter_messages,
@@ -105,11 +108,16 @@ class Watcher:
         from rcl_interfaces.srv import SetParameters
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
         self.node = Node("test_watcher", context=context)
         self.events: list[dict] = []
+        # The sample-rate topics as they cross the middleware (for the MCAP comparison).
+        self.streams: dict[str, list[bytes]] = {MEASUREMENT_TOPIC: [], CONTROL_TOPIC: []}
+        for topic, kept in self.streams.items():
+            self.node.create_subscription(JointState, topic, kept.append, STREAM_QOS, raw=True)
         self._lock = threading.Lock()
         self.node.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
         self.sim_time = 0.0
@@ -171,7 +179,7 @@ def watcher(ros_context):  # noqa: F811
         "switched",  # grid-forming on the PWM H-bridge model (unipolar), 0.15 s
     ],
 )
-def test_lockstep_run_equals_in_process_simulation(processes, tmp_path, name):  # noqa: F811
+def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path, name):  # noqa: F811
     edit = {"dc_l_filter_pi": None if FULL else shorten_dc, "switched": switched_short}.get(name)
     path = experiment_file(tmp_path, "grid_forming_case_iv" if name == "switched" else name, edit)
     experiment, design, reference = reference_run(path)
@@ -190,14 +198,17 @@ def test_lockstep_run_equals_in_process_simulation(processes, tmp_path, name):  
     )
     anomalies = {k: v for k, v in metrics["anomalies"].items() if v}
     assert not anomalies, anomalies
-    assert_mcap_holds_the_run(report_dir / "run.mcap", ros)
+    assert_mcap_holds_the_run(report_dir / "run.mcap", ros, experiment, watcher.streams)
     print(f"{name}: {len(ros.data)} samples, {metrics['wall_time']}")
 
 
-def assert_mcap_holds_the_run(path: Path, recording) -> None:
-    """The run's MCAP file reads back every state row bit for bit, and the other topics."""
+def assert_mcap_holds_the_run(path: Path, recording, experiment, tapped) -> None:
+    """The run's MCAP file reads back every row bit for bit, and its measurement and control
+    messages are the ones that crossed the middleware (as a test subscriber received them)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
 
     with open(path, "rb") as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
@@ -207,8 +218,24 @@ def assert_mcap_holds_the_run(path: Path, recording) -> None:
     rows = np.array([m.position for m in topics["/inverter/state"]])
     assert np.array_equal(rows, recording.data)
     assert list(topics["/inverter/state"][0].name) == list(recording.names)
-    assert len(topics["/inverter/measurement"]) == len(recording.data)
-    assert len(topics["/inverter/control"]) == len(recording.data)
+    model = experiment.controller.plant_model()
+    measured = [recording.names.index(name) for name in model.measurements]
+    for topic, columns in ((MEASUREMENT_TOPIC, measured), (CONTROL_TOPIC, [-1])):
+        logged = topics[topic]
+        assert len(logged) == len(recording.data)
+        expected = np.column_stack([recording.data[:, 0], recording.data[:, columns]])
+        assert np.array_equal(np.array([m.position for m in logged]), expected)
+        received = [deserialize_message(data, JointState) for data in tapped[topic]]
+        received = [m for m in received if m.position[0] < len(logged)]  # this run's
+        assert len(received) > len(logged) // 2, f"{topic}: the test saw too few messages"
+        for message in received:
+            twin = logged[int(message.position[0])]
+            assert list(twin.name) == list(message.name)
+            assert list(twin.position) == list(message.position)
+            assert (twin.header.stamp.sec, twin.header.stamp.nanosec) == (
+                message.header.stamp.sec,
+                message.header.stamp.nanosec,
+            )
     assert "/scenario/timeline" in topics and "/inverter/event" in topics
 
 

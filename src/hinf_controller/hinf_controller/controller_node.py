@@ -106,7 +106,7 @@ class _Active:
     controller: Any
     design: ControllerDesign
     config: ControllerConfig
-    measurement_names: list[str]
+    measurement: NamedArray
     control: NamedArray
     summary: dict
 
@@ -136,7 +136,9 @@ class ControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
-        self.create_subscription(JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_QOS)
+        self.create_subscription(
+            JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_QOS, raw=True
+        )
         self._service = self.create_service(Trigger, SYNTHESIZE_SERVICE, self._on_synthesize)
         self._service.send_response = self._send_or_defer
         self._deferred: list = []  # headers of requests answered when the design is done
@@ -199,7 +201,7 @@ class ControllerNode(Node):
 
     # --- measurements ----------------------------------------------------------------------
 
-    def _on_measurement(self, message: JointState) -> None:
+    def _on_measurement(self, data: bytes) -> None:
         with self._lock:
             active = self._active
             if active is None:
@@ -209,15 +211,16 @@ class ControllerNode(Node):
                     "(nothing published)",
                 )
                 return
-            if message.name != active.measurement_names:
+            row = active.measurement.decode(data)
+            if row is None:
                 self._anomaly(
                     "mislabelled_measurements",
-                    f"refused measurement {list(message.name)}: the controller expects "
-                    f"{active.measurement_names} (nothing published)",
+                    f"refused measurement {NamedArray.describe(data)}: the controller expects "
+                    f"{active.measurement.names} (nothing published)",
                 )
                 return
             try:
-                sample = NamedArray.sample_of(message)
+                sample = NamedArray.sample_of(row)
             except ValueError as exc:
                 self._anomaly("mislabelled_measurements", f"refused measurement: {exc}")
                 return
@@ -239,7 +242,7 @@ class ControllerNode(Node):
                     f"measurements {self._expected}..{sample - 1} never arrived",
                     count=False,
                 )
-            measurement = NamedArray.values_of(message)
+            measurement = row[1:]  # a view of the received bytes, which are immutable
             self._expected = sample + 1
             try:
                 output = controller.step(measurement)
@@ -251,10 +254,10 @@ class ControllerNode(Node):
                 )
                 return
             self._control_pub.publish(
-                active.control.encode_stamped(sample, output, message.header.stamp)
+                active.control.encode_stamped(sample, output, active.measurement.stamp_of(data))
             )
             self._last_output = output
-            self._last_measurement = measurement.copy()
+            self._last_measurement = measurement
             self._last_sample = sample
 
     def _anomaly(self, kind: str, text: str, count: bool = True) -> None:
@@ -403,7 +406,7 @@ class ControllerNode(Node):
                 controller=controller,
                 design=design,
                 config=config,
-                measurement_names=["sample", *model.measurements],
+                measurement=NamedArray(model.measurements),
                 control=NamedArray(model.control_inputs),
                 summary=summary,
             )

@@ -38,6 +38,10 @@ def _finite_float(name: str, value: Any) -> float:
     return number
 
 
+#: Samples whose values `Timeline` computes at once (a fixed grid: see `Timeline._chunk`).
+_CHUNK = 1024
+
+
 @dataclass(frozen=True)
 class SignalStep:
     """From sample `sample` on, exogenous input `signal` follows a new waveform.
@@ -205,6 +209,8 @@ class Timeline:
             omega_per_sample[s:, j] = 2.0 * math.pi * step.frequency_hz * self._sample_time
             phase[s:, j] = 0.0 if is_dc else step.phase
         self._starts = starts
+        self._chunk_index = -1  # the chunk `values` holds
+        self._chunk_rows = np.empty((0, len(self._signal_names)))
         self._offset = offset
         self._peak = peak
         self._omega_per_sample = omega_per_sample
@@ -251,12 +257,34 @@ class Timeline:
         """
         if not 0 <= sample <= self._end_sample:
             raise IndexError(f"sample {sample} is outside [0, {self._end_sample}]")
-        s = bisect.bisect_right(self._starts, sample) - 1
-        if self._is_dc[s]:
-            return self._offset[s].copy()
-        return self._offset[s] + self._peak[s] * np.sin(
-            self._omega_per_sample[s] * sample + self._phase[s]
-        )
+        chunk = sample // _CHUNK
+        if chunk != self._chunk_index:  # runs ask sample after sample: one chunk at a time
+            self._chunk_rows = self._chunk(chunk)
+            self._chunk_index = chunk
+        return self._chunk_rows[sample - chunk * _CHUNK].copy()
+
+    def _chunk(self, chunk: int) -> np.ndarray:
+        """The values of samples ``chunk * _CHUNK ..`` (up to `_CHUNK` of them).
+
+        `values` and `values_array` both take every value from here, so that they agree bit
+        for bit whatever the order of the calls.
+        """
+        first = chunk * _CHUNK
+        stop = min(first + _CHUNK, self._end_sample + 1)
+        result = np.empty((stop - first, len(self._signal_names)))
+        bounds = [*self._starts, self._end_sample + 1]
+        for s in range(bisect.bisect_right(self._starts, first) - 1, len(self._starts)):
+            low, high = max(bounds[s], first), min(bounds[s + 1], stop)
+            if low >= high:
+                break
+            if self._is_dc[s]:
+                result[low - first : high - first] = self._offset[s]
+                continue
+            k = np.arange(low, high, dtype=float)[:, np.newaxis]
+            result[low - first : high - first] = self._offset[s] + self._peak[s] * np.sin(
+                self._omega_per_sample[s] * k + self._phase[s]
+            )
+        return result
 
     def values_array(self, n_samples: int | None = None) -> np.ndarray:
         """Exogenous vectors of samples ``0 .. n_samples - 1``.
@@ -281,15 +309,9 @@ class Timeline:
         if not 0 <= n_samples <= self._end_sample + 1:
             raise ValueError(f"n_samples must be in [0, {self._end_sample + 1}], got {n_samples!r}")
         result = np.empty((n_samples, len(self._signal_names)))
-        bounds = [*self._starts, self._end_sample + 1]
-        for s, (first, stop) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
-            stop = min(stop, n_samples)
-            if first >= stop:
-                break
-            k = np.arange(first, stop, dtype=float)[:, np.newaxis]
-            result[first:stop] = self._offset[s] + self._peak[s] * np.sin(
-                self._omega_per_sample[s] * k + self._phase[s]
-            )
+        for chunk in range(-(-n_samples // _CHUNK)):
+            first = chunk * _CHUNK
+            result[first : first + _CHUNK] = self._chunk(chunk)[: n_samples - first]
         return result
 
     @classmethod

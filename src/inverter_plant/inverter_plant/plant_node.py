@@ -52,7 +52,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 
 from inverter_plant.discrete import DiscretePlant
 from inverter_plant.exogenous import Timeline
@@ -73,11 +73,15 @@ from inverter_plant.ros_interface import (
     PLANT_NODE,
     PLANT_PARAMETER_FIELDS,
     PLANT_PARAMETER_PREFIX,
-    STATE_QOS,
+    RECORD_BLOCK_ROWS,
+    RECORD_FLUSH_PERIOD,
+    RECORD_QOS,
+    RECORD_TOPIC,
     STATE_TOPIC,
     STREAM_QOS,
     TIMELINE_TOPIC,
     NamedArray,
+    RecordBlock,
     diagnostic_array,
     json_message,
     json_safe,
@@ -211,9 +215,11 @@ class _Run:
         self.state = "waiting"  # waiting -> running -> ended
         model = loop.model
         self.measurement = NamedArray(model.measurements)
-        self.control_names = ["sample", *model.control_inputs]
+        self.control = NamedArray(model.control_inputs)
         self.n_control = len(model.control_inputs)
         self.state_codec = NamedArray(loop.record_names, include_sample=False)
+        self.record = RecordBlock(loop.record_names, RECORD_BLOCK_ROWS)
+        self.flushed_wall = time.time()
         self.clock_every = max(1, round(settings.clock_period / self.sample_time))
         self.expected = 0
         self.rows = 0
@@ -259,18 +265,21 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._measurement_pub = self.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
-        self._state_pub = self.create_publisher(JointState, STATE_TOPIC, STATE_QOS)
+        self._state_pub = self.create_publisher(JointState, STATE_TOPIC, STREAM_QOS)
+        self._record_pub = self.create_publisher(Float64MultiArray, RECORD_TOPIC, RECORD_QOS)
         self._event_pub = self.create_publisher(String, EVENT_TOPIC, EVENT_QOS)
         self._clock_pub = self.create_publisher(ClockMessage, CLOCK_TOPIC, CLOCK_QOS)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
         self._control_sub = self.create_subscription(
-            JointState, CONTROL_TOPIC, self._on_control, STREAM_QOS
+            JointState, CONTROL_TOPIC, self._on_control, STREAM_QOS, raw=True
         )
         self.create_subscription(String, TIMELINE_TOPIC, self._on_timeline, LATCHED_QOS)
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # /inverter/state goes out only while watched; the watchdog refreshes this flag.
+        self._state_watched = False
         self.create_timer(0.05, self._watchdog, clock=self._steady)
         self.create_timer(1.0, self._publish_status, clock=self._steady)
 
@@ -349,13 +358,14 @@ class PlantNode(Node):
         return (
             self._measurement_pub.get_subscription_count() > 0
             and self._control_sub.get_publisher_count() > 0
-            and (not run.wait_for_recorder or self._state_pub.get_subscription_count() > 0)
+            and (not run.wait_for_recorder or self._record_pub.get_subscription_count() > 0)
         )
 
     def _try_start(self, run: _Run) -> None:
         if not self._connected(run):
             return
         run.state = "running"
+        self._state_watched = self._state_pub.get_subscription_count() > 0
         now = time.monotonic()
         run.wall_start = run.pending_since = run.last_control_wall = now
         self._publish_event("started", 0, "", run.run_id, 0, {})
@@ -372,11 +382,11 @@ class PlantNode(Node):
         same way in both (rather than by the controller refusing it and timing out).
         """
         sample, measurement = run.loop.measurement()
-        if not np.isfinite(measurement).all():
+        if not all(map(math.isfinite, measurement)):
             run.loop.trip(f"non-finite measurement at sample {sample}")
             return False
         self._measurement_pub.publish(
-            run.measurement.encode_values(sample, measurement, sample, run.sample_time)
+            run.measurement.encode(sample, measurement, sample, run.sample_time)
         )
         if sample % run.clock_every == 0:
             self._clock_message.clock = samples_to_stamp(sample, run.sample_time)
@@ -392,20 +402,29 @@ class PlantNode(Node):
         loop = run.loop
         sample = loop.sample
         row = loop.apply(control)
+        now = time.time()
         run.rows += 1
         going_on = loop.trip_reason is None and not loop.finished
         if going_on and lockstep:
             run.expected = sample + 1
             run.pending_since = time.monotonic()
             self._publish_measurement(run)
-        self._state_pub.publish(run.state_codec.encode_row_at(row, sample, run.sample_time))
+        if run.record.add(row, now) or now - run.flushed_wall >= RECORD_FLUSH_PERIOD:
+            self._flush_record(run, now)
+        if self._state_watched:
+            self._state_pub.publish(run.state_codec.encode_row(row, sample, run.sample_time))
         if loop.trip_reason is not None:
             # The tripping sample: this one, or the next if its measurement was not finite.
             self._end_run(run, "tripped", loop.sample, loop.trip_reason)
         elif loop.finished:
             self._end_run(run, "finished", sample, "")
 
-    def _on_control(self, message: JointState) -> None:
+    def _flush_record(self, run: _Run, now: float) -> None:
+        run.flushed_wall = now
+        if run.record.count:
+            self._record_pub.publish(run.record.message())
+
+    def _on_control(self, data: bytes) -> None:
         run = self._run
         if run is None or run.state != "running":
             self._stray_controls += 1
@@ -416,36 +435,32 @@ class PlantNode(Node):
                     {"stray_controls": self._stray_controls},
                 )
             return
+        row = run.control.decode(data)
         if run.settings.mode == "free_running":
-            self._hold_control(run, message)
+            self._hold_control(run, row, data)
             return
-        position = message.position
-        if (
-            len(position) != run.n_control + 1
-            or position[0] != run.expected
-            or message.name != run.control_names
-        ):
-            self._control_anomaly(run, message)
+        if row is None or row[0] != run.expected:
+            self._control_anomaly(run, row, data)
             return
         try:
-            self._apply(run, NamedArray.values_of(message), lockstep=True)
+            self._apply(run, row[1:], lockstep=True)
         except Exception as exc:  # noqa: BLE001 - a run ends with a reason, never a dead node
             run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
             self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
 
-    def _control_anomaly(self, run: _Run, message: JointState) -> None:
+    def _control_anomaly(self, run: _Run, row: np.ndarray | None, data: bytes) -> None:
         """A control that is not the one pending: report, count, and ignore or trip."""
-        if message.name != run.control_names or len(message.position) != run.n_control + 1:
+        if row is None:
             run.anomalies["mislabelled_controls"] += 1
             reason = (
-                f"control message {list(message.name)} with {len(message.position)} values "
-                f"does not match the plant's {run.control_names} at sample {run.expected}"
+                f"control message {NamedArray.describe(data)} does not match the plant's "
+                f"{run.control.names} at sample {run.expected}"
             )
             run.loop.trip(reason)
             self._end_run(run, "tripped", run.expected, reason)
             return
         try:
-            sample = NamedArray.sample_of(message)
+            sample = NamedArray.sample_of(row)
         except ValueError as exc:
             reason = f"control with an invalid sample index at sample {run.expected}: {exc}"
             run.loop.trip(reason)
@@ -467,12 +482,12 @@ class PlantNode(Node):
         run.loop.trip(reason)
         self._end_run(run, "tripped", run.expected, reason)
 
-    def _hold_control(self, run: _Run, message: JointState) -> None:
-        if message.name != run.control_names or len(message.position) != run.n_control + 1:
+    def _hold_control(self, run: _Run, row: np.ndarray | None, data: bytes) -> None:
+        if row is None:
             run.anomalies["mislabelled_controls"] += 1
-            self._anomaly(run, f"mislabelled control {list(message.name)} (ignored)")
+            self._anomaly(run, f"mislabelled control {NamedArray.describe(data)} (ignored)")
             return
-        run.held = NamedArray.values_of(message).copy()
+        run.held = row[1:].copy()
         run.last_control_wall = time.monotonic()
 
     def _free_running_tick(self) -> None:
@@ -496,6 +511,7 @@ class PlantNode(Node):
             self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
 
     def _watchdog(self) -> None:
+        self._state_watched = self._state_pub.get_subscription_count() > 0
         run = self._run
         if run is None:
             return
@@ -509,8 +525,8 @@ class PlantNode(Node):
                     missing.append(f"no subscriber of {MEASUREMENT_TOPIC}")
                 if self._control_sub.get_publisher_count() == 0:
                     missing.append(f"no publisher of {CONTROL_TOPIC}")
-                if run.wait_for_recorder and self._state_pub.get_subscription_count() == 0:
-                    missing.append(f"no subscriber of {STATE_TOPIC}")
+                if run.wait_for_recorder and self._record_pub.get_subscription_count() == 0:
+                    missing.append(f"no subscriber of {RECORD_TOPIC}")
                 reason = (
                     f"run {run.run_id} could not start within {timeout:g} s: "
                     f"{', '.join(missing)} (controller missing?)"
@@ -541,6 +557,7 @@ class PlantNode(Node):
         if run.timer is not None:
             self.destroy_timer(run.timer)
             run.timer = None
+        self._flush_record(run, time.time())  # every row is out before the final event
         self._publish_event(event, sample, reason or "", run.run_id, run.rows, run.anomalies)
         level = "ok" if event == "finished" else "error"
         text = f"run {run.run_id} {event} at sample {sample}" + (f": {reason}" if reason else "")

@@ -9,18 +9,28 @@ Protocol
 Nodes: ``inverter_plant`` (the simulated inverter), ``hinf_controller`` (the digital controller)
 and ``scenario_runner`` (runs an experiment and writes its report).
 
+The sample-rate topics are JointStates with ``name = ["sample", *signals]`` and ``position =
+[k, *values]``, stamped ``k * Ts``; the nodes publish and take them serialized (see
+:class:`NamedArray`), so any JointState with the right names works too.
+
 ``/inverter/measurement`` (JointState, plant -> controller; RELIABLE, KEEP_LAST 100, VOLATILE)
-    ``name = ["sample", *model.measurements]``, ``position = [k, *y_k]``, stamp ``k * Ts``.
+    ``name = ["sample", *model.measurements]``, ``position = [k, *y_k]``.
 ``/inverter/control`` (JointState, controller -> plant; same QoS)
     ``name = ["sample", *model.control_inputs]``, ``position = [k, *u_k]``: the control
     computed from measurement ``k``, with the same sample index and stamp.
-``/inverter/state`` (JointState, plant -> anyone; RELIABLE, KEEP_ALL, VOLATILE)
+``/inverter/state`` (JointState, plant -> anyone; RELIABLE, KEEP_LAST 100, VOLATILE)
     ``name = SampleLoop.record_names`` (``sample``, ``time``, the exogenous inputs, every plant
     output, ``command_<u>``), ``position`` = the row ``SampleLoop.apply`` returned for sample
-    ``k``, stamp ``k * Ts``. One row per applied sample, published right after the next
-    measurement (so that the controller computes while the plant publishes the row); the
-    recorder checks that the indices are contiguous. KEEP_ALL: a recorder that falls behind
-    holds the plant back (a reliable writer waits for it) rather than losing rows.
+    ``k``. For watching a run live (``ros2 topic echo``, PlotJuggler): published only while it
+    has a subscriber, and KEEP_LAST, so that a slow viewer never holds the loop back.
+``/inverter/record`` (std_msgs/Float64MultiArray, plant -> recorder; RELIABLE, KEEP_ALL)
+    The run's recording: blocks of consecutive rows (:class:`RecordBlock`), each row the
+    ``/inverter/state`` row followed by ``wall_time`` (the plant's wall clock, s since the
+    epoch, when it applied the sample). A block goes out when it holds
+    ``RECORD_BLOCK_ROWS`` rows, after ``RECORD_FLUSH_PERIOD`` wall seconds, and before the
+    run's final event. KEEP_ALL: a recorder that falls behind holds the plant back (a
+    reliable writer waits for it) rather than losing rows. One message per block instead of
+    per sample keeps the recorder off the lock-step path.
 ``/scenario/timeline`` (std_msgs/String, scenario -> plant; RELIABLE, TRANSIENT_LOCAL, depth 1)
     JSON ``{"timeline": Timeline.to_dict(), "run_id": str, "wait_for_recorder": bool}``. A
     timeline covers samples ``0 .. end_sample`` and every reference or disturbance change is
@@ -28,7 +38,7 @@ and ``scenario_runner`` (runs an experiment and writes its report).
     is run once: a repeated delivery of the same run id is ignored. A new run id while a run is
     in progress ends that run (event ``tripped``, reason ``superseded by run ...``).
     ``wait_for_recorder`` (optional, default false): the plant also waits for a subscriber of
-    ``/inverter/state`` before sample 0, so that no row is published before the recorder is
+    ``/inverter/record`` before sample 0, so that no row is published before the recorder is
     matched.
 ``/inverter/event`` (std_msgs/String, plant -> anyone; RELIABLE, TRANSIENT_LOCAL, depth 10)
     JSON ``{"event": "started" | "finished" | "tripped", "sample": k, "reason": str,
@@ -54,7 +64,8 @@ and ``scenario_runner`` (runs an experiment and writes its report).
 
 Lock-step (the plant's default mode): the plant publishes measurement ``k`` and waits for
 control ``k``; then it applies it (``SampleLoop.apply``), publishes the state row, and either
-ends the run (event ``finished`` or ``tripped``) or publishes measurement ``k + 1``. The
+ends the run (event ``finished`` or ``tripped``, after the last record block) or publishes
+measurement ``k + 1``. The
 controller resets its state on measurement 0 (a new run starts from rest, as the in-process
 simulation does). Parameters are set through the nodes' ``set_parameters`` and
 ``set_parameters_atomically`` services; the scenario uses the atomic one, because the
@@ -68,7 +79,9 @@ import array
 import json
 import math
 import os
+import re
 import signal
+import struct
 import sys
 import threading
 import time
@@ -81,9 +94,10 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import Executor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from inverter_plant.parameters import LclParameters, LFilterParameters
 from inverter_plant.serialization import json_safe  # noqa: F401 - part of this interface
@@ -95,6 +109,7 @@ __all__ = [
     "MEASUREMENT_TOPIC",
     "CONTROL_TOPIC",
     "STATE_TOPIC",
+    "RECORD_TOPIC",
     "TIMELINE_TOPIC",
     "EVENT_TOPIC",
     "CLOCK_TOPIC",
@@ -102,7 +117,10 @@ __all__ = [
     "SYNTHESIS_TOPIC",
     "SYNTHESIZE_SERVICE",
     "STREAM_QOS",
-    "STATE_QOS",
+    "RECORD_QOS",
+    "RECORD_BLOCK_ROWS",
+    "RECORD_FLUSH_PERIOD",
+    "WALL_TIME",
     "LATCHED_QOS",
     "EVENT_QOS",
     "CLOCK_QOS",
@@ -111,6 +129,8 @@ __all__ = [
     "PLANT_PARAMETER_PREFIX",
     "PLANT_PARAMETER_FIELDS",
     "NamedArray",
+    "RecordBlock",
+    "stamp_bytes",
     "plant_parameter_overrides",
     "samples_to_stamp",
     "json_message",
@@ -130,6 +150,7 @@ SCENARIO_NODE = "scenario_runner"
 MEASUREMENT_TOPIC = "/inverter/measurement"
 CONTROL_TOPIC = "/inverter/control"
 STATE_TOPIC = "/inverter/state"
+RECORD_TOPIC = "/inverter/record"
 TIMELINE_TOPIC = "/scenario/timeline"
 EVENT_TOPIC = "/inverter/event"
 CLOCK_TOPIC = "/clock"
@@ -144,15 +165,21 @@ STREAM_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-#: State rows: KEEP_ALL, so that a recorder that falls behind slows the plant down instead of
-#: losing rows (measured here: with KEEP_LAST 1000 a reader at 2 kHz kept 1650 of 20000 rows
-#: published in a burst; with KEEP_ALL the publisher waited and all 20000 arrived in order).
-STATE_QOS = QoSProfile(
+#: Record blocks: KEEP_ALL, so that a recorder that falls behind slows the plant down instead of
+#: losing rows (measured here: with KEEP_LAST 1000 a reader at 2 kHz kept 1650 of 20000
+#: messages published in a burst; with KEEP_ALL the publisher waited and all 20000 arrived in
+#: order).
+RECORD_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_ALL,
     depth=1000,  # unused by KEEP_ALL; kept for rmw implementations that read it
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+#: Rows per full record block, and the wall seconds after which a partial block goes out.
+RECORD_BLOCK_ROWS = 1000
+RECORD_FLUSH_PERIOD = 0.1
+#: The record's last column: the plant's wall clock when it applied the sample.
+WALL_TIME = "wall_time"
 #: Timeline and synthesis summary: the last message reaches late subscribers.
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -230,12 +257,27 @@ def samples_to_stamp(sample: int, sample_time: float) -> Time:
     return Time(sec=int(seconds), nanosec=int(nanoseconds))
 
 
-class NamedArray:
-    """A reusable JointState for one fixed list of signal names, and its decoding.
+#: ``builtin_interfaces/Time`` as CDR little-endian: int32 sec, uint32 nanosec.
+_STAMP = struct.Struct("<iI")
+_STAMP_MARK = (0x1A2B3C4D, 0x2C3D4E5F)  # found once in the template, then cleared
 
-    The first name is always ``sample``; the values are a sample index followed by the
-    signals. The message object and its name list are built once and reused for every
-    publication (rclpy serializes on ``publish``), which keeps the per-sample path short.
+
+def stamp_bytes(sample: int, sample_time: float) -> bytes:
+    """The stamp ``k * Ts`` as the 8 CDR bytes of a ``builtin_interfaces/Time``."""
+    seconds, nanoseconds = divmod(round(sample * sample_time * 1e9), 1_000_000_000)
+    return _STAMP.pack(int(seconds), int(nanoseconds))
+
+
+class NamedArray:
+    """A JointState with one fixed list of signal names, as serialized CDR bytes.
+
+    The sample-rate topics carry ``name = ["sample", *signals]`` and ``position = [k,
+    *values]``. Publishers send bytes (``Publisher.publish`` accepts a serialized message) and
+    subscribers take bytes (``raw=True``): the message is serialized once by rclpy into a
+    template, and each sample only writes its values and stamp into a copy of it, and reads
+    them back as a float64 view. A message in any other layout (another ``frame_id``, extra
+    fields, a different publisher's CDR) is deserialized instead, so every valid JointState
+    with these names is accepted.
 
     Parameters
     ----------
@@ -247,11 +289,14 @@ class NamedArray:
     Examples
     --------
     >>> codec = NamedArray(["v_err", "i", "i_inv"])
-    >>> msg = codec.encode(3, np.array([1.0, 2.0, 3.0]), 5e-5)
-    >>> list(msg.name), list(msg.position), msg.header.stamp.nanosec
+    >>> data = codec.encode(3, np.array([1.0, 2.0, 3.0]), 3, 5e-5)
+    >>> message = deserialize_message(data, JointState)
+    >>> list(message.name), list(message.position), message.header.stamp.nanosec
     (['sample', 'v_err', 'i', 'i_inv'], [3.0, 1.0, 2.0, 3.0], 150000)
-    >>> codec.matches(msg), NamedArray.sample_of(msg), NamedArray.values_of(msg).tolist()
-    (True, 3, [1.0, 2.0, 3.0])
+    >>> codec.decode(data).tolist(), codec.decode(serialize_message(message)).tolist()
+    ([3.0, 1.0, 2.0, 3.0], [3.0, 1.0, 2.0, 3.0])
+    >>> NamedArray(["v_err"]).decode(data) is None  # other names
+    True
     """
 
     def __init__(self, signal_names: Sequence[str], include_sample: bool = True):
@@ -259,117 +304,210 @@ class NamedArray:
         if not names or names[0] != SAMPLE:
             raise ValueError(f"the first name must be {SAMPLE!r}, got {names!r}")
         self.names: list[str] = names
-        self.size = len(names)
-        self._message = JointState()
-        self._message.name = self.names
-        # The message's position array is allocated once and written in place through a
-        # float64 view (an array.array whose buffer is exported cannot be resized); rclpy
-        # serializes it on publish, so no per-sample array or Time object is created.
-        self._adopt_position()
-        self._stamp = self._message.header.stamp
+        self.size = size = len(names)
+        marks = np.arange(1.0, size + 1.0) * math.pi * 1e100  # values no name can contain
+        message = JointState(name=names, position=array.array("d", marks.tobytes()))
+        message.header.stamp = Time(sec=_STAMP_MARK[0], nanosec=_STAMP_MARK[1])
+        data = serialize_message(message)
+        self._stamp_offset = _find_once(data, _STAMP.pack(*_STAMP_MARK))
+        self._values_offset = _find_once(data, marks.tobytes())
+        self._values_end = self._values_offset + 8 * size
+        # What identifies this layout: the encapsulation kind (CDR, little-endian), every byte
+        # between the stamp and the values but the alignment padding (which a serializer
+        # leaves uninitialized: it differs between processes), and the empty velocity and
+        # effort after the values.
+        spans = [(0, data[:2])]
+        spans += _cdr_spans(data, self._stamp_offset + 8, len(names))
+        spans.append((self._values_end, data[self._values_end : self._values_end + 8]))
+        # One regular expression over the message: the spans literally, anything between them
+        # (stamp, padding, values); matching it is one C call per message.
+        pattern, at = b"", 0
+        for offset, part in spans:
+            if offset < at:
+                raise RuntimeError("unexpected JointState serialization: overlapping fields")
+            pattern += b".{%d}" % (offset - at) + re.escape(part)
+            at = offset + len(part)
+        self._layout = re.compile(pattern, re.DOTALL)
+        template = bytearray(data)
+        template[self._stamp_offset : self._stamp_offset + 8] = bytes(8)
+        template[self._values_offset : self._values_end] = bytes(8 * size)
+        self._template = template
+        self._values = np.frombuffer(template, np.float64, size, self._values_offset)
+        self._matched: bytes | None = None  # the last message found in this layout
 
-    def _adopt_position(self) -> None:
-        # The setter may copy the array (without field checks it does): view the stored one.
-        self._message.position = array.array("d", bytes(8 * self.size))
-        self._position = self._message.position
-        self._buffer = np.frombuffer(self._position, dtype=np.float64)
-
-    def encode(self, sample: int, values: np.ndarray, sample_time: float) -> JointState:
-        """The message for ``[sample, *values]`` stamped ``sample * sample_time`` (reused)."""
-        return self.encode_values(sample, values, sample, sample_time)
-
-    def encode_values(
+    def encode(
         self, sample: int, values: np.ndarray, stamp_sample: int, sample_time: float
-    ) -> JointState:
-        """The message for ``[sample, *values]`` stamped ``stamp_sample * sample_time``."""
-        message = self._prepare()
-        buffer = self._buffer
-        buffer[0] = sample
-        buffer[1:] = values
-        self._set_stamp(stamp_sample, sample_time)
-        return message
+    ) -> bytes:
+        """The message ``[sample, *values]`` stamped ``stamp_sample * sample_time``."""
+        return self.encode_stamped(sample, values, stamp_bytes(stamp_sample, sample_time))
 
-    def encode_stamped(self, sample: int, values: np.ndarray, stamp: Time) -> JointState:
-        """The message for ``[sample, *values]`` with a copy of ``stamp`` (reused)."""
-        message = self._prepare()
-        if len(values) + 1 == self.size:
-            buffer = self._buffer
-            buffer[0] = sample
-            buffer[1:] = values
-        else:  # not this codec's length: a message of that length, as it is
-            message.position = array.array("d", [float(sample), *map(float, values)])
-        own = self._stamp
-        own.sec = stamp.sec
-        own.nanosec = stamp.nanosec
-        return message
+    def encode_stamped(self, sample: int, values: np.ndarray, stamp: bytes) -> bytes:
+        """The message ``[sample, *values]`` with the stamp's 8 CDR bytes (see `stamp_of`)."""
+        self._values[0] = sample
+        self._values[1:] = values
+        offset = self._stamp_offset
+        self._template[offset : offset + 8] = stamp
+        return bytes(self._template)
 
-    def encode_row(self, row: np.ndarray, stamp: Time) -> JointState:
-        """The message for a row that already starts with the sample index (reused)."""
-        message = self._fill_row(row)
-        own = self._stamp
-        own.sec = stamp.sec
-        own.nanosec = stamp.nanosec
-        return message
+    def encode_row(self, row: np.ndarray, stamp_sample: int, sample_time: float) -> bytes:
+        """The message for a row that already starts with the sample index."""
+        self._values[:] = row
+        offset = self._stamp_offset
+        self._template[offset : offset + 8] = stamp_bytes(stamp_sample, sample_time)
+        return bytes(self._template)
 
-    def encode_row_at(self, row: np.ndarray, sample: int, sample_time: float) -> JointState:
-        """`encode_row` stamped ``sample * sample_time`` (reused; no Time object created)."""
-        message = self._fill_row(row)
-        self._set_stamp(sample, sample_time)
-        return message
+    def _is_template(self, data: bytes) -> bool:
+        if data is self._matched:
+            return True
+        if self._layout.match(data) is None:
+            return False
+        self._matched = data
+        return True
 
-    def _prepare(self) -> JointState:
-        """The reused message, its own name list, stamp and position array in place."""
-        message = self._message
-        if message.position is not self._position:  # replaced: a preallocated one again
-            self._adopt_position()
-        if message.header.stamp is not self._stamp:
-            message.header.stamp = self._stamp
-        return message
+    def decode(self, data: bytes) -> np.ndarray | None:
+        """``[sample, *values]`` of a serialized JointState with these names, else None.
 
-    def _fill_row(self, row: np.ndarray) -> JointState:
-        message = self._prepare()
-        if len(row) == self.size:
-            self._buffer[:] = row
-        else:  # not this codec's length: a message of that length, as it is
-            message.position = array.array("d", np.asarray(row, dtype=np.float64).tobytes())
-        return message
+        A float64 view of `data` for a message in this codec's layout; a new array for any
+        other serialization of a JointState with exactly these names and values.
+        """
+        if self._is_template(data):
+            return np.frombuffer(data, np.float64, self.size, self._values_offset)
+        message = deserialize_message(data, JointState)
+        if message.name != self.names or len(message.position) != self.size:
+            return None
+        return np.array(message.position, dtype=np.float64)
 
-    def _set_stamp(self, sample: int, sample_time: float) -> None:
-        """The message's stamp set to ``sample * sample_time``, as `samples_to_stamp` does."""
-        seconds, nanoseconds = divmod(round(sample * sample_time * 1e9), 1_000_000_000)
-        stamp = self._stamp
-        stamp.sec = int(seconds)
-        stamp.nanosec = int(nanoseconds)
-
-    def matches(self, message: JointState) -> bool:
-        """The message carries exactly this list of names."""
-        return message.name == self.names
+    def stamp_of(self, data: bytes) -> bytes:
+        """The 8 CDR bytes of a serialized JointState's stamp (to stamp a reply with)."""
+        if self._is_template(data):
+            return data[self._stamp_offset : self._stamp_offset + 8]
+        stamp = deserialize_message(data, JointState).header.stamp
+        return _STAMP.pack(stamp.sec, stamp.nanosec)
 
     @staticmethod
-    def sample_of(message: JointState) -> int:
-        """The sample index of a message (its first value).
+    def describe(data: bytes) -> str:
+        """The names and value count of a serialized JointState, for a diagnostic."""
+        try:
+            message = deserialize_message(data, JointState)
+        except Exception as exc:  # noqa: BLE001 - a diagnostic never raises
+            return f"undecodable JointState ({exc})"
+        return f"{list(message.name)} with {len(message.position)} values"
+
+    @staticmethod
+    def sample_of(row: np.ndarray) -> int:
+        """The sample index of a decoded row (its first value).
 
         Raises
         ------
         ValueError
-            If the message is empty or its index is not a non-negative integer.
+            If the row is empty or its index is not a non-negative integer.
         """
-        if not message.position:
+        if len(row) == 0:
             raise ValueError("empty message: no sample index")
-        index = message.position[0]
+        index = float(row[0])
         if not (index >= 0 and index == int(index)):
             raise ValueError(f"sample index {index!r} is not a non-negative integer")
         return int(index)
 
-    @staticmethod
-    def values_of(message: JointState) -> np.ndarray:
-        """The values after the sample index, as a float64 view of the message's buffer."""
-        return np.frombuffer(message.position, dtype=np.float64)[1:]
+
+def _cdr_spans(data: bytes, offset: int, n_names: int) -> list[tuple[int, bytes]]:
+    """The non-padding byte spans of a JointState's frame_id, names and position length.
+
+    CDR aligns each field to its size, counted from the end of the 4-byte encapsulation
+    header; strings are a uint32 length (with the NUL) and the bytes.
+    """
+
+    def align(at: int, size: int) -> int:
+        return at + (-(at - 4)) % size
+
+    spans = []
+
+    def string(at: int) -> int:
+        at = align(at, 4)
+        (length,) = struct.unpack_from("<I", data, at)
+        spans.append((at, data[at : at + 4 + length]))
+        return at + 4 + length
+
+    offset = string(offset)  # header.frame_id
+    offset = align(offset, 4)
+    spans.append((offset, data[offset : offset + 4]))  # the name count
+    offset += 4
+    for _ in range(n_names):
+        offset = string(offset)
+    offset = align(offset, 4)
+    spans.append((offset, data[offset : offset + 4]))  # the position count
+    return spans
+
+
+def _find_once(data: bytes, part: bytes) -> int:
+    offset = data.find(part)
+    if offset < 0 or data.find(part, offset + 1) >= 0:
+        raise RuntimeError("unexpected JointState serialization: marker not found exactly once")
+    return offset
+
+
+class RecordBlock:
+    """Consecutive recorded rows and their wall times, as ``std_msgs/Float64MultiArray``.
+
+    ``layout.dim[0]``: label ``sample``, size = rows in the block; ``layout.dim[1]``: label =
+    the column names joined by commas (the row's names, then ``wall_time``), size = columns;
+    ``data``: the rows, row-major. The plant ships its recording this way (one message per
+    block rather than per sample).
+
+    Parameters
+    ----------
+    names : sequence of str
+        Names of a row; the first is ``sample``.
+    capacity : int
+        Rows per full block.
+
+    Examples
+    --------
+    >>> block = RecordBlock(["sample", "x"], capacity=2)
+    >>> block.add(np.array([0.0, 1.5]), 10.0), block.add(np.array([1.0, 2.5]), 10.5)
+    (False, True)
+    >>> data = serialize_message(block.message())
+    >>> RecordBlock.decode(data, ["sample", "x"]).tolist()
+    [[0.0, 1.5, 10.0], [1.0, 2.5, 10.5]]
+    """
+
+    def __init__(self, names: Sequence[str], capacity: int):
+        self.names = list(names)
+        self.label = ",".join([*self.names, WALL_TIME])
+        self._rows = np.empty((capacity, len(self.names) + 1))
+        self.count = 0
+
+    def add(self, row: np.ndarray, wall_time: float) -> bool:
+        """Append a row and its wall time; True when the block is full."""
+        target = self._rows[self.count]
+        target[:-1] = row
+        target[-1] = wall_time
+        self.count += 1
+        return self.count == len(self._rows)
+
+    def message(self) -> Float64MultiArray:
+        """The rows added since the last call, as a message; the block is emptied."""
+        rows, columns = self.count, self._rows.shape[1]
+        message = Float64MultiArray()
+        message.layout.dim = [
+            MultiArrayDimension(label=SAMPLE, size=rows, stride=rows * columns),
+            MultiArrayDimension(label=self.label, size=columns, stride=columns),
+        ]
+        message.data = array.array("d", self._rows[:rows].tobytes())
+        self.count = 0
+        return message
 
     @staticmethod
-    def row_of(message: JointState) -> np.ndarray:
-        """All values, the sample index included, as a float64 view."""
-        return np.frombuffer(message.position, dtype=np.float64)
+    def decode(data: bytes, names: Sequence[str]) -> np.ndarray | None:
+        """Rows (wall time last) of a serialized block with these row names, else None."""
+        message = deserialize_message(data, Float64MultiArray)
+        dims = message.layout.dim
+        label = ",".join([*names, WALL_TIME])
+        if len(dims) != 2 or dims[1].label != label or dims[1].size != len(names) + 1:
+            return None
+        if len(message.data) != dims[0].size * dims[1].size:
+            return None
+        return np.frombuffer(message.data, np.float64).reshape(dims[0].size, dims[1].size)
 
 
 def json_message(content: Mapping[str, Any]) -> String:

@@ -7,8 +7,9 @@ floating-point operations in the same order and agree sample by sample. Per samp
 1. :meth:`SampleLoop.measurement`: the exogenous inputs ``w_k`` from the timeline and the
    measurement ``y_k`` (it does not depend on the control of sample ``k``);
 2. the controller computes ``u_k`` from ``y_k`` (elsewhere);
-3. :meth:`SampleLoop.apply`: every output signal at ``k``, the protection check, then the step
-   to ``k + 1``. A trip stops the loop before the step.
+3. :meth:`SampleLoop.apply`: every output signal at ``k`` (the measured ones as measured in
+   step 1, so that the row holds exactly the measurement the controller got), the protection
+   check, then the step to ``k + 1``. A trip stops the loop before the step.
 """
 
 from __future__ import annotations
@@ -95,6 +96,14 @@ class SampleLoop:
         self._exogenous_columns = slice(2, 2 + n_w)
         self._signal_columns = slice(2 + n_w, 2 + n_w + n_y)
         self._control_columns = slice(2 + n_w + n_y, None)
+        #: Columns of the row that hold the measurement, in ``model.measurements`` order.
+        self.measurement_columns = tuple(
+            2 + n_w + model.output_index(name) for name in model.measurements
+        )
+        self._measured_outputs = np.array(
+            [model.output_index(name) for name in model.measurements], dtype=np.intp
+        )
+        self._measurement: np.ndarray | None = None
 
     @property
     def sample(self) -> int:
@@ -117,7 +126,8 @@ class SampleLoop:
         if self.finished:
             raise RuntimeError("the run is over: no further samples")
         self._exogenous = self.timeline.values(self.plant.sample)
-        return self.plant.sample, self.plant.measurement(self._exogenous)
+        self._measurement = self.plant.measurement(self._exogenous)
+        return self.plant.sample, self._measurement
 
     def apply(self, control: np.ndarray) -> np.ndarray:
         """Apply the controller's ``u_k``: record sample ``k``, check protection, step.
@@ -135,6 +145,9 @@ class SampleLoop:
         control = np.asarray(control, dtype=float)
         k = self.plant.sample
         signals = self.plant.signals(self._exogenous, control)
+        if self._measurement is not None:  # the same values, computed once (bit for bit)
+            signals[self._measured_outputs] = self._measurement
+            self._measurement = None
         row = self._row
         row[0] = k
         row[1] = k * self.timeline.sample_time

@@ -60,7 +60,8 @@ class RunOutcome:
         Warnings and errors published on /diagnostics during the run.
     wall_time : dict
         Seconds spent on each phase (``parameters``, ``synthesis``, ``run``, ``total``), and
-        ``samples_per_second`` (rows recorded per wall second of the run).
+        ``samples_per_second`` (rows per wall second between the first and the last row,
+        on the plant's clock).
     end_sample : int or None
         The last sample the plant reported (event ``sample``).
     """

@@ -4,8 +4,9 @@ Steps, each with a bounded wait: load the experiment; set the plant node's and t
 node's parameters from it (``/<node>/set_parameters_atomically``; a refusal aborts with the
 reason); call ``/hinf_controller/synthesize`` (bounded by the experiment's
 ``synthesis_timeout`` plus ``synthesis_margin``; a failure aborts); publish the timeline;
-record every ``/inverter/state`` row until the plant's ``finished`` or ``tripped`` event (or
-``run_timeout``); write the report folder (:mod:`scenario_runner.report`). The process exits
+record the plant's ``/inverter/record`` blocks (every signal of every sample) and every other
+topic of the run until the plant's ``finished`` or ``tripped`` event (or ``run_timeout``);
+write the report folder (:mod:`scenario_runner.report`) and the run's MCAP file. The process exits
 with 0 when the run finished, 1 when it tripped or failed, and prints the report's path.
 
 Parameters: ``experiment`` (a shipped experiment's name or a YAML path), ``report_dir`` (""
@@ -19,12 +20,14 @@ means ``reports/<experiment>-<timestamp>``), ``run_timeout`` (wall s for the run
 from __future__ import annotations
 
 import functools
+import heapq
 import json
 import math
 import sys
 import threading
 import time
 import uuid
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -34,10 +37,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from hinf_controller.config import ControllerConfig
@@ -56,13 +57,16 @@ from inverter_plant.ros_interface import (
     PLANT_NODE,
     PLANT_PARAMETER_FIELDS,
     PLANT_PARAMETER_PREFIX,
+    RECORD_QOS,
+    RECORD_TOPIC,
     SCENARIO_NODE,
-    STATE_QOS,
     STATE_TOPIC,
     SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
+    WALL_TIME,
     NamedArray,
+    RecordBlock,
     init_ros,
     json_message,
     make_executor,
@@ -79,12 +83,11 @@ from scenario_runner.report import FAILED, FINISHED, TRIPPED, RunOutcome, add_no
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
-#: Wall seconds to wait for the last state rows once the plant's final event has arrived.
+#: Wall seconds to wait for the last record rows once the plant's final event has arrived.
 _ROWS_GRACE = 10.0
-#: Besides /inverter/state, the topics a run's MCAP recording holds (topic, type, QoS).
+#: The topics a run's MCAP file holds as received (topic, type, QoS); the sample-rate topics
+#: are written from the record (see `ScenarioNode._write_mcap`).
 TAPPED_TOPICS = (
-    (MEASUREMENT_TOPIC, JointState, STATE_QOS),  # KEEP_ALL on the reader: none dropped here
-    (CONTROL_TOPIC, JointState, STATE_QOS),
     (TIMELINE_TOPIC, String, LATCHED_QOS),
     (EVENT_TOPIC, String, EVENT_QOS),
     (CLOCK_TOPIC, Clock, CLOCK_QOS),
@@ -136,54 +139,98 @@ def _plant_fields(config: ControllerConfig) -> dict[str, float]:
     }
 
 
-class _Recorder:
-    """State rows of one run: kept serialized while the run goes, decoded at its end.
+@dataclass(frozen=True)
+class _StreamLayout:
+    """Where the sample-rate topics' values are in a recorded row."""
 
-    The subscription is raw (the serialized bytes): the per-row work in the run is one list
-    append, which keeps the recorder off the lock-step path's CPU budget. :meth:`decode`
-    checks the rows' names and sample indices and fills a preallocated array.
+    measurements: tuple[str, ...]
+    measurement_columns: tuple[int, ...]
+    control_inputs: tuple[str, ...]
+    record_names: tuple[str, ...]
+    sample_time: float
+
+
+def _log_time(entry: tuple) -> int:
+    return entry[3]
+
+
+def sample_rate_messages(recorder: _Recorder, layout: _StreamLayout):
+    """The run's measurement, control and state messages, serialized, from its record.
+
+    Sample ``k``'s measurement is ``[k, *row[measurement columns]]`` (the plant records the
+    measured outputs as measured), its control ``[k, *row[command columns]]``, its state the
+    row; each stamped ``k * Ts``, as the nodes publish them. Yields ``(topic, type,
+    bytes, log time ns)`` in sample order, at the wall time the plant applied the sample.
+    """
+    kind = "sensor_msgs/msg/JointState"
+    measurement = NamedArray(layout.measurements)
+    control = NamedArray(layout.control_inputs)
+    state = NamedArray(layout.record_names, include_sample=False)
+    columns = list(layout.measurement_columns)
+    n_control = len(layout.control_inputs)
+    for row, wall in zip(recorder.data[: recorder.rows], recorder.wall_time, strict=False):
+        if not np.isfinite(wall):  # a row that never arrived
+            continue
+        k = int(row[0])
+        wall_ns = int(wall * 1e9)
+        ts = layout.sample_time
+        yield MEASUREMENT_TOPIC, kind, measurement.encode(k, row[columns], k, ts), wall_ns
+        yield CONTROL_TOPIC, kind, control.encode(k, row[-n_control:], k, ts), wall_ns
+        yield STATE_TOPIC, kind, state.encode_row(row, k, ts), wall_ns
+
+
+class _Recorder:
+    """The rows of one run, from the plant's ``/inverter/record`` blocks.
+
+    Each block is checked (its column names) when it arrives, and kept; :meth:`decode` checks
+    the sample indices (contiguous from 0) and fills a preallocated array, a missing row
+    being NaN.
     """
 
     def __init__(self, names: tuple[str, ...], end_sample: int):
         self.names = list(names)
+        self.block_names = [*self.names, WALL_TIME]
         self.end_sample = end_sample
-        self.raw: list[bytes] = []
+        self.blocks: list[np.ndarray] = []
+        self.count = 0  # rows received so far
         self.data = np.empty((0, len(names)))
+        self.wall_time = np.empty(0)
         self.rows = 0  # rows 0 .. rows - 1 (a missing one is NaN)
         self.valid = 0  # rows decoded
-        self.anomalies = {"missing_rows": 0, "duplicate_rows": 0, "mislabelled_rows": 0}
+        self.anomalies = {"missing_rows": 0, "duplicate_rows": 0, "mislabelled_blocks": 0}
 
-    @property
-    def count(self) -> int:
-        """Rows received so far."""
-        return len(self.raw)
+    def add(self, data: bytes) -> None:
+        """A serialized block as it arrived (executor thread)."""
+        rows = RecordBlock.decode(data, self.names)
+        if rows is None:
+            self.anomalies["mislabelled_blocks"] += 1
+            return
+        self.blocks.append(rows)
+        self.count += len(rows)
 
     def decode(self) -> None:
-        """Decode the rows received, in order of arrival."""
-        data = np.full((self.end_sample + 1, len(self.names)), np.nan)  # NaN: a missing row
+        """Place the rows received, in order of arrival."""
+        data = np.full((self.end_sample + 1, len(self.block_names)), np.nan)
         expected = 0
         valid = 0
         started = False
-        for raw in self.raw:
-            message = deserialize_message(raw, JointState)
-            position = message.position
-            sample = int(position[0]) if len(position) else -1
-            if not started:
-                if sample != 0:  # a row of an earlier run, still in flight
-                    continue
-                started = True
-            if message.name != self.names or len(position) != len(self.names):
-                self.anomalies["mislabelled_rows"] += 1
-                continue
-            if sample != expected:
-                if sample < expected or sample > self.end_sample:
-                    self.anomalies["duplicate_rows"] += 1
-                    continue
-                self.anomalies["missing_rows"] += sample - expected
-            data[sample] = NamedArray.row_of(message)
-            expected = sample + 1
-            valid += 1
-        self.data = data
+        for block in self.blocks:
+            for row in block:  # a block is contiguous in a good run: a few checks per row
+                sample = int(row[0])
+                if not started:
+                    if sample != 0:  # a row of an earlier run, still in flight
+                        continue
+                    started = True
+                if sample != expected:
+                    if sample < expected or sample > self.end_sample:
+                        self.anomalies["duplicate_rows"] += 1
+                        continue
+                    self.anomalies["missing_rows"] += sample - expected
+                data[sample] = row
+                expected = sample + 1
+                valid += 1
+        self.data = data[:, :-1]
+        self.wall_time = data[:, -1]
         self.rows = expected
         self.valid = valid
 
@@ -203,10 +250,12 @@ class ScenarioNode(Node):
         self.declare_parameter("synthesis_margin", 15.0)
         self.declare_parameter("record_mcap", True)
         self._timeline_pub = self.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
-        self.create_subscription(JointState, STATE_TOPIC, self._on_state, STATE_QOS, raw=True)
-        # Every other topic of a run, kept serialized for the MCAP file (a list append each).
+        self.create_subscription(
+            Float64MultiArray, RECORD_TOPIC, self._on_record, RECORD_QOS, raw=True
+        )
+        # The other topics of a run, kept serialized for the MCAP file (a list append each).
         self._tap: list[tuple[str, str, bytes, int]] | None = None
-        self._tap_counts: dict[str, int] = {}
+        self._layout: _StreamLayout | None = None
         for topic, message_type, qos in TAPPED_TOPICS:
             callback = functools.partial(self._on_tap, topic, type_name(message_type))
             self.create_subscription(message_type, topic, callback, qos, raw=True)
@@ -231,17 +280,15 @@ class ScenarioNode(Node):
 
     # --- callbacks (executor thread) -------------------------------------------------------
 
-    def _on_state(self, message: bytes) -> None:
+    def _on_record(self, message: bytes) -> None:
         recorder = self._recorder
         if recorder is not None:
-            recorder.raw.append(message)
-        self._on_tap(STATE_TOPIC, "sensor_msgs/msg/JointState", message)
+            recorder.add(message)
 
     def _on_tap(self, topic: str, message_type: str, message: bytes) -> None:
         tap = self._tap
         if tap is not None:
             tap.append((topic, message_type, message, time.time_ns()))
-            self._tap_counts[topic] = self._tap_counts.get(topic, 0) + 1
 
     def _on_event(self, message: String) -> None:
         try:
@@ -329,24 +376,30 @@ class ScenarioNode(Node):
         if recorder is not None and recorder.rows > 0:
             recording = recorder.recording(outcome.reason if outcome.status == TRIPPED else None)
         self.report_path = write_report(report_dir, experiment, recording, outcome, name)
-        if self._tap:
-            self._write_mcap(self.report_path / "run.mcap")
+        if self._tap is not None:
+            self._write_mcap(self.report_path / "run.mcap", recorder)
         self.get_logger().info(
             f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''}; "
             f"report in {self.report_path}"
         )
         return outcome
 
-    def _write_mcap(self, path: Path) -> None:
+    def _write_mcap(self, path: Path, recorder: _Recorder | None) -> None:
         tap, self._tap = self._tap, None
+        streams = sample_rate_messages(recorder, self._layout) if recorder is not None else []
         log = McapLog(path)
-        for topic, message_type, data, stamp in tap:
+        count = 0
+        for topic, message_type, data, stamp in heapq.merge(streams, tap, key=_log_time):
             log.write(topic, message_type, data, stamp)
+            count += 1
         log.close()
         add_note(
             path.parent,
-            f"every topic of the run is in {path.name} ({len(tap)} messages, ROS 2 schemas: "
-            "PlotJuggler and Foxglove open it, ros2 bag play replays it)",
+            f"every topic of the run is in {path.name} ({count} messages, ROS 2 schemas: "
+            "PlotJuggler and Foxglove open it, ros2 bag play replays it); the sample-rate "
+            f"topics {MEASUREMENT_TOPIC}, {CONTROL_TOPIC} and {STATE_TOPIC} are written from "
+            f"the plant's {RECORD_TOPIC} blocks, byte for byte as the plant and the controller "
+            "publish them, at the wall time the plant applied each sample",
         )
 
     def _run(self, experiment: Experiment, wall: dict) -> tuple[RunOutcome, _Recorder | None]:
@@ -381,13 +434,21 @@ class ScenarioNode(Node):
         design = answer
 
         config = experiment.controller
-        names = SampleLoop(
-            config.plant_model(),
+        model = config.plant_model()
+        layout = SampleLoop(
+            model,
             experiment.timeline,
             experiment.protection,
             config.computation_delay_samples,
-        ).record_names
-        recorder = _Recorder(names, experiment.timeline.end_sample)
+        )
+        self._layout = _StreamLayout(
+            model.measurements,
+            layout.measurement_columns,
+            model.control_inputs,
+            layout.record_names,
+            experiment.sample_time,
+        )
+        recorder = _Recorder(layout.record_names, experiment.timeline.end_sample)
         run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
         self._events = {}
         self._event_arrived.clear()
@@ -395,7 +456,6 @@ class ScenarioNode(Node):
         self._recorder = recorder
         self._diagnostics.clear()
         self._collect_diagnostics = True
-        self._tap_counts = {}
         self._tap = [] if self._parameter("record_mcap") else None
         self._timeline_pub.publish(
             json_message(
@@ -432,13 +492,6 @@ class ScenarioNode(Node):
             deadline = time.monotonic() + _ROWS_GRACE
             while recorder.count < rows and time.monotonic() < deadline:
                 time.sleep(0.01)
-            if self._tap is not None:
-                # The recording holds the measurements and controls of every row too.
-                while time.monotonic() < deadline and any(
-                    self._tap_counts.get(topic, 0) < rows
-                    for topic in (MEASUREMENT_TOPIC, CONTROL_TOPIC)
-                ):
-                    time.sleep(0.01)
         self._collect_diagnostics = False
         self._recorder = None
         recorder.decode()
@@ -448,13 +501,16 @@ class ScenarioNode(Node):
             outcome.reason = str(final.get("reason", ""))
             if recorder.valid < rows:
                 outcome.status = FAILED if outcome.status == FINISHED else outcome.status
-                shortfall = f"only {recorder.valid} of the {rows} state rows arrived"
+                shortfall = f"only {recorder.valid} of the {rows} recorded rows arrived"
                 outcome.reason = f"{outcome.reason}; {shortfall}" if outcome.reason else shortfall
             outcome.anomalies.update(
                 {f"plant_{k}": v for k, v in (final.get("anomalies") or {}).items()}
             )
-        if wall["run"] > 0 and recorder.valid:
-            wall["samples_per_second"] = recorder.valid / wall["run"]
+        # The loop's own rate: rows per wall second between the first and the last row (the
+        # plant's clock), without the start-up and the end of the run.
+        applied = recorder.wall_time[np.isfinite(recorder.wall_time)]
+        if len(applied) > 1 and applied[-1] > applied[0]:
+            wall["samples_per_second"] = (len(applied) - 1) / (applied[-1] - applied[0])
         outcome.anomalies.update({f"recorder_{k}": v for k, v in recorder.anomalies.items()})
         outcome.anomalies.update(self._controller_anomalies())
         return outcome, recorder
