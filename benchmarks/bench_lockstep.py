@@ -1,58 +1,82 @@
 """Lock-step throughput of the ROS 2 stack, in samples per second (not a test).
 
-Measures, in one run of this script and on one ROS domain of its own:
+Measures, in one run of this script and on one ROS domain of its own, repeated and
+interleaved (this machine's speed drifts by tens of percent within minutes, so each figure
+of the stack is compared with the floors measured next to it):
 
 1. the in-process simulation (``closed_loop.simulate``), the ceiling;
-2. the three nodes as separate processes (``run_experiment``), with rclpy's EventsExecutor
-   (the default) and with the SingleThreadedExecutor (``INVERTER_EXECUTOR=single``);
-3. the three nodes composed in one process (``run_experiment --composed``);
-4. a bare rclpy ping-pong between two processes (a JointState of 4 values, EventsExecutor),
-   the cost of one round trip without any plant or controller work.
+2. the three nodes as separate processes (``run_experiment``: the plant and the controller on
+   one CPU; and ``--no-pin``: placed by the scheduler), and composed in one process
+   (``run_experiment --composed``), with rclpy's EventsExecutor (and, with
+   ``--all-executors``, the SingleThreadedExecutor);
+3. bare rclpy ping-pongs of a 4-value JointState, EventsExecutor: between two processes (on
+   one CPU, as the stack's plant and controller, and placed by the scheduler) and between two
+   nodes in one process, each with message objects (``publish(msg)``, callbacks get
+   messages) and serialized (``publish(bytes)``, ``raw=True``, as the stack does).
 
-The stack's figure is the scenario's ``samples_per_second`` (state rows recorded per wall
-second between publishing the timeline and the final event). Usage::
+The stack's figure is the scenario's ``samples_per_second``: rows per wall second between the
+first and the last row of the run (the plant's clock). Usage::
 
-    .venv/bin/python benchmarks/bench_lockstep.py [--experiment NAME] [--end-time S]
+    .venv/bin/python benchmarks/bench_lockstep.py [--experiment NAME] [--end-time S] [--repeat N]
 """
 
 from __future__ import annotations
 
 import argparse
-import array
 import copy
+import functools
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from scenario_runner.run_experiment import claim_domain_id, cpu_placement
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _pingpong(role: str, rounds: int) -> None:
-    """One side of the ping-pong (run in a child process)."""
+def _pingpong(role: str, rounds: int, serialized: bool) -> None:
+    """One side of the ping-pong, or both (``role == "both"``) in this child process."""
+    import array
+
+    import numpy as np
     import rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from inverter_plant.ros_interface import STREAM_QOS, init_ros, make_executor, spin_until
+    from inverter_plant.ros_interface import (
+        STREAM_QOS,
+        NamedArray,
+        init_ros,
+        make_executor,
+        spin_until,
+    )
 
     stop = init_ros()
-    node = Node(f"bench_{role}")
+    nodes = []
     done = {"flag": False}
-    if role == "ping":
+    codec = NamedArray(["a", "b", "c"])
+    values = np.array([1.0, 2.0, 3.0])
+    if role in ("ping", "both"):
+        node = Node("bench_ping")
+        nodes.append(node)
         publisher = node.create_publisher(JointState, "/bench/ping", STREAM_QOS)
         message = JointState(name=["sample", "a", "b", "c"])
         state = {"t0": 0.0}
 
         def send(k: int) -> None:
-            message.position = array.array("d", [float(k), 1.0, 2.0, 3.0])
-            publisher.publish(message)
+            if serialized:
+                publisher.publish(codec.encode(k, values, k, 5e-5))
+            else:
+                message.position = array.array("d", [float(k), 1.0, 2.0, 3.0])
+                publisher.publish(message)
 
         def on_pong(reply) -> None:
-            k = int(reply.position[0]) + 1
+            k = int((codec.decode(reply) if serialized else reply.position)[0]) + 1
             if k == 1:
                 state["t0"] = time.perf_counter()
             if k > rounds:
@@ -62,7 +86,7 @@ def _pingpong(role: str, rounds: int) -> None:
                 return
             send(k)
 
-        node.create_subscription(JointState, "/bench/pong", on_pong, STREAM_QOS)
+        node.create_subscription(JointState, "/bench/pong", on_pong, STREAM_QOS, raw=serialized)
 
         def start() -> None:
             if publisher.get_subscription_count() and node.count_publishers("/bench/pong"):
@@ -70,46 +94,61 @@ def _pingpong(role: str, rounds: int) -> None:
                 send(0)
 
         timer = node.create_timer(0.1, start)
-    else:
-        publisher = node.create_publisher(JointState, "/bench/pong", STREAM_QOS)
-        node.create_subscription(JointState, "/bench/ping", publisher.publish, STREAM_QOS)
+    if role in ("pong", "both"):
+        node = Node("bench_pong")
+        nodes.append(node)
+        echo = node.create_publisher(JointState, "/bench/pong", STREAM_QOS)
+        node.create_subscription(
+            JointState, "/bench/ping", echo.publish, STREAM_QOS, raw=serialized
+        )
     executor = make_executor("events")
-    executor.add_node(node)
+    for node in nodes:
+        executor.add_node(node)
     spin_until(executor, lambda: done["flag"] or stop.is_set(), 120.0)
-    node.destroy_node()
+    for node in nodes:
+        node.destroy_node()
     rclpy.try_shutdown()
 
 
-def bench_pingpong(env: dict, rounds: int) -> float:
-    command = [sys.executable, __file__, "--pingpong-role"]
-    pong = subprocess.Popen([*command, "pong"], env=env)
+def bench_pingpong(env: dict, rounds: int, serialized: bool, composed: bool, pin: bool) -> float:
+    command = [sys.executable, __file__, "--rounds", str(rounds), "--pingpong-role"]
+    if serialized:
+        command = [*command[:-1], "--serialized", command[-1]]
+    # Pinned: both processes on the CPU run_experiment gives the plant and the controller.
+    placement = cpu_placement(pin)
+    cpus = placement["inverter_plant"] if placement else None
+    preexec = None if cpus is None else functools.partial(os.sched_setaffinity, 0, cpus)
+    pong = None
+    if not composed:
+        pong = subprocess.Popen([*command, "pong"], env=env, preexec_fn=preexec)
     try:
         ping = subprocess.run(
-            [*command, "ping", "--rounds", str(rounds)],
+            [*command, "both" if composed else "ping"],
             env=env,
             capture_output=True,
             text=True,
             timeout=180,
+            preexec_fn=preexec,
         )
     finally:
-        pong.send_signal(2)
-        try:
-            pong.wait(10)
-        except subprocess.TimeoutExpired:
-            pong.kill()
-            pong.wait(5)
+        if pong is not None:
+            pong.send_signal(2)
+            try:
+                pong.wait(10)
+            except subprocess.TimeoutExpired:
+                pong.kill()
+                pong.wait(5)
     for line in ping.stdout.splitlines():
         if line.startswith("{"):
             return json.loads(line)["round_trips_per_second"]
     raise RuntimeError(f"ping-pong failed: {ping.stdout}\n{ping.stderr}")
 
 
-def bench_stack(env: dict, experiment: Path, composed: bool, label: str) -> dict:
+def bench_stack(env: dict, experiment: Path, options: list[str], label: str) -> dict:
     report_dir = Path(tempfile.mkdtemp(prefix=f"bench-{label}-"))
     command = [sys.executable, "-m", "scenario_runner.run_experiment", str(experiment)]
     command += ["--report-dir", str(report_dir), "--params-dir", str(REPO / "ros2_ws/params")]
-    if composed:
-        command.append("--composed")
+    command += options
     started = time.monotonic()
     result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
     wall = time.monotonic() - started
@@ -137,23 +176,31 @@ def bench_in_process(experiment: Path) -> float:
     return len(recording.data) / (time.perf_counter() - started)
 
 
+def _summary(values: list[float]) -> str:
+    if len(values) == 1:
+        return f"{values[0]:8.0f}"
+    return f"{statistics.median(values):8.0f} (min {min(values):.0f}, max {max(values):.0f})"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--experiment", default="grid_forming_case_iv")
     parser.add_argument(
         "--end-time", type=float, default=1.0, help="simulated seconds (default 1.0)"
     )
+    parser.add_argument("--repeat", type=int, default=3, help="interleaved repetitions")
     parser.add_argument("--rounds", type=int, default=20000, help="ping-pong round trips")
-    parser.add_argument("--pingpong-role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    parser.add_argument("--all-executors", action="store_true", help="also SingleThreaded")
+    parser.add_argument("--pingpong-role", choices=("ping", "pong", "both"), help=argparse.SUPPRESS)
+    parser.add_argument("--serialized", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.pingpong_role:
-        _pingpong(args.pingpong_role, args.rounds)
+        _pingpong(args.pingpong_role, args.rounds, args.serialized)
         return 0
 
     import yaml
 
     from scenario_runner.experiment import load_experiment
-    from scenario_runner.run_experiment import claim_domain_id
 
     source = copy.deepcopy(load_experiment(args.experiment).source)
     source["timeline"]["end_time"] = args.end_time
@@ -169,26 +216,64 @@ def main() -> int:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     print(f"experiment {args.experiment}, {args.end_time:g} s simulated, domain "
-          f"{env['ROS_DOMAIN_ID']}, {os.cpu_count()} CPUs")  # fmt: skip
-    results = {"in-process simulate": bench_in_process(experiment)}
-    print(f"  {'in-process simulate':40s} {results['in-process simulate']:10.0f} samples/s")
-    for label, composed, executor in (
-        ("three processes, EventsExecutor", False, "events"),
-        ("three processes, SingleThreadedExecutor", False, "single"),
-        ("composed, EventsExecutor", True, "events"),
-        ("composed, SingleThreadedExecutor", True, "single"),
+          f"{env['ROS_DOMAIN_ID']}, {os.cpu_count()} CPUs, {args.repeat} repetitions")  # fmt: skip
+    pinned = cpu_placement() is not None
+    stacks = [  # label, run_experiment options, executor
+        ("3 processes, ring on one CPU", [], "events"),
+        ("3 processes, scheduler-placed", ["--no-pin"], "events"),
+        ("composed", ["--composed"], "events"),
+    ]
+    if args.all_executors:
+        stacks += [
+            ("3 processes, one CPU, single", [], "single"),
+            ("composed, single", ["--composed"], "single"),
+        ]
+    floors = [  # label, serialized, composed, pinned
+        ("ping-pong 2 processes one CPU, msg", False, False, True),
+        ("ping-pong 2 processes one CPU, raw", True, False, True),
+        ("ping-pong 2 processes placed, msg", False, False, False),
+        ("ping-pong 2 processes placed, raw", True, False, False),
+        ("ping-pong 1 process, msg", False, True, False),
+        ("ping-pong 1 process, raw", True, True, False),
+    ]
+    if not pinned:  # one CPU: nothing to pin
+        stacks = [s for s in stacks if "one CPU" not in s[0]]
+        floors = [f for f in floors if not f[3]]
+    results: dict[str, list[float]] = {}
+    for repetition in range(args.repeat):
+        print(f"repetition {repetition + 1}:")
+        rate = bench_in_process(experiment)
+        results.setdefault("in-process simulate", []).append(rate)
+        print(f"  {'in-process simulate':38s} {rate:10.0f} samples/s")
+        for label, serialized, composed, pin in floors:
+            rate = bench_pingpong(env, args.rounds, serialized, composed, pin)
+            results.setdefault(label, []).append(rate)
+            print(f"  {label:38s} {rate:10.0f} round trips/s")
+        for label, options, executor in stacks:
+            run_env = {**env, "INVERTER_EXECUTOR": executor}
+            figures = bench_stack(run_env, experiment, options, label.replace(" ", "_"))
+            results.setdefault(label, []).append(figures["samples_per_second"])
+            print(
+                f"  {label:38s} {figures['samples_per_second']:10.0f} samples/s "
+                f"({figures['samples']} samples, run {figures['run_s']:.2f} s, whole command "
+                f"{figures['command_s']:.1f} s)"
+            )
+    print("median over the repetitions:")
+    for label, values in results.items():
+        print(f"  {label:38s} {_summary(values)}")
+    print("the stack against the floor measured beside it (median of the per-repetition ratios):")
+    for stack, floor in (
+        ("3 processes, ring on one CPU", "ping-pong 2 processes one CPU, msg"),
+        ("3 processes, ring on one CPU", "ping-pong 2 processes one CPU, raw"),
+        ("3 processes, scheduler-placed", "ping-pong 2 processes placed, msg"),
+        ("3 processes, scheduler-placed", "ping-pong 2 processes placed, raw"),
+        ("composed", "ping-pong 1 process, msg"),
+        ("composed", "ping-pong 1 process, raw"),
     ):
-        run_env = {**env, "INVERTER_EXECUTOR": executor}
-        figures = bench_stack(run_env, experiment, composed, label.replace(" ", "_"))
-        results[label] = figures["samples_per_second"]
-        print(
-            f"  {label:40s} {figures['samples_per_second']:10.0f} samples/s "
-            f"({figures['samples']} samples in {figures['run_s']:.2f} s; whole command "
-            f"{figures['command_s']:.1f} s)"
-        )
-    rate = bench_pingpong(env, args.rounds)
-    results["ping-pong"] = rate
-    print(f"  {'bare rclpy ping-pong, 2 processes':40s} {rate:10.0f} round trips/s")
+        if stack in results and floor in results:
+            pairs = zip(results[stack], results[floor], strict=True)
+            ratio = statistics.median(a / b for a, b in pairs)
+            print(f"  {stack} / {floor}: {100 * ratio:.0f} %")
     return 0
 
 

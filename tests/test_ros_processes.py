@@ -390,7 +390,7 @@ def test_free_running_run_finishes(processes, tmp_path):  # noqa: F811
     scenario = processes.scenario(path, report_dir)
     assert wait_scenario(processes, scenario) == 0, processes.logs()
     metrics, _, ros = report(report_dir)
-    assert metrics["status"] == "finished"
-    assert len(ros.data) == 1001
-    assert np.array_equal(ros.column("sample"), np.arange(1001.0))
-    assert 0.5 < metrics["wall_time"]["run"] < 30
+    assert metrics["status"] == "finished", metrics["reason"]
+    assert len(ros.data) == 1001, (len(ros.data), metrics["anomalies"])
+    assert np.array_equal(ros.column("sample"), np.arange(1001.0)), metrics["anomalies"]
+    assert 0.5 < metrics["wall_time"]["run"] < 30, metrics["wall_time"]

@@ -469,6 +469,8 @@ class RecordBlock:
     >>> data = serialize_message(block.message())
     >>> RecordBlock.decode(data, ["sample", "x"]).tolist()
     [[0.0, 1.5, 10.0], [1.0, 2.5, 10.5]]
+    >>> RecordBlock.rows_in(data)
+    2
     """
 
     def __init__(self, names: Sequence[str], capacity: int):
@@ -496,6 +498,23 @@ class RecordBlock:
         message.data = array.array("d", self._rows[:rows].tobytes())
         self.count = 0
         return message
+
+    @staticmethod
+    def rows_in(data: bytes) -> int:
+        """How many rows a serialized block holds (``layout.dim[0].size``), without decoding it.
+
+        Reads the CDR directly: the dimension count, the first label's length, then its size
+        (uint32s aligned to 4 after the encapsulation header). 0 for anything else.
+        """
+        try:
+            (dims,) = struct.unpack_from("<I", data, 4)
+            (length,) = struct.unpack_from("<I", data, 8)
+            offset = 12 + length
+            offset += (-(offset - 4)) % 4
+            (rows,) = struct.unpack_from("<I", data, offset)
+        except struct.error:
+            return 0
+        return rows if dims == 2 and data[:2] == b"\x00\x01" else 0
 
     @staticmethod
     def decode(data: bytes, names: Sequence[str]) -> np.ndarray | None:

@@ -2,7 +2,8 @@
 
 Usage::
 
-    run_experiment [EXPERIMENT] [--report-dir DIR] [--composed] [--timeout S] [--params-dir DIR]
+    run_experiment [EXPERIMENT] [--report-dir DIR] [--composed] [--no-pin] [--timeout S]
+                   [--params-dir DIR]
 
 ``EXPERIMENT`` is a shipped experiment's name (default ``grid_forming_case_iv``) or a YAML
 file. The report goes to ``DIR`` (default ``reports/<experiment>-<timestamp>``).
@@ -14,7 +15,13 @@ The command picks a ROS domain for its children (``ROS_DOMAIN_ID``: a random fre
 --params-file <params-dir>/<node>.yaml`` (``plant.yaml``, ``controller.yaml``,
 ``scenario.yaml``; the directory is ``ros2_ws/params``, found by walking up from the current
 directory and from this file), waits for the scenario to end (bounded), then ends the other
-two by their process ids (SIGINT, then SIGTERM and SIGKILL after a bound). With ``--composed``
+two by their process ids (SIGINT, then SIGTERM and SIGKILL after a bound).
+
+On a machine with two or more CPUs the plant and the controller share one CPU and the scenario
+gets the others (``--no-pin``: the scheduler places them). In lock-step the two never compute
+at the same time, and a hand-over on one CPU saves the cross-CPU wake-up: measured here, it
+doubles the samples per second (benchmarks/bench_lockstep.py); the results are the same bit
+for bit. A synthesis that runs during a run shares that CPU too. With ``--composed``
 the same three node classes run in this one process under one executor, on the same topics,
 with the same results. The scenario node prints where the report is.
 
@@ -25,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import functools
 import os
 import random
 import signal
@@ -148,18 +156,44 @@ def stop_process(process: subprocess.Popen, grace=STOP_GRACE) -> int | None:
     return process.wait(5.0)
 
 
+def cpu_placement(pin: bool = True) -> dict[str, set[int]] | None:
+    """CPUs of the node processes: the plant and the controller on one, the scenario on the rest.
+
+    Returns
+    -------
+    dict or None
+        Node name to CPU set; None when `pin` is false or fewer than two CPUs are available.
+    """
+    cpus = sorted(os.sched_getaffinity(0))
+    if not pin or len(cpus) < 2:
+        return None
+    ring, rest = {cpus[-1]}, set(cpus[:-1])
+    return {"inverter_plant": ring, "hinf_controller": ring, "scenario_runner": rest}
+
+
 def run_processes(
-    experiment: str, report_dir: str, timeout: float, params_dir: Path, env: dict[str, str]
+    experiment: str,
+    report_dir: str,
+    timeout: float,
+    params_dir: Path,
+    env: dict[str, str],
+    placement: dict[str, set[int]] | None = None,
 ) -> int:
-    """The three nodes as separate processes; returns the scenario's exit code."""
+    """The three nodes as separate processes; returns the scenario's exit code.
+
+    `placement` (see `cpu_placement`) sets each process's CPUs before it starts, so that every
+    thread it creates inherits them.
+    """
     processes: dict[str, subprocess.Popen] = {}
     try:
         for name, module, params in NODES:
             overrides = None
             if name == "scenario_runner":
                 overrides = scenario_overrides(experiment, report_dir, timeout)
+            cpus = (placement or {}).get(name)
+            pin = None if cpus is None else functools.partial(os.sched_setaffinity, 0, cpus)
             processes[name] = subprocess.Popen(
-                node_command(module, params_dir / params, overrides), env=env
+                node_command(module, params_dir / params, overrides), env=env, preexec_fn=pin
             )
         scenario = processes["scenario_runner"]
         deadline = time.monotonic() + timeout + START_MARGIN
@@ -179,12 +213,24 @@ def run_processes(
                 break
             time.sleep(0.1)
         code = scenario.returncode
+        if placement and Path(report_dir, "metrics.json").is_file():
+            add_note(report_dir, _placement_note(placement))
         return 1 if interrupted or code is None else code
     except KeyboardInterrupt:
         return 1
     finally:
         for process in processes.values():
             stop_process(process)
+
+
+def _placement_note(placement: dict[str, set[int]]) -> str:
+    def cpus(name: str) -> str:
+        return ", ".join(str(c) for c in sorted(placement[name]))
+
+    return (
+        f"the plant and the controller ran on CPU {cpus('inverter_plant')}, the scenario on "
+        f"CPU {cpus('scenario_runner')} (run_experiment --no-pin lets the scheduler place them)"
+    )
 
 
 def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: Path) -> int:
@@ -243,6 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--report-dir", help="default: reports/<experiment>-<timestamp>")
     parser.add_argument("--composed", action="store_true", help="all three nodes in this process")
     parser.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="do not run the plant and the controller on one CPU (separate processes only)",
+    )
+    parser.add_argument(
         "--timeout", type=float, default=600.0, help="wall seconds for the run (default 600)"
     )
     parser.add_argument("--params-dir", help="folder of plant.yaml, controller.yaml, ...")
@@ -256,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
         code = run_composed(args.experiment, report_dir, args.timeout, params_dir)
     else:
         env = ros_environment()
-        code = run_processes(args.experiment, report_dir, args.timeout, params_dir, env)
+        placement = cpu_placement(not args.no_pin)
+        code = run_processes(args.experiment, report_dir, args.timeout, params_dir, env, placement)
     if not Path(report_dir, "summary.md").is_file():
         print(f"run_experiment: no report was written (expected in {report_dir})", file=sys.stderr)
         code = code or 1

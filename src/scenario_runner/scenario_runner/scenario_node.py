@@ -64,7 +64,6 @@ from inverter_plant.ros_interface import (
     SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
-    WALL_TIME,
     NamedArray,
     RecordBlock,
     init_ros,
@@ -182,16 +181,16 @@ def sample_rate_messages(recorder: _Recorder, layout: _StreamLayout):
 class _Recorder:
     """The rows of one run, from the plant's ``/inverter/record`` blocks.
 
-    Each block is checked (its column names) when it arrives, and kept; :meth:`decode` checks
-    the sample indices (contiguous from 0) and fills a preallocated array, a missing row
-    being NaN.
+    While the run goes the blocks are kept serialized (a list append and a row count read from
+    the CDR: the executor thread stays free for the lock-step path, which composed mode runs
+    on the same thread); :meth:`decode` checks each block's column names and the sample
+    indices (contiguous from 0) and fills a preallocated array, a missing row being NaN.
     """
 
     def __init__(self, names: tuple[str, ...], end_sample: int):
         self.names = list(names)
-        self.block_names = [*self.names, WALL_TIME]
         self.end_sample = end_sample
-        self.blocks: list[np.ndarray] = []
+        self.raw: list[bytes] = []
         self.count = 0  # rows received so far
         self.data = np.empty((0, len(names)))
         self.wall_time = np.empty(0)
@@ -201,20 +200,20 @@ class _Recorder:
 
     def add(self, data: bytes) -> None:
         """A serialized block as it arrived (executor thread)."""
-        rows = RecordBlock.decode(data, self.names)
-        if rows is None:
-            self.anomalies["mislabelled_blocks"] += 1
-            return
-        self.blocks.append(rows)
-        self.count += len(rows)
+        self.raw.append(data)
+        self.count += RecordBlock.rows_in(data)
 
     def decode(self) -> None:
         """Place the rows received, in order of arrival."""
-        data = np.full((self.end_sample + 1, len(self.block_names)), np.nan)
+        data = np.full((self.end_sample + 1, len(self.names) + 1), np.nan)  # + wall time
         expected = 0
         valid = 0
         started = False
-        for block in self.blocks:
+        for raw in self.raw:
+            block = RecordBlock.decode(raw, self.names)
+            if block is None:
+                self.anomalies["mislabelled_blocks"] += 1
+                continue
             for row in block:  # a block is contiguous in a good run: a few checks per row
                 sample = int(row[0])
                 if not started:
