@@ -253,9 +253,25 @@ def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path): 
         code = wait_scenario(processes, runner)
         assert code == 0, processes.logs()
         assert f"report: {report_dir}" in runner.log()
-        _, _, results[mode] = report(report_dir)
+        metrics, _, results[mode] = report(report_dir)
         assert_same_run(results[mode], reference)
+        if mode == "processes" and len(os.sched_getaffinity(0)) > 1:  # the ring on one CPU
+            (note,) = [n for n in metrics.get("notes", []) if "ran on CPU" in n]
+            assert f"CPU {max(os.sched_getaffinity(0))}, the scenario" in note, note
     assert np.array_equal(results["composed"].data, results["processes"].data)
+
+
+def test_cpu_placement_puts_the_ring_on_one_cpu():
+    from scenario_runner.run_experiment import cpu_placement
+
+    cpus = os.sched_getaffinity(0)
+    assert cpu_placement(pin=False) is None
+    placement = cpu_placement()
+    if len(cpus) < 2:
+        assert placement is None
+        return
+    assert placement["inverter_plant"] == placement["hinf_controller"] == {max(cpus)}
+    assert placement["scenario_runner"] == cpus - {max(cpus)}
 
 
 # --- parameters and synthesis during a run --------------------------------------------------

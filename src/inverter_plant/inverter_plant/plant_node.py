@@ -394,10 +394,10 @@ class PlantNode(Node):
         return True
 
     def _apply(self, run: _Run, control: np.ndarray, lockstep: bool) -> None:
-        """Apply a control and publish its row; in lock-step, then the next measurement.
+        """Apply a control, record its row; in lock-step, publish the next measurement.
 
-        The next measurement goes out before the state row, so that the controller computes
-        while the plant publishes the row.
+        The next measurement goes out first, so that the controller computes while the plant
+        records the row (and publishes it on /inverter/state when watched).
         """
         loop = run.loop
         sample = loop.sample

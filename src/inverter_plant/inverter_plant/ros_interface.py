@@ -76,6 +76,7 @@ changed together with the plant kind).
 from __future__ import annotations
 
 import array
+import gc
 import json
 import math
 import os
@@ -141,6 +142,7 @@ __all__ = [
     "make_executor",
     "spin_until",
     "init_ros",
+    "freeze_startup_objects",
 ]
 
 PLANT_NODE = "inverter_plant"
@@ -698,6 +700,17 @@ def parameter_messages(values: Mapping[str, Any]) -> list:
     return [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
 
 
+def freeze_startup_objects() -> None:
+    """Keep the objects made so far (modules, nodes) out of later garbage collections.
+
+    A full collection traverses every tracked object: with numpy, scipy, python-control and
+    rclpy loaded that takes 40-80 ms here, a stall of the lock-step loop each time one runs.
+    After ``gc.freeze()`` it only traverses what was made since (measured: composed mode 23k
+    instead of 19k samples/s, median of four runs). Call it once the nodes are built.
+    """
+    gc.freeze()
+
+
 def run_node(make_node: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
     """A node's process: build it, spin it until SIGINT or SIGTERM, shut down cleanly.
 
@@ -722,6 +735,7 @@ def run_node(make_node: Callable[[], Any], name: str, args: list[str] | None = N
         print(f"{name}: invalid parameters: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    freeze_startup_objects()
     executor = make_executor()
     executor.add_node(node)
     try:

@@ -2,9 +2,10 @@
 
 The file is what ``ros2 bag record -s mcap`` would write: one ``ros2msg`` schema per message
 type (the ``.msg`` definition with its dependencies appended, as rosbag2 stores them), one
-channel per topic with ``cdr`` encoding, and the messages' serialized bytes exactly as they
-crossed the middleware. PlotJuggler and Foxglove open it; ``ros2 bag play`` replays it on a
-full ROS install.
+channel per topic with ``cdr`` encoding, and serialized messages (the scenario node writes
+the low-rate topics as they crossed the middleware, and the sample-rate ones from the plant's
+record; see :func:`scenario_runner.scenario_node.sample_rate_messages`). PlotJuggler and
+Foxglove open it; ``ros2 bag play`` replays it on a full ROS install.
 """
 
 from __future__ import annotations

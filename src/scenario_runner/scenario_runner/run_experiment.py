@@ -241,7 +241,7 @@ def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: P
 
     from hinf_controller.controller_node import ControllerNode
     from inverter_plant.plant_node import PlantNode
-    from inverter_plant.ros_interface import init_ros, make_executor
+    from inverter_plant.ros_interface import freeze_startup_objects, init_ros, make_executor
     from scenario_runner.scenario_node import ScenarioNode, run_with_executor
 
     args = ["run_experiment", "--ros-args"]
@@ -260,6 +260,7 @@ def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: P
             ]
         )
         nodes.append(scenario)
+        freeze_startup_objects()
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)

@@ -66,6 +66,7 @@ from inverter_plant.ros_interface import (
     TIMELINE_TOPIC,
     NamedArray,
     RecordBlock,
+    freeze_startup_objects,
     init_ros,
     json_message,
     make_executor,
@@ -588,6 +589,7 @@ def main(args: list[str] | None = None) -> int:
     """Run one experiment (see the module docstring); exit code 0 if it finished, else 1."""
     stop = init_ros(args)
     node = ScenarioNode()
+    freeze_startup_objects()
     executor = make_executor()
     executor.add_node(node)
     try:
