@@ -22,7 +22,10 @@ computation_delay_samples : int
 mode : str
     ``lockstep`` (default): the plant waits for the control of each sample; deterministic.
     ``free_running``: a wall-clock timer advances the plant at ``real_time_factor`` times real
-    time, holding the last control received. This is for watching a run live: it depends on
+    time. Measurement ``k`` goes out at wall time ``k Ts / real_time_factor`` and the last
+    control received is applied to it one sample period later, so that a controller that
+    answers within a period is one sample behind, as on a DSP; a plant that falls behind
+    catches up with the controls it holds. This is for watching a run live: it depends on
     timing and is not deterministic.
 real_time_factor : double
     Simulated seconds per wall second in free-running mode (default 0.01).
@@ -235,6 +238,7 @@ class _Run:
         }
         self.reported = 0
         self.timer = None
+        self.published = -1  # free-running: the last sample whose measurement went out
 
 
 class PlantNode(Node):
@@ -373,7 +377,9 @@ class PlantNode(Node):
             if not self._publish_measurement(run):
                 self._end_run(run, "tripped", 0, run.loop.trip_reason)
         else:  # a wall-clock timer for this run only: the lock-step path has none
-            run.timer = self.create_timer(0.005, self._free_running_tick, clock=self._steady)
+            # A tick per sample period (0.5 to 5 ms): the controller has a period to answer.
+            period = min(max(run.sample_time / run.settings.real_time_factor, 5e-4), 5e-3)
+            run.timer = self.create_timer(period, self._free_running_tick, clock=self._steady)
 
     def _publish_measurement(self, run: _Run) -> bool:
         """Publish the pending sample's measurement; a non-finite one trips the plant instead.
@@ -495,17 +501,23 @@ class PlantNode(Node):
         if run is None or run.state != "running" or run.settings.mode != "free_running":
             return
         elapsed = time.monotonic() - run.wall_start
-        due = min(
-            int(elapsed * run.settings.real_time_factor / run.sample_time) + 1,
-            run.loop.timeline.end_sample + 1,
-        )
+        # The last sample whose time has come (its measurement is due).
+        due = int(elapsed * run.settings.real_time_factor / run.sample_time)
         try:
-            while run.state == "running" and run.loop.sample < due:
-                run.expected = run.loop.sample
-                if not self._publish_measurement(run):
-                    self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+            while run.state == "running":
+                sample = run.loop.sample
+                if run.published < sample:
+                    if sample > due:
+                        break
+                    run.expected = sample
+                    if not self._publish_measurement(run):
+                        self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+                        break
+                    run.published = sample
+                elif sample + 1 <= due:  # a period after its measurement: apply the control
+                    self._apply(run, run.held, lockstep=False)
+                else:
                     break
-                self._apply(run, run.held, lockstep=False)
         except Exception as exc:  # noqa: BLE001
             run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
             self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
