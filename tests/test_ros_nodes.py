@@ -313,6 +313,32 @@ def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
     assert event["run_id"] == "run-next" and event["reason"].startswith("over-current")
 
 
+def test_free_running_plant_applies_each_answer_one_period_later(plant):
+    """Measurement k goes out at k Ts / rtf; the control received within that period is the
+    one applied to sample k (not the answer to an earlier sample)."""
+    from sensor_msgs.msg import JointState
+
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    assert set_parameter(node, "mode", "free_running").successful
+    # 2e-4 s samples at 0.5 % of real time: a sample every 40 ms of wall time.
+    assert set_parameter(node, "real_time_factor", 0.005).successful
+    codec = NamedArray(["i_err"])
+
+    def answer(data):  # the control for sample k is k volts: the row shows which one was used
+        sample = codec.decode(data)[0]
+        send_control(harness, int(sample), value=float(sample))
+
+    harness.node.create_subscription(JointState, MEASUREMENT_TOPIC, answer, STREAM_QOS, raw=True)
+    start_run(harness, "run-free", l_filter_timeline(end_sample=15))
+    assert wait_until(lambda: harness.events("finished", "run-free"), 10)
+    with harness.lock:
+        rows = [row for _, row in harness.received["state"]]
+    assert [row[0] for row in rows] == [float(k) for k in range(16)]
+    applied = [row[-1] for row in rows]  # command_v_inv of each sample
+    assert applied == [float(k) for k in range(16)], applied
+
+
 def test_plant_refuses_a_timeline_that_does_not_fit(plant):
     node, harness = plant
     assert set_parameter(node, "plant", "l_filter").successful

@@ -398,8 +398,8 @@ class ScenarioNode(Node):
             f"every topic of the run is in {path.name} ({count} messages, ROS 2 schemas: "
             "PlotJuggler and Foxglove open it, ros2 bag play replays it); the sample-rate "
             f"topics {MEASUREMENT_TOPIC}, {CONTROL_TOPIC} and {STATE_TOPIC} are written from "
-            f"the plant's {RECORD_TOPIC} blocks, byte for byte as the plant and the controller "
-            "publish them, at the wall time the plant applied each sample",
+            f"the plant's {RECORD_TOPIC} blocks, with the names, values and stamps the plant "
+            "and the controller published, at the wall time the plant applied each sample",
         )
 
     def _run(self, experiment: Experiment, wall: dict) -> tuple[RunOutcome, _Recorder | None]:
