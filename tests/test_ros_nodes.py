@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -459,5 +460,45 @@ def test_controller_serves_measurements_and_reports_anomalies(isolated_context):
         assert wait_until(lambda: harness.count("control") == 4, 5)
         assert harness.last("control")[1] == [0.0, control[1]]
         assert not any(node.anomalies.values())
+    finally:
+        harness.close()
+
+
+# --- scenario node -------------------------------------------------------------------------
+
+
+def test_scenario_repeats_a_parameter_request_whose_reply_was_lost(isolated_context):  # noqa: F811
+    """Right after discovery a service reply can be lost; the scenario asks again."""
+    from rcl_interfaces.msg import SetParametersResult
+    from rcl_interfaces.srv import SetParametersAtomically
+    from rclpy.node import Node
+    from rclpy.service import Service
+
+    from scenario_runner.scenario_node import ScenarioNode
+
+    scenario = ScenarioNode(context=isolated_context)
+    fake = Node("inverter_plant", context=isolated_context, start_parameter_services=False)
+    received = []
+
+    def answer(request, response):
+        received.append([p.name for p in request.parameters])
+        response.result = SetParametersResult(successful=True)
+        return response
+
+    service = fake.create_service(
+        SetParametersAtomically, "/inverter_plant/set_parameters_atomically", answer
+    )
+
+    def send_response(response, header):  # the first reply is lost
+        if len(received) > 1:
+            Service.send_response(service, response, header)
+
+    service.send_response = send_response
+    harness = Harness(isolated_context, [scenario, fake])
+    try:
+        started = time.monotonic()
+        assert scenario._set_parameters("inverter_plant", {"over_current": 50.0}, 20.0) is None
+        assert received == [["over_current"], ["over_current"]]
+        assert time.monotonic() - started < 10.0
     finally:
         harness.close()

@@ -83,6 +83,8 @@ from scenario_runner.report import FAILED, FINISHED, TRIPPED, RunOutcome, add_no
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
+#: Wall seconds before a parameter request without an answer is sent again.
+_REPLY_RETRY = 3.0
 #: Wall seconds to wait for the last record rows once the plant's final event has arrived.
 _ROWS_GRACE = 10.0
 #: The topics a run's MCAP file holds as received (topic, type, QoS); the sample-rate topics
@@ -348,7 +350,19 @@ class ScenarioNode(Node):
         if not self._wait_service(client, timeout):
             return f"{client.srv_name} is not available within {timeout:g} s (is {node} running?)"
         request = SetParametersAtomically.Request(parameters=parameter_messages(values))
-        response = self._wait_future(client.call_async(request), timeout)
+        # Right after discovery a reply can be lost (the service's "failed to send response":
+        # this client's reply reader not matched yet). Setting the same values again is
+        # harmless, so the request is repeated every few seconds until the timeout.
+        deadline = time.monotonic() + timeout
+        response = None
+        while response is None and not self._abort.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            attempt = client.call_async(request)
+            response = self._wait_future(attempt, min(_REPLY_RETRY, remaining))
+            if response is None:
+                client.remove_pending_request(attempt)
         if response is None:
             return f"{client.srv_name} did not answer within {timeout:g} s"
         if not response.result.successful:
