@@ -1,9 +1,11 @@
 """Launch one paper experiment on a full ROS 2 Jazzy install (this repository's environment has
 no ``ros2 launch``; use ``run_experiment`` there).
 
-Build the workspace (``colcon build`` with ``src`` linked into ``ros2_ws/src``), source it, then::
+Build the workspace as the README says (from ``ros2_ws``: ``rosdep install --from-paths ../src
+--ignore-src -y``, ``colcon build --base-paths ../src``, ``source install/setup.bash``), then, from
+``ros2_ws``::
 
-    ros2 launch ros2_ws/launch/paper_experiment.launch.py experiment:=lcl_grid_following
+    ros2 launch launch/paper_experiment.launch.py experiment:=lcl_grid_following
 
 Arguments: ``experiment`` (a shipped experiment's name or a YAML path; default
 ``grid_forming_case_iv``), ``report_dir`` (default ``reports/<experiment>-<timestamp>``),

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -15,6 +16,8 @@
   <exec_depend>inverter_plant</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+
+  <!-- pip-only (no rosdep key): control, slycot; tools/setup.sh or `pip install -r requirements.txt` brings them in. -->
 
   <test_depend>python3-pytest</test_depend>
 
