@@ -287,6 +287,7 @@ def remove_fast_modes(
 
     Examples
     --------
+    >>> import control as ct
     >>> K = ct.ss(ct.tf([10], [1, 10]) * ct.tf([1e9], [1, 1e9]))
     >>> K_slow, n_removed, fastest = remove_fast_modes(K, 1e5)
     >>> K_slow.nstates, n_removed, fastest
@@ -345,6 +346,7 @@ def reduce_order(K: control.StateSpace, order: int) -> control.StateSpace:
 
     Examples
     --------
+    >>> import control as ct
     >>> K = ct.ss(ct.tf([1], [1, 1]) * ct.tf([1], [1e-3, 1]))
     >>> reduce_order(K, 1).nstates
     1
@@ -410,6 +412,7 @@ def discretize_controller(
 
     Examples
     --------
+    >>> import control as ct
     >>> K = ct.ss(ct.tf([1, 100], [1, 0]) * ct.tf([1], [1e-12, 1]))
     >>> Kd, report = discretize_controller(K, 5e-5)
     >>> Kd.nstates, Kd.dt, report.n_fast_modes_removed
@@ -730,6 +733,7 @@ def discrete_closed_loop(
 
     Examples
     --------
+    >>> import control as ct
     >>> plant = ct.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 1e-3)
     >>> gain = ct.ss([], [], [], [[-0.25]], 1e-3)
     >>> discrete_closed_loop(plant, gain, delay_samples=0).A
@@ -818,6 +822,7 @@ def discrete_stability(
 
     Examples
     --------
+    >>> import control as ct
     >>> plant = ct.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 1e-3)
     >>> gain = ct.ss([], [], [], [[-0.25]], 1e-3)
     >>> discrete_stability(plant, gain, delay_samples=0)
