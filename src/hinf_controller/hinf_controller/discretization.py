@@ -33,6 +33,8 @@ import scipy.linalg
 import slycot
 
 from hinf_controller.norms import frequency_response_lu
+from inverter_plant.computation_delay import ComputationDelay
+from inverter_plant.computation_delay import delay_samples as delay_samples_of
 
 __all__ = [
     "DiscreteController",
@@ -675,19 +677,6 @@ class DiscreteController:
         return float(np.linalg.norm(self._C @ state - required))
 
 
-def _delay_line(n_channels: int, delay_samples: int, dt) -> control.StateSpace:
-    """``delay_samples`` unit delays on each of ``n_channels`` signals."""
-    n = n_channels * delay_samples
-    if n == 0:
-        return control.ss([], [], [], np.eye(n_channels), dt)
-    A = np.eye(n, k=-n_channels)  # shift register: block i+1 <- block i
-    B = np.zeros((n, n_channels))
-    B[:n_channels] = np.eye(n_channels)
-    C = np.zeros((n_channels, n))
-    C[:, n - n_channels :] = np.eye(n_channels)
-    return control.ss(A, B, C, np.zeros((n_channels, n_channels)), dt)
-
-
 def discrete_closed_loop(
     plant_d: control.StateSpace,
     controller_d: control.StateSpace,
@@ -749,16 +738,13 @@ def discrete_closed_loop(
             f"controller is {controller_d.noutputs}x{controller_d.ninputs} (outputs x inputs), "
             f"plant needs {plant_d.ninputs}x{plant_d.noutputs}"
         )
-    if isinstance(delay_samples, bool) or not isinstance(delay_samples, (int, np.integer)):
-        raise ValueError(f"delay_samples must be an integer, got {delay_samples!r}")
-    if delay_samples < 0:
-        raise ValueError(f"delay_samples must be non-negative, got {delay_samples}")
+    delay = ComputationDelay(delay_samples_of(delay_samples, "delay_samples"), plant_d.ninputs)
 
     dt = plant_d.dt
     # Controller followed by the delay line, as one system from y to u.
     feedback_path = control.series(
         control.ss(controller_d.A, controller_d.B, controller_d.C, controller_d.D, dt),
-        _delay_line(plant_d.ninputs, int(delay_samples), dt),
+        delay.statespace(dt),
     )
     Ap, Bp, Cp, Dp = (
         np.asarray(M, dtype=float) for M in (plant_d.A, plant_d.B, plant_d.C, plant_d.D)

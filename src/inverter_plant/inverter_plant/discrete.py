@@ -14,6 +14,8 @@ import numbers
 import numpy as np
 import scipy.linalg
 
+from inverter_plant.computation_delay import ComputationDelay
+
 from .models import PlantModel
 
 __all__ = ["DiscretePlant", "zoh_discretize"]
@@ -129,15 +131,7 @@ class DiscretePlant:
             raise ValueError(
                 f"sample_time must be a positive finite number in s, got {sample_time!r}"
             )
-        if (
-            isinstance(computation_delay_samples, bool)
-            or not isinstance(computation_delay_samples, numbers.Integral)
-            or computation_delay_samples < 0
-        ):
-            raise ValueError(
-                "computation_delay_samples must be a non-negative integer, "
-                f"got {computation_delay_samples!r}"
-            )
+        delay = ComputationDelay(computation_delay_samples, model.n_control)
         system = model.system
         n_control = model.n_control
         n_meas = model.n_measurements
@@ -150,7 +144,8 @@ class DiscretePlant:
 
         self.model = model
         self.sample_time = float(sample_time)
-        self.computation_delay_samples = int(computation_delay_samples)
+        self.computation_delay_samples = delay.samples
+        self._delay = delay
         self.Ad, self.Bd = zoh_discretize(system.A, system.B, self.sample_time)
         self.Cd = np.array(system.C, dtype=float)
         self.Dd = feedthrough.copy()
@@ -173,9 +168,6 @@ class DiscretePlant:
         self._state_view = self._state.view()
         self._state_view.flags.writeable = False
         self._next_state = np.zeros(n_states)
-        # Ring buffer of controls waiting to be applied; slot _delay_head is the oldest.
-        self._delay_line = np.zeros((max(self.computation_delay_samples, 1), n_control))
-        self._delay_head = 0
         self.sample = 0
 
     @property
@@ -193,7 +185,7 @@ class DiscretePlant:
         """
         if self.computation_delay_samples == 0:
             return self._control_slot.copy()
-        return self._delay_line[self._delay_head].copy()
+        return self._delay.due.copy()
 
     def reset(self, state: np.ndarray | None = None) -> None:
         """Return to sample 0 with the given state and an empty (zero) delay line.
@@ -218,8 +210,7 @@ class DiscretePlant:
                     f"{self.model.state_names}, got {state!r}"
                 )
             self._state[:] = values
-        self._delay_line[:] = 0.0
-        self._delay_head = 0
+        self._delay.reset()
         self._work[self._state.size :] = 0.0  # w and the applied control
         self.sample = 0
 
@@ -238,7 +229,7 @@ class DiscretePlant:
             if control is not None:
                 self._control_slot[:] = np.asarray(control, dtype=float).reshape(self._n_control)
         else:
-            self._control_slot[:] = self._delay_line[self._delay_head]
+            self._control_slot[:] = self._delay.due
 
     def measurement(self, exogenous: np.ndarray) -> np.ndarray:
         """Measurements ``y_k`` from ``x_k`` and the exogenous inputs ``w_k``.
@@ -298,14 +289,7 @@ class DiscretePlant:
         control = np.asarray(control, dtype=float)
         if control.shape != self._control_slot.shape:
             control = control.reshape(self._n_control)
-        if self.computation_delay_samples == 0:
-            self._control_slot[:] = control
-        else:
-            head = self._delay_head
-            # The oldest queued control is applied now; the new one takes its slot.
-            self._control_slot[:] = self._delay_line[head]
-            self._delay_line[head] = control
-            self._delay_head = (head + 1) % self.computation_delay_samples
+        self._delay.shift(control, self._control_slot)
         np.matmul(self._state_update, self._work, out=self._next_state)
         self._state[:] = self._next_state
         self.sample += 1

@@ -66,6 +66,8 @@ import numbers
 import numpy as np
 import scipy.linalg
 
+from inverter_plant.computation_delay import ComputationDelay
+
 from .discrete import zoh_discretize
 from .models import PlantModel
 
@@ -261,15 +263,7 @@ class SwitchedPlant:
                 f"model's control inputs are {model.control_inputs}"
             )
         self.sample_time = _positive_finite("sample_time", sample_time, "s")
-        if (
-            isinstance(computation_delay_samples, bool)
-            or not isinstance(computation_delay_samples, numbers.Integral)
-            or computation_delay_samples < 0
-        ):
-            raise ValueError(
-                "computation_delay_samples must be a non-negative integer, "
-                f"got {computation_delay_samples!r}"
-            )
+        delay = ComputationDelay(computation_delay_samples)
         self.dc_link_voltage = _positive_finite("dc_link_voltage", dc_link_voltage, "V")
         if modulation not in MODULATIONS:
             raise ValueError(f"modulation must be one of {MODULATIONS}, got {modulation!r}")
@@ -306,7 +300,9 @@ class SwitchedPlant:
             )
 
         self.model = model
-        self.computation_delay_samples = int(computation_delay_samples)
+        self.computation_delay_samples = delay.samples
+        self._delay = delay
+        self._applied_command = np.zeros(1)
         self.modulation = modulation
         self.carriers_per_sample = int(carriers)
         self.record_waveform = record_waveform
@@ -365,8 +361,6 @@ class SwitchedPlant:
         self._state = np.zeros(n_states)
         self._state_view = self._state.view()
         self._state_view.flags.writeable = False
-        self._delay_line = np.zeros(max(self.computation_delay_samples, 1))
-        self._delay_head = 0
         self._applied_duty = 0.0
         self._previous_saturated = False
         self.saturated_samples = 0
@@ -483,7 +477,7 @@ class SwitchedPlant:
         """Duty ``m`` in [-1, 1] held over the current interval (see `applied_control`)."""
         if self.computation_delay_samples == 0:
             return self._applied_duty
-        return self._duty(self._delay_line[self._delay_head])[0]
+        return self._duty(float(self._delay.due[0]))[0]
 
     @property
     def applied_control(self) -> np.ndarray:
@@ -519,8 +513,7 @@ class SwitchedPlant:
                     f"{self.model.state_names}, got {state!r}"
                 )
             self._state[:] = values
-        self._delay_line[:] = 0.0
-        self._delay_head = 0
+        self._delay.reset()
         self._applied_duty = 0.0
         self._previous_saturated = False
         self._previous_exogenous = None
@@ -611,13 +604,8 @@ class SwitchedPlant:
         """
         w = self._exogenous_vector(exogenous)
         command = self._control_value(control)
-        if self.computation_delay_samples == 0:
-            applied = command
-        else:
-            head = self._delay_head
-            applied = float(self._delay_line[head])
-            self._delay_line[head] = command
-            self._delay_head = (head + 1) % self.computation_delay_samples
+        self._delay.shift(command, self._applied_command)
+        applied = float(self._applied_command[0])
         duty, saturated = self._duty(applied)
         self._applied_duty = duty
         if saturated:
