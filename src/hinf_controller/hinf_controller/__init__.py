@@ -2,6 +2,6 @@
 
 import os
 
-# Before numpy loads OpenBLAS: the matrices here are small, and a multi-threaded BLAS made
-# SLICOT calls 10-50x slower on this project's busy 2-core machines.
+# Before numpy loads OpenBLAS: the matrices here are small, and a multi-threaded BLAS makes
+# SLICOT calls slower, not faster (benchmarks/bench_plant_step.py prints both).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

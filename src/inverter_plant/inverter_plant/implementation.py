@@ -14,10 +14,10 @@ from dataclasses import asdict, dataclass
 
 from inverter_plant.discrete import DiscretePlant
 from inverter_plant.models import PlantModel
+from inverter_plant.pwm import MODULATIONS
 from inverter_plant.switched import SwitchedPlant
 
 IMPLEMENTATIONS = ("averaged", "switched")
-MODULATIONS = ("bipolar", "unipolar")
 
 
 @dataclass(frozen=True)

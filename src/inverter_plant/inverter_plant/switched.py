@@ -7,27 +7,9 @@ compares with a triangular carrier. The bridge output is then a pulse train of `
 (bipolar) or ``+Vdc / 0 / -Vdc`` (unipolar), and the filter sees the switching ripple that the
 averaged model leaves out. The controller still gets one sample per control period.
 
-Timing (regular-sampled, single-update symmetric PWM, as on a DSP)
--------------------------------------------------------------------
-* The carrier is a triangle between -1 and +1 with period ``Tc = 1 / switching_frequency_hz``.
-  The control period Ts must hold a whole number ``N = Ts / Tc`` of carrier periods; the carrier
-  phase is chosen so that every sampling instant ``k Ts`` is a carrier **peak**. There the
-  ripple of a regular-sampled PWM crosses its average (the peak is the centre of a pulse), so
-  the sampled current is the average current, as on a DSP that samples synchronously with the
-  carrier. This holds for the inductor currents (the integral of the pulse pattern); a filter
-  capacitor integrates that triangular current once more, so its voltage is at a ripple
-  *extremum* at the peak: with bipolar PWM the sampled capacitor voltage exceeds its period
-  mean by up to ``Vdc Tc^2 / (32 L_i C)`` (1.04 V for the default LCL at ``m = 0``, 0.8 V at
-  ``m = 0.6``), with unipolar PWM by about a tenth of that. A real DSP sees the same offset.
-* The duty applied over ``[k, k+1)`` is fixed for the whole control period (the compare
-  register is loaded once per period), so the N carrier periods of a control period are
-  identical. The computation delay is the one of `DiscretePlant`.
-* Bipolar: leg A is high while ``m > carrier``, leg B is its complement; the bridge voltage is
-  ``-Vdc`` for ``(1 - m) Tc / 4``, ``+Vdc`` for ``(1 + m) Tc / 2``, ``-Vdc`` for ``(1 - m) Tc / 4``
-  in each carrier period (starting at the peak). Average: ``m Vdc``.
-* Unipolar: leg A compares ``m``, leg B the mirrored ``-m``, with the same carrier; the bridge
-  voltage is ``sign(m) Vdc`` for ``|m| Tc / 2`` twice per carrier period and 0 otherwise, so
-  the ripple is at twice the carrier frequency. Average: ``m Vdc``.
+Timing: regular-sampled, single-update symmetric PWM with every sampling instant on a carrier
+peak; the switching instants of a period come from `inverter_plant.pwm`. The computation
+delay is the one of `DiscretePlant` (`inverter_plant.computation_delay`).
 
 Integration (exact)
 -------------------
@@ -42,11 +24,8 @@ modal coordinates (``A = V diag(lambda) V^-1``, ``G_u = V ((e^{lambda tau} - 1)/
 B_u)``: a few vectorised complex exponentials, no matrix exponential per step) or, for a state
 matrix without a well-conditioned eigenvector basis, by the matrix exponential of
 ``[[A, B_u], [0, 0]] tau``, cached by interval length (constant and saturated duties repeat
-their lengths). Measured on this project's 2-core machine: about 15-20 us per control period
-in modal coordinates (DiscretePlant: 4 us), 50-110 us with matrix exponentials; recording 32
-points per period adds about 50 us (modal) or 1-3 ms (matrix exponentials). A fixed grid of
-100 sub-steps per period would cost about 400 us and still misplace every edge by up to a
-sub-step, so the exact instants are both cheaper and exact.
+their lengths). A fixed grid of sub-steps would misplace every edge by up to a sub-step and
+cost more: `benchmarks/bench_switched.py` prints the cost per control period of each method.
 
 Waveform
 --------
@@ -70,11 +49,9 @@ from inverter_plant.computation_delay import ComputationDelay
 
 from .discrete import zoh_discretize
 from .models import PlantModel
+from .pwm import MODULATIONS, carrier_jumps, duty_of, period_jumps
 
 __all__ = ["EXOGENOUS_HOLDS", "MODULATIONS", "METHODS", "SwitchedPlant", "ramp_response"]
-
-#: Modulation schemes of the H-bridge.
-MODULATIONS: tuple[str, ...] = ("bipolar", "unipolar")
 
 #: Ways of evaluating the exact sub-interval responses (see the module docstring).
 METHODS: tuple[str, ...] = ("auto", "modal", "expm")
@@ -426,45 +403,6 @@ class SwitchedPlant:
 
     # --- the modulator --------------------------------------------------------------------
 
-    def _carrier_jumps(self, duty: float) -> tuple[np.ndarray, np.ndarray]:
-        """Instants (from the carrier peak) and sizes of the jumps of ``v_bridge / Vdc``.
-
-        One carrier period, starting from the level 0 just before the period; the level at
-        the end of the period equals the level at its start.
-        """
-        tc = self._carrier_period
-        if self.modulation == "bipolar":
-            # -1 until the falling carrier meets m, +1 until it meets m again rising.
-            a = 0.25 * (1.0 - duty) * tc
-            return np.array([0.0, a, tc - a]), np.array([-1.0, 2.0, -2.0])
-        sign = math.copysign(1.0, duty) if duty != 0.0 else 0.0
-        magnitude = abs(duty)
-        # Leg A switches where the carrier meets m, leg B where it meets -m.
-        alpha = 0.25 * (1.0 - magnitude) * tc
-        beta = 0.25 * (1.0 + magnitude) * tc
-        return (
-            np.array([alpha, beta, tc - beta, tc - alpha]),
-            sign * np.array([1.0, -1.0, 1.0, -1.0]),
-        )
-
-    def _period_jumps(self, duty: float) -> tuple[np.ndarray, np.ndarray]:
-        """Jumps of ``v_bridge / Vdc`` over a whole control period, from level 0 at its start."""
-        times, jumps = self._carrier_jumps(duty)
-        if self.carriers_per_sample == 1:
-            return times, jumps
-        tc = self._carrier_period
-        if self.modulation == "bipolar":
-            # Only the first carrier period starts with a jump (from 0 to -1).
-            inner_times, inner_jumps = times[1:], jumps[1:]
-            all_times = [times[:1]] + [
-                inner_times + i * tc for i in range(self.carriers_per_sample)
-            ]
-            all_jumps = [jumps[:1]] + [inner_jumps] * self.carriers_per_sample
-        else:
-            all_times = [times + i * tc for i in range(self.carriers_per_sample)]
-            all_jumps = [jumps] * self.carriers_per_sample
-        return np.concatenate(all_times), np.concatenate(all_jumps)
-
     # --- public interface (as DiscretePlant) ------------------------------------------------
 
     @property
@@ -540,12 +478,7 @@ class SwitchedPlant:
         return float(values[0])
 
     def _duty(self, command: float) -> tuple[float, bool]:
-        duty = command / self.dc_link_voltage
-        if duty > 1.0:
-            return 1.0, True
-        if duty < -1.0:
-            return -1.0, True
-        return duty, False
+        return duty_of(command, self.dc_link_voltage)
 
     def measurement(self, exogenous: np.ndarray) -> np.ndarray:
         """Measurements ``y_k`` sampled at the carrier peak ``k Ts``.
@@ -621,7 +554,7 @@ class SwitchedPlant:
 
         if self.record_waveform:
             self._record(duty, w, ramp)
-        times, jumps = self._carrier_jumps(duty)
+        times, jumps = carrier_jumps(duty, self.modulation, self._carrier_period)
         carrier_forcing = self._forced_response(self._carrier_period - times, jumps)
         next_state = (
             self._ad @ self._state
@@ -636,7 +569,9 @@ class SwitchedPlant:
     # --- waveform -----------------------------------------------------------------------------
 
     def _record(self, duty: float, w: np.ndarray, ramp: np.ndarray | None) -> None:
-        times, jumps = self._period_jumps(duty)
+        times, jumps = period_jumps(
+            duty, self.modulation, self._carrier_period, self.carriers_per_sample
+        )
         offsets = self._wave_offsets
         lags = np.maximum(offsets[:, np.newaxis] - times[np.newaxis, :], 0.0)  # (P, J)
         states = (

@@ -1,0 +1,102 @@
+"""Cost of one control period of each plant implementation, and of the BLAS thread setting.
+
+Prints, for the default LCL grid-following plant at 20 kHz (one sample of delay):
+
+- microseconds per `step` of the averaged `DiscretePlant`;
+- microseconds per `step` of the switched `SwitchedPlant` (bipolar PWM at 20 kHz) with its
+  sub-interval responses in modal coordinates and by cached matrix exponentials, each with
+  and without recording the ripple-resolved waveform (32 points per period);
+- the time of one verified synthesis of the case IV problem with ``OPENBLAS_NUM_THREADS=1``
+  (the packages set it on import) and with the BLAS left to choose its threads, each in a
+  fresh process, since the setting only takes effect before numpy loads.
+
+These are the figures the module docstrings used to quote. Run:
+``.venv/bin/python benchmarks/bench_plant_step.py [--periods N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from inverter_plant.discrete import DiscretePlant
+from inverter_plant.models import lcl_grid_following_plant
+from inverter_plant.parameters import LclParameters
+from inverter_plant.switched import SwitchedPlant
+
+SYNTHESIS_TIMING = """
+import time
+from hinf_controller.config import ControllerConfig
+from hinf_controller.design import design_controller
+design_controller(ControllerConfig())  # imports and caches warm
+start = time.perf_counter()
+for _ in range(3):
+    design_controller(ControllerConfig())
+print((time.perf_counter() - start) / 3)
+"""
+
+
+def per_step(plant, periods: int) -> float:
+    """Median over 5 runs of the microseconds per `step` along a slowly varying command."""
+    commands = 200.0 * np.sin(np.arange(periods) * 2 * np.pi * 60 / 20e3)
+    exogenous = np.zeros(plant.model.n_exogenous)
+    runs = []
+    for _ in range(5):
+        plant.reset()
+        start = time.perf_counter()
+        for command in commands:
+            plant.step(np.array([command]), exogenous)
+        runs.append((time.perf_counter() - start) / periods * 1e6)
+    return float(np.median(runs))
+
+
+def synthesis_seconds(single_thread: bool) -> float:
+    env = dict(os.environ)
+    env.pop("OPENBLAS_NUM_THREADS", None)
+    code = SYNTHESIS_TIMING
+    if not single_thread:
+        # The packages only set the variable when it is unset: give the BLAS its default.
+        env["OPENBLAS_NUM_THREADS"] = str(os.cpu_count() or 1)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--periods", type=int, default=2000, help="control periods per run")
+    args = parser.parse_args(argv)
+    params = LclParameters()
+    model = lcl_grid_following_plant(params)
+    ts = params.sample_time
+    print(f"one control period, LCL plant at {1 / ts / 1e3:g} kHz, median of 5 runs:")
+    averaged = per_step(DiscretePlant(model, ts), args.periods)
+    print(f"  {'DiscretePlant (averaged)':<32}{averaged:8.1f} us")
+    for method in ("modal", "expm"):
+        for record in (False, True):
+            plant = SwitchedPlant(
+                model,
+                ts,
+                dc_link_voltage=params.dc_link_voltage,
+                method=method,
+                record_waveform=record,
+            )
+            label = f"SwitchedPlant {method}" + (" + waveform" if record else "")
+            print(f"  {label:<32}{per_step(plant, args.periods):8.1f} us")
+    one = synthesis_seconds(True)
+    many = synthesis_seconds(False)
+    print(
+        f"case IV design: {one * 1e3:.0f} ms with 1 BLAS thread, {many * 1e3:.0f} ms with "
+        f"{os.cpu_count()} ({many / one:.1f}x)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
