@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from inverter_plant.discrete import DiscretePlant
+from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.models import lcl_grid_following_plant
 from inverter_plant.parameters import LclParameters
 from inverter_plant.switched import SwitchedPlant

@@ -6,11 +6,10 @@ import control as ct
 import numpy as np
 import pytest
 
+from hinf_controller.discrete_controller import DiscreteController
+from hinf_controller.discrete_loop import discrete_closed_loop, discrete_stability
 from hinf_controller.discretization import (
-    DiscreteController,
     DiscretizationReport,
-    discrete_closed_loop,
-    discrete_stability,
     discretize_controller,
     reduce_order,
     remove_fast_modes,

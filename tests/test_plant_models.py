@@ -10,7 +10,7 @@ import control
 import numpy as np
 import pytest
 
-from inverter_plant.discrete import DiscretePlant
+from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import SignalStep, Timeline
 from inverter_plant.models import (
     PLANT_KINDS,

@@ -8,7 +8,7 @@ import pytest
 
 from hinf_controller.config import ControllerConfig
 from hinf_controller.design import plant_loop
-from hinf_controller.discretization import discrete_closed_loop, discrete_stability
+from hinf_controller.discrete_loop import discrete_closed_loop, discrete_stability
 from hinf_controller.norms import hinf_norm_sweep
 from hinf_controller.synthesis import closed_loop
 from scenario_runner import study

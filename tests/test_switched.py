@@ -18,7 +18,7 @@ import math
 import numpy as np
 import pytest
 
-from inverter_plant.discrete import DiscretePlant
+from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import SignalStep, Timeline
 from inverter_plant.models import grid_forming_plant, l_filter_plant, lcl_grid_following_plant
 from inverter_plant.parameters import LclParameters, LFilterParameters

@@ -6,7 +6,7 @@ the plant's circuit values, NaN meaning the plant's default), checked through th
 they are set; the service ``/hinf_controller/synthesize`` designs a controller from the current
 parameters with :func:`hinf_controller.design.design_controller_guarded` (in a child process,
 waited for by a worker thread, so measurements keep being served), and each measurement is
-passed to :meth:`hinf_controller.discretization.DiscreteController.step`. The protocol is
+passed to :meth:`hinf_controller.discrete_controller.DiscreteController.step`. The protocol is
 described in :mod:`inverter_plant.ros_interface`.
 
 Extra parameter: ``synthesize_on_start`` (bool, default true) designs a controller from the

@@ -17,12 +17,9 @@ import numpy as np
 
 from hinf_controller.classical import classical_icov, pi_inverse_based
 from hinf_controller.config import ControllerConfig
-from hinf_controller.discretization import (
-    DiscreteController,
-    DiscretizationReport,
-    discrete_stability,
-    discretize_controller,
-)
+from hinf_controller.discrete_controller import DiscreteController
+from hinf_controller.discrete_loop import discrete_stability
+from hinf_controller.discretization import DiscretizationReport, discretize_controller
 from hinf_controller.generalized_plant import build_generalized_plant
 from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
 from hinf_controller.icov import IcovAnalysis, analyze_icov

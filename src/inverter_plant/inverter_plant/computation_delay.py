@@ -4,7 +4,7 @@ A DSP samples at instant k, computes the control during the period and writes th
 for the next one, so ``u_k`` acts over ``[k+d, k+d+1)`` with ``d = 1``. `ComputationDelay` is
 that delay once, for every place that models it: the sampled plant (`DiscretePlant`), the
 switched bridge (`SwitchedPlant`) and the closed loop whose stability is checked
-(`hinf_controller.discretization.discrete_closed_loop`, through `ComputationDelay.statespace`).
+(`hinf_controller.discrete_loop.discrete_closed_loop`, through `ComputationDelay.statespace`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Which model of the inverter a run simulates: averaged or switched.
 
 The paper's models differ by filter and by implementation (its Fig. 1 c, d). The averaged one
-(:class:`inverter_plant.discrete.DiscretePlant`) holds the commanded voltage over each control
+(:class:`inverter_plant.discrete_plant.DiscretePlant`) holds the commanded voltage over each control
 period; the switched one (:class:`inverter_plant.switched.SwitchedPlant`) builds it from the DC
 link with sine-triangle PWM and resolves the ripple that sets the current's THD. Both are
 stepped through :class:`inverter_plant.sample_loop.SampleLoop` the same way.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from inverter_plant.discrete import DiscretePlant
+from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.models import PlantModel
 from inverter_plant.pwm import MODULATIONS
 from inverter_plant.switched import SwitchedPlant

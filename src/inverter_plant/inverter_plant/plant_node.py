@@ -57,7 +57,7 @@ from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from inverter_plant.discrete import DiscretePlant
+from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import Timeline
 from inverter_plant.implementation import PlantImplementation
 from inverter_plant.models import PLANT_KINDS, PlantModel, make_plant

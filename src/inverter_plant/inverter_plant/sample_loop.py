@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from inverter_plant.discrete import DiscretePlant
+from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import Timeline
 from inverter_plant.models import PlantModel
 from inverter_plant.protection import ProtectionLimits, TripCheck
@@ -34,7 +34,7 @@ class SampleLoop:
         Its signal names must be the model's exogenous inputs.
     limits : ProtectionLimits
     computation_delay_samples : int
-        See :class:`inverter_plant.discrete.DiscretePlant`.
+        See :class:`inverter_plant.discrete_plant.DiscretePlant`.
     plant : DiscretePlant or SwitchedPlant, optional
         The plant implementation; by default the averaged model, exactly discretized. It must
         be built for ``model`` at the timeline's sample time.

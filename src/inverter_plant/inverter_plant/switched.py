@@ -1,6 +1,6 @@
 """Switched (PWM) simulation of a plant: an H-bridge instead of an ideal voltage source.
 
-`SwitchedPlant` is a drop-in alternative to `inverter_plant.discrete.DiscretePlant` for the
+`SwitchedPlant` is a drop-in alternative to `inverter_plant.discrete_plant.DiscretePlant` for the
 physical formulation of a `PlantModel`: the controller's ``v_inv`` is not applied as is, but
 turned into a duty ``m = v_inv / Vdc`` (clamped to [-1, 1]) that a sine-triangle modulator
 compares with a triangular carrier. The bridge output is then a pulse train of ``+-Vdc``
@@ -47,7 +47,7 @@ import scipy.linalg
 
 from inverter_plant.computation_delay import ComputationDelay
 
-from .discrete import zoh_discretize
+from .discrete_plant import zoh_discretize
 from .models import PlantModel
 from .pwm import MODULATIONS, carrier_jumps, duty_of, period_jumps
 

@@ -54,10 +54,8 @@ import slycot
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
 from hinf_controller.design import implement_controller, plant_loop
-from hinf_controller.discretization import (
-    DiscreteController,
-    discrete_stability,
-)
+from hinf_controller.discrete_controller import DiscreteController
+from hinf_controller.discrete_loop import discrete_stability
 from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
 from hinf_controller.guard import ComputationFailed, ComputationTimeout
 from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
