@@ -3,10 +3,11 @@
 Compares, in one run and on the same points:
 
 - ``control.hinfsyn`` as it is (SB10AD from gamma = 1e100, no verification);
-- the project's verified synthesis (``hinf_controller.synthesis.synthesize``) started the same
-  way (``initial_gamma = 1e100``);
+- the project's verified synthesis (``hinf_controller.synthesis.synthesize``) cold (the gamma
+  bracket starts at 1 with factor 2) and with SB10AD's estimate reported beside it (what the
+  design pipeline does);
 - the same verified synthesis seeded with the neighbour's gamma along the sweep (what the
-  bandwidth study does: SB10AD starts from 10 x the neighbour's estimate);
+  bandwidth study does: the bracket starts at the neighbour's gamma with factor 1.05);
 - the whole study point (synthesis, ICOV reading, discretization, discrete stability with the
   delay; no Table I run) through :class:`scenario_runner.study.StudyRunner`;
 
@@ -51,13 +52,13 @@ def run_chunk(method: str, values: list[float]) -> int:
             ct.hinfsyn(gp.system, gp.n_measurements, gp.n_controls)
         elif method == "verified, cold":
             synthesize(gp, SynthesisOptions())
+        elif method == "verified, cold + SB10AD":
+            synthesize(gp, SynthesisOptions(sb10ad_estimate=True))
         elif method == "verified, seeded":
-            initial = seed * study.SEED_FACTOR if seed else 1e100
-            try:
-                result = synthesize(gp, SynthesisOptions(initial_gamma=initial))
-            except study.SynthesisError:
-                result = synthesize(gp, SynthesisOptions())
-            seed = result.gamma_sb10ad
+            options = SynthesisOptions()
+            if seed is not None:
+                options = SynthesisOptions(initial_gamma=seed, bracket_factor=1.05)
+            seed = synthesize(gp, options).gamma
         else:
             raise ValueError(method)
     return len(values)
@@ -99,7 +100,7 @@ def main() -> None:
     values = list(np.logspace(-2, 5, args.points))
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["control", "slycot", "scipy.linalg"])
-    methods = ("hinfsyn", "verified, cold", "verified, seeded")
+    methods = ("hinfsyn", "verified, cold", "verified, cold + SB10AD", "verified, seeded")
     rows = []
     with ProcessPoolExecutor(args.workers, mp_context=context) as pool:
         list(pool.map(run_chunk, ["hinfsyn"] * args.workers, [values[:1]] * args.workers))
@@ -116,16 +117,19 @@ def main() -> None:
     )
     base = rows[0][1]
     print(f"{args.points} points along the Wd pole (1e-2 .. 1e5 rad/s), {os.cpu_count()} cores")
-    print(f"{'method':<32} {'serial /s':>10} {'parallel /s':>12} {'par/ser':>8} {'vs hinfsyn':>11}")
+    print(
+        f"{'method':<32} {'serial /s':>10} {'parallel /s':>12} {'par/ser':>8} "
+        f"{'serial vs hinfsyn':>18} {'parallel vs hinfsyn':>20}"
+    )
     for method, serial, parallel in rows:
         print(
             f"{method:<32} {serial:10.2f} {parallel:12.2f} {parallel / serial:8.2f} "
-            f"{parallel / base:10.2f}x"
+            f"{serial / base:17.2f}x {parallel / base:19.2f}x"
         )
     print(
         "hinfsyn does no verification; 'verified' checks every controller (stable closed loop, "
-        "norm by AB13DD and a dense sweep, within gamma). 'vs hinfsyn': parallel rate over "
-        "serial control.hinfsyn."
+        "norm by AB13DD and a dense sweep, within gamma). 'vs hinfsyn': over serial "
+        "control.hinfsyn measured in this run."
     )
 
 

@@ -14,6 +14,7 @@ from hinf_controller.norms import (
     NormCheck,
     NormMismatchError,
     frequency_response_lu,
+    frequency_response_modal,
     hinf_norm_ab13dd,
     hinf_norm_sweep,
     verified_hinf_norm,
@@ -260,3 +261,74 @@ def test_lu_response_is_exact_on_a_stiff_closed_loop():
         assert lu == pytest.approx(exact, rel=1e-8)
         assert exact <= norm * (1 + 1e-8)
     assert verified_hinf_norm(closed_loop).value == pytest.approx(norm, rel=1e-6)
+
+
+def random_stable(seed, n_states, n_outputs, n_inputs):
+    """A dense random stable system (control.rss: real and complex poles, some slow)."""
+    np.random.seed(seed)
+    return ct.rss(n_states, n_outputs, n_inputs, strictly_proper=False)
+
+
+def relative_gap(a, b):
+    """Largest difference of two responses, relative to the largest gain."""
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_modal_response_agrees_with_lu_on_random_stable_systems(seed):
+    sys = random_stable(seed, 12, 2, 3)
+    poles = np.linalg.eigvals(sys.A)
+    grid = norms._frequency_grid(poles, None, 2000, 51, 10.0, 1e-3)
+    assert (
+        relative_gap(frequency_response_modal(sys, grid), frequency_response_lu(sys, grid)) < 1e-9
+    )
+    modal, lu = hinf_norm_sweep(sys), hinf_norm_sweep(sys, method="lu")
+    assert modal[0] == pytest.approx(lu[0], rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_modal_response_agrees_with_lu_on_lightly_damped_systems(seed):
+    dampings = [1e-4, 1e-3, 2e-3, 0.05]
+    G = modal_mimo([377.0, 380.0, 1131.0, 4e3], dampings, 2, 5, seed=seed)
+    grid = norms._frequency_grid(np.linalg.eigvals(G.A), None, 4000, 101, 10.0, 1e-3)
+    response = norms._ModalResponse(G, None)
+    modal = response.response(grid)
+    assert response.n_lu == 0  # well conditioned: all modal
+    assert relative_gap(modal, frequency_response_lu(G, grid)) < 1e-9
+    modal_norm, lu_norm = hinf_norm_sweep(G), hinf_norm_sweep(G, method="lu")
+    assert modal_norm[0] == pytest.approx(lu_norm[0], rel=1e-9)
+    assert modal_norm[1] == pytest.approx(lu_norm[1], rel=1e-6)
+    assert modal_norm[0] == pytest.approx(hinf_norm_ab13dd(G)[0], rel=1e-6)
+
+
+def test_modal_response_falls_back_to_lu_on_the_stiff_closed_loop():
+    """Where the eigen-decomposition is not accurate (7 % off on this loop), LU takes over."""
+    closed_loop = stiff_inverter_closed_loop()
+    grid = norms._frequency_grid(np.linalg.eigvals(closed_loop.A), None, 4000, 101, 10.0, 1e-3)
+    response = norms._ModalResponse(closed_loop, None)
+    raw, estimate = response._modal(grid)
+    lu = frequency_response_lu(closed_loop, grid)
+    assert relative_gap(raw, lu) > 1e-2  # the plain modal response is wrong here ...
+    assert 0 < np.count_nonzero(estimate > 1e-4 * np.abs(lu).max())  # ... and says so
+    checked = response.response(grid)
+    assert response.n_lu > 0
+    assert relative_gap(checked, lu) < 1e-9
+    for omega in (GRID_FREQUENCY, 10.0):
+        gain = np.linalg.svd(frequency_response_modal(closed_loop, [omega]), compute_uv=False)[0]
+        assert gain[0] == pytest.approx(exact_sigma_max(closed_loop, omega), rel=1e-8)
+
+
+def test_modal_response_of_a_discrete_system_agrees_with_lu():
+    sample_time = 1e-3
+    G = second_order(0.9 * math.pi / sample_time, 1e-3) + second_order(GRID_FREQUENCY, 1e-4)
+    Gd = ct.c2d(G, sample_time, "tustin")
+    omega = np.linspace(0, math.pi / sample_time, 5001)
+    assert (
+        relative_gap(frequency_response_modal(Gd, omega), frequency_response_lu(Gd, omega)) < 1e-8
+    )
+    assert hinf_norm_sweep(Gd)[0] == pytest.approx(hinf_norm_sweep(Gd, method="lu")[0], rel=1e-9)
+
+
+def test_sweep_refuses_an_unknown_method():
+    with pytest.raises(ValueError, match="method"):
+        hinf_norm_sweep(second_order(1.0, 0.1), method="hessenberg")

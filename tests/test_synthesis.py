@@ -9,10 +9,13 @@ from hinf_controller.config import ControllerConfig
 from hinf_controller.generalized_plant import build_generalized_plant
 from hinf_controller.norms import hinf_norm_ab13dd, hinf_norm_sweep
 from hinf_controller.synthesis import (
+    GammaTrial,
     SynthesisError,
+    SynthesisOptions,
     check_assumptions,
     closed_loop,
     sb10ad_gamma,
+    search_gamma,
     synthesize,
 )
 
@@ -106,3 +109,90 @@ def test_dc_problem_needs_a_nonzero_control_weight():
     assert np.all(result.closed_loop_poles.real < 0)
     # Ws1 S is bounded by gamma: |S(0)| <= gamma / |Ws1(0)| = gamma * eps.
     assert result.gamma < 2.5
+
+
+def threshold_level(admissible, verifiable, log):
+    """A level step that passes the cheap test above `admissible`, the full one above
+    `verifiable`; it records what it was asked."""
+
+    def level(gamma, verify):
+        log.append((gamma, verify))
+        ok = gamma > (verifiable if verify else admissible)
+        return GammaTrial(gamma, ok and verify, "ok" if ok else "refused", 1.3 * gamma), (
+            gamma if ok else None
+        )
+
+    return level
+
+
+@pytest.mark.parametrize("start", [1e-3, 1.0, 2.9, 3.0, 1e6])
+def test_gamma_search_brackets_the_cheap_boundary_from_any_start(start):
+    log = []
+    gamma, outcome, trials = search_gamma(
+        threshold_level(3.0, 0.0, log), start, gamma_rtol=0.01, max_iterations=60
+    )
+    assert outcome == gamma
+    assert 3.0 < gamma <= 3.0 * 1.01
+    assert len(trials) == len(log) < 30
+    assert [t.gamma for t in trials] == [g for g, _ in log]
+    assert sum(verify for _, verify in log) == 1  # one full verification
+
+
+def test_gamma_search_moves_up_and_bisects_with_the_full_test_when_verification_fails():
+    log = []
+    gamma, _, trials = search_gamma(
+        threshold_level(3.0, 4.0, log),
+        1.0,
+        gamma_rtol=0.01,
+        max_iterations=60,
+        move_up=lambda g, trial: 1.5 * g,
+    )
+    assert 4.0 < gamma <= 4.0 * 1.01
+    full = [g for g, verify in log if verify]
+    assert len(full) > 2 and trials[-1].gamma in full
+    # Without refining, the first verified level stands (the discrete synthesis' rule).
+    gamma, _, _ = search_gamma(
+        threshold_level(3.0, 4.0, []),
+        1.0,
+        gamma_rtol=0.01,
+        max_iterations=60,
+        move_up=lambda g, trial: 2 * g,
+        refine=False,
+    )
+    assert 6.0 < gamma <= 8.0 * 1.01
+
+
+def test_gamma_search_failures_name_the_last_levels():
+    with pytest.raises(SynthesisError, match="no admissible controller bracketed.*refused"):
+        search_gamma(threshold_level(math.inf, 0.0, []), 1.0, gamma_rtol=0.01, max_iterations=20)
+    with pytest.raises(SynthesisError, match="no controller verified"):
+        search_gamma(
+            threshold_level(3.0, math.inf, []),
+            1.0,
+            gamma_rtol=0.01,
+            max_iterations=40,
+            max_verifications=3,
+        )
+
+
+def test_cold_and_seeded_searches_verify_the_same_level_without_sb10ad():
+    gp = problem(CASE_IV)
+    cold = synthesize(gp)
+    assert math.isnan(cold.gamma_sb10ad)  # SB10AD is not run unless asked
+    seeded = synthesize(gp, SynthesisOptions(initial_gamma=cold.gamma * 1.2, bracket_factor=1.05))
+    assert seeded.gamma == pytest.approx(cold.gamma, rel=0.011)
+    assert len(seeded.trials) < len(cold.trials) + 3
+    for result in (cold, seeded):
+        assert result.trials[-1].verified and result.trials[-1].gamma == result.gamma
+        assert np.all(result.closed_loop_poles.real < 0)
+        assert result.norm.value <= result.gamma * 1.01
+        # No stabilizing level more than gamma_rtol (and the backoff) below the result.
+        refused = [t.gamma for t in result.trials if not t.verified and "unstable" in t.reason]
+        assert max(refused) >= result.gamma / 1.0201
+
+
+def test_sb10ad_estimate_is_reported_when_asked_and_below_the_verified_level():
+    gp = problem(CASE_IV)
+    result = synthesize(gp, SynthesisOptions(sb10ad_estimate=True))
+    assert result.gamma_sb10ad == pytest.approx(sb10ad_gamma(gp), rel=1e-4)
+    assert result.gamma_sb10ad <= result.gamma * 1.01

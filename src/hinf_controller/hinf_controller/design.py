@@ -146,7 +146,8 @@ def continuous_controller(
         )
         return controller, None
     gp = build_generalized_plant(model, config.weights(), config.noise_weight)
-    result = synthesize(gp, SynthesisOptions(backoff=config.gamma_backoff))
+    # SB10AD's estimate is reported beside the verified gamma (Table II, the report page).
+    result = synthesize(gp, SynthesisOptions(backoff=config.gamma_backoff, sb10ad_estimate=True))
     return result.controller, result
 
 

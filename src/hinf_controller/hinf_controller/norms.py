@@ -33,13 +33,13 @@ from dataclasses import dataclass
 import control
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 import slycot
 
 __all__ = [
     "NormCheck",
     "NormMismatchError",
     "frequency_response_lu",
+    "frequency_response_modal",
     "hinf_norm_ab13dd",
     "hinf_norm_sweep",
     "verified_hinf_norm",
@@ -254,6 +254,143 @@ class _FrequencyResponse:
         return gains
 
 
+class _ModalResponse:
+    """The frequency response from an eigen-decomposition of ``A``, O(n) per frequency.
+
+    With ``A = V diag(lambda) V^-1`` computed once, ``G(s) = sum_i c_i b_i^T / (s - lambda_i) + D``
+    (``c_i = C v_i``, ``b_i^T`` the rows of ``V^-1 B``): one matrix product for all frequencies
+    instead of an LU per frequency. That is only as accurate as the eigen-decomposition, so each
+    frequency carries a first-order error estimate, ``eps (||A|| sum_i kappa_i |c_i||b_i| /
+    |s - lambda_i|^2 + cond(V) sum_i |c_i||b_i| / |s - lambda_i|)`` (``kappa_i`` the eigenvalue
+    condition numbers: the eigenvalue error, and the rounding of the transformation), and the
+    frequencies whose estimate exceeds ``tolerance`` times a lower bound of the peak gain are
+    evaluated again by LU (:class:`_FrequencyResponse`). Measured on the project's closed loops
+    the estimate is 1e2-1e4 times the difference to LU; on the stiff test loop of the LU class
+    (controller pole 2e10 rad/s), where the modal gain is 7 % off, it sends those frequencies to
+    LU.
+    """
+
+    # Estimated error accepted, relative to the peak gain: the norms are compared at 1e-2.
+    tolerance = 1e-4
+
+    def __init__(self, sys: control.StateSpace, sample_time: float | None):
+        self._lu = _FrequencyResponse(sys, sample_time)
+        self._sample_time = sample_time
+        A = np.asarray(sys.A, dtype=float)
+        self._D = np.asarray(sys.D, dtype=float)
+        self._gain_at_infinity = _static_gain_norm(self._D)
+        p, m = self._D.shape
+        self.n_lu = 0  # frequencies evaluated by LU, for tests and diagnostics
+        try:
+            self._poles, V = np.linalg.eig(A)
+            W = np.linalg.inv(V)
+        except np.linalg.LinAlgError:
+            self._poles = None  # defective: LU everywhere
+            return
+        CV = np.asarray(sys.C, dtype=float) @ V
+        WB = W @ np.asarray(sys.B, dtype=float)
+        n = self._poles.size
+        # Residues c_i b_i^T as rows: G(s) - D = (1 / (s - lambda)) @ residues.
+        self._residues = (CV.T[:, :, None] * WB[:, None, :]).reshape(n, p * m)
+        magnitude = np.linalg.norm(CV, axis=0) * np.linalg.norm(WB, axis=1)
+        kappa = np.linalg.norm(V, axis=0) * np.linalg.norm(W, axis=1)
+        eps = np.finfo(float).eps
+        self._pole_error_weights = eps * np.linalg.norm(A, 1) * kappa * magnitude
+        self._rounding_weights = eps * np.linalg.norm(V, 1) * np.linalg.norm(W, 1) * magnitude
+        if not (np.all(np.isfinite(self._residues)) and np.all(np.isfinite(kappa))):
+            self._poles = None
+
+    def _laplace_variable(self, omega: np.ndarray) -> np.ndarray:
+        if self._sample_time is None:
+            return 1j * omega
+        return np.exp(1j * omega * self._sample_time)
+
+    def _modal(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Modal response, shape (len(omega), p, m), and its error estimate per frequency."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inverse = 1.0 / (self._laplace_variable(omega)[:, None] - self._poles[None, :])
+        G = (inverse @ self._residues).reshape(omega.size, *self._D.shape) + self._D
+        size = np.abs(inverse)
+        estimate = (size * size) @ self._pole_error_weights + size @ self._rounding_weights
+        estimate[~np.isfinite(estimate)] = np.inf
+        return G, estimate
+
+    def _evaluate(self, omega) -> tuple[np.ndarray, np.ndarray]:
+        omega = np.atleast_1d(np.asarray(omega, dtype=float))
+        if self._poles is None:
+            self.n_lu += omega.size
+            G = self._lu.response(omega)
+            return G, _sigma_max(G)
+        G, estimate = self._modal(omega)
+        gains = _sigma_max(G)
+        # A lower bound of the peak (where the estimate bounds the error), D's gain at least.
+        peak = max(float(np.max(gains - estimate)), self._gain_at_infinity)
+        inaccurate = ~(estimate <= self.tolerance * peak)
+        if np.any(inaccurate):
+            self.n_lu += int(np.count_nonzero(inaccurate))
+            G[inaccurate] = self._lu.response(omega[inaccurate])
+            gains[inaccurate] = _sigma_max(G[inaccurate])
+        return G, gains
+
+    def response(self, omega) -> np.ndarray:
+        """Frequency response at each frequency in `omega`, shape (len(omega), p, m)."""
+        return self._evaluate(omega)[0]
+
+    def sigma_max(self, omega) -> np.ndarray:
+        """Largest singular value of the response at each frequency in `omega`."""
+        return self._evaluate(omega)[1]
+
+
+def _sigma_max(G: np.ndarray) -> np.ndarray:
+    """Largest singular value of each matrix of a (k, p, m) stack."""
+    p, m = G.shape[1:]
+    if p == 1 or m == 1:
+        # Rank one: the singular value is the Euclidean norm.
+        return np.sqrt(np.sum(G.real**2 + G.imag**2, axis=(1, 2)))
+    # The largest eigenvalue of the smaller Gram matrix: cheaper than an SVD per frequency.
+    gram = G @ np.conj(np.swapaxes(G, 1, 2)) if p <= m else np.conj(np.swapaxes(G, 1, 2)) @ G
+    if gram.shape[1] == 2:
+        # 2 x 2 Hermitian (two regulated outputs): the eigenvalue in closed form.
+        a, c, b = gram[:, 0, 0].real, gram[:, 1, 1].real, gram[:, 0, 1]
+        half_gap = 0.5 * (a - c)
+        largest = 0.5 * (a + c) + np.sqrt(half_gap * half_gap + b.real**2 + b.imag**2)
+    else:
+        largest = np.linalg.eigvalsh(gram)[:, -1]
+    return np.sqrt(np.maximum(largest, 0.0))
+
+
+def frequency_response_modal(sys, omega) -> np.ndarray:
+    """Frequency response from an eigen-decomposition, by LU where that is not accurate.
+
+    What :func:`hinf_norm_sweep` evaluates: ``O(n)`` work per frequency after one
+    eigen-decomposition, and :func:`frequency_response_lu` at the frequencies whose first-order
+    error estimate exceeds 1e-4 of the peak gain (see :class:`_ModalResponse`).
+
+    Parameters
+    ----------
+    sys : StateSpace or TransferFunction
+        Continuous-time or discrete-time system.
+    omega : array_like
+        Frequencies in rad/s.
+
+    Returns
+    -------
+    ndarray
+        Complex array of shape ``(len(omega), noutputs, ninputs)``.
+
+    Examples
+    --------
+    >>> G = ct.tf([1], [1, 1])
+    >>> frequency_response_modal(G, [0.0, 1.0])[:, 0, 0].round(12)
+    array([1. +0.j , 0.5-0.5j])
+    """
+    sys = _as_statespace(sys)
+    if sys.nstates == 0:
+        omega = np.atleast_1d(np.asarray(omega, dtype=float))
+        return np.broadcast_to(np.asarray(sys.D, dtype=complex), (omega.size, *sys.D.shape)).copy()
+    return _ModalResponse(sys, _sample_time(sys)).response(omega)
+
+
 def frequency_response_lu(sys, omega) -> np.ndarray:
     """Frequency response evaluated by LU factorizations in the original coordinates.
 
@@ -340,6 +477,41 @@ def _frequency_grid(
     return np.unique(grid)
 
 
+def _refine_peaks(response, grid: np.ndarray, peaks: np.ndarray) -> tuple[float, float]:
+    """The largest gain near the given grid peaks, by zooming in on all of them at once.
+
+    Each round evaluates `_ZOOM_POINTS` evenly spaced frequencies in every peak's bracket (one
+    vectorized evaluation for all peaks) and keeps the best point's neighbours as the next
+    bracket, until the brackets are 1e-12 relative wide: a bracket search like Brent's, without
+    a Python call per frequency.
+    """
+    left = grid[np.maximum(peaks - 1, 0)]
+    right = grid[np.minimum(peaks + 1, grid.size - 1)]
+    keep = right > left
+    left, right = left[keep], right[keep]
+    best_gain, best_frequency = -math.inf, math.nan
+    steps = np.linspace(0.0, 1.0, _ZOOM_POINTS)
+    rows = np.arange(left.size)
+    for _ in range(60):
+        if left.size == 0:
+            break
+        omega = left[:, None] + (right - left)[:, None] * steps[None, :]
+        gains = response.sigma_max(omega.ravel()).reshape(omega.shape)
+        best = np.argmax(gains, axis=1)
+        top = int(np.argmax(gains[rows, best]))
+        if gains[top, best[top]] > best_gain:
+            best_gain, best_frequency = float(gains[top, best[top]]), float(omega[top, best[top]])
+        left = omega[rows, np.maximum(best - 1, 0)]
+        right = omega[rows, np.minimum(best + 1, _ZOOM_POINTS - 1)]
+        if np.all(right - left <= np.maximum(1e-12 * right, 1e-300)):
+            break
+    return best_gain, best_frequency
+
+
+# Frequencies per bracket and round of the peak refinement (the bracket shrinks 8 times a round).
+_ZOOM_POINTS = 17
+
+
 def hinf_norm_sweep(
     sys,
     n_points: int = 4000,
@@ -348,6 +520,7 @@ def hinf_norm_sweep(
     resonance_width: float = 10.0,
     low_frequency: float = 1e-3,
     n_refine: int = 5,
+    method: str = "modal",
 ) -> tuple[float, float]:
     """H-infinity norm of a stable LTI system by a pole-adapted frequency sweep.
 
@@ -364,7 +537,7 @@ def hinf_norm_sweep(
       ``omega_d``.
 
     The `n_refine` best local maxima of the grid are then refined by a
-    bounded Brent search between their grid neighbours.  The limit of the
+    bracket search between their grid neighbours (all peaks at once).  The limit of the
     gain at infinite frequency, ``sigma_max(D)``, is also a candidate for
     continuous-time systems.
 
@@ -382,6 +555,10 @@ def hinf_norm_sweep(
         The global grid starts at or below this frequency, in rad/s.
     n_refine : int, optional
         Number of local maxima of the grid that are refined.
+    method : {"modal", "lu"}, optional
+        How the response is evaluated: ``modal`` (:func:`frequency_response_modal`, an
+        eigen-decomposition computed once, LU where its error estimate is too large) or ``lu``
+        (:func:`frequency_response_lu`, an LU per frequency; about 10 times slower).
 
     Returns
     -------
@@ -396,7 +573,7 @@ def hinf_norm_sweep(
     TypeError
         If `sys` is not a `StateSpace` or `TransferFunction`.
     ValueError
-        If `n_points` or `points_per_resonance` is smaller than 2.
+        If `n_points` or `points_per_resonance` is smaller than 2, or `method` is unknown.
 
     Examples
     --------
@@ -407,6 +584,8 @@ def hinf_norm_sweep(
     """
     if n_points < 2 or points_per_resonance < 2:
         raise ValueError("n_points and points_per_resonance must be at least 2")
+    if method not in ("modal", "lu"):
+        raise ValueError(f"method must be 'modal' or 'lu', got {method!r}")
     sys = _as_statespace(sys)
     sample_time = _sample_time(sys)
     A = np.asarray(sys.A, dtype=float)
@@ -419,7 +598,7 @@ def hinf_norm_sweep(
     if A.shape[0] == 0:
         return _static_gain_norm(D), 0.0
 
-    response = _FrequencyResponse(sys, sample_time)
+    response = (_ModalResponse if method == "modal" else _FrequencyResponse)(sys, sample_time)
     grid = _frequency_grid(
         poles, sample_time, n_points, points_per_resonance, resonance_width, low_frequency
     )
@@ -433,21 +612,10 @@ def hinf_norm_sweep(
     peaks = np.flatnonzero(is_peak)
     peaks = peaks[np.argsort(gains[peaks])[::-1][:n_refine]]
 
-    def negative_gain(omega: float) -> float:
-        return -float(response.sigma_max(omega)[0])
-
-    for k in peaks:
-        left, right = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-        if right <= left:
-            continue
-        result = scipy.optimize.minimize_scalar(
-            negative_gain,
-            bounds=(left, right),
-            method="bounded",
-            options={"xatol": max(1e-12 * right, 1e-300), "maxiter": 200},
-        )
-        if -result.fun > best_gain:
-            best_gain, best_frequency = -float(result.fun), float(result.x)
+    if peaks.size:
+        gain, frequency = _refine_peaks(response, grid, peaks)
+        if gain > best_gain:
+            best_gain, best_frequency = gain, frequency
 
     if sample_time is None:
         gain_at_infinity = _static_gain_norm(D)

@@ -4,10 +4,15 @@ SLICOT's SB10AD (what :func:`control.hinfsyn` calls) estimates the optimal gamma
 controller at that level. On the inverter problems both can be wrong: with lightly damped
 resonant weights the controller at the estimate is near-singular (poles near 1e12 rad/s), can
 destabilize the loop, and the closed loop's true norm can be several times the reported gamma.
-So this module only uses SB10AD's estimate as a starting point and then searches for the
-smallest gamma at which SB10FD's central controller is *verified*: the closed loop is stable
-and its H-infinity norm, computed independently by two methods (:mod:`hinf_controller.norms`),
-is within ``gamma``. The search log says what happened at every level tried.
+So this module searches for the smallest gamma at which SB10FD's central controller is
+*verified*: the closed loop is stable and its H-infinity norm, computed independently by two
+methods (:mod:`hinf_controller.norms`), is within ``gamma``. :func:`search_gamma` is that search
+for any "controller at level gamma" step (continuous SB10FD here, discrete SB10DD in
+:mod:`hinf_controller.discrete_synthesis`): a bracket and a bisection on the cheap test (the
+controller exists and stabilizes), then the full verification, moving up while it fails. SB10AD
+is not needed for it (from ``gamma = 1e100`` its own bisection takes about 330 Riccati steps); its
+estimate can be reported beside the result (``SynthesisOptions.sb10ad_estimate``). The search log
+says what happened at every level tried.
 
 The controller convention is SLICOT's: positive feedback ``u = K y`` on the measurements, which
 already contain the errors (``r - y``), so ``u = K e`` is applied as it is.
@@ -17,7 +22,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import control as ct
 import numpy as np
@@ -38,8 +45,9 @@ class SynthesisOptions:
     Attributes
     ----------
     backoff : float
-        First level tried, as a multiple of SB10AD's estimate (1.01: 1 % above it, as
-        RobustAndOptimalControl.jl does by default).
+        The first level verified is at least this multiple of the largest level whose central
+        controller does not stabilize (1.01: 1 % above it, as RobustAndOptimalControl.jl backs
+        off from the optimum by default).
     gamma_rtol : float
         The search stops when the verified level is within this fraction of the largest level
         known to fail.
@@ -49,16 +57,23 @@ class SynthesisOptions:
     max_iterations : int
         Bound on the number of levels tried.
     initial_gamma : float
-        Where SB10AD starts its own search; it must be above the optimum (SB10AD fails when
-        started below it). ``control.hinfsyn`` uses 1e100; a few times a neighbour's gamma is a
-        much cheaper start in a sweep.
+        First level of the bracket, anywhere above 0 (a neighbour's gamma in a sweep).
+    bracket_factor : float
+        First step of the bracket; each further step squares it. Near 1 (1.05) when
+        ``initial_gamma`` is a neighbour's gamma, 2 for a cold start.
+    sb10ad_estimate : bool
+        Also run SB10AD, started at the verified level, to report its estimate of the optimum
+        (``SynthesisResult.gamma_sb10ad``; NaN otherwise). It costs about as much as the rest
+        of the synthesis and plays no part in the search.
     """
 
     backoff: float = 1.01
     gamma_rtol: float = 0.01
     norm_rtol: float = 0.01
     max_iterations: int = 40
-    initial_gamma: float = 1e100
+    initial_gamma: float = 1.0
+    bracket_factor: float = 2.0
+    sb10ad_estimate: bool = False
 
     def __post_init__(self):
         if not (self.backoff >= 1.0 and math.isfinite(self.backoff)):
@@ -69,13 +84,23 @@ class SynthesisOptions:
                 raise ValueError(f"{name} must be in (0, 1), got {value!r}")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
-        if not (self.initial_gamma > 0):
-            raise ValueError(f"initial_gamma must be > 0, got {self.initial_gamma!r}")
+        if not (self.initial_gamma > 0 and math.isfinite(self.initial_gamma)):
+            raise ValueError(
+                f"initial_gamma must be a finite number > 0, got {self.initial_gamma!r}"
+            )
+        if not (self.bracket_factor > 1 and math.isfinite(self.bracket_factor)):
+            raise ValueError(
+                f"bracket_factor must be a finite number > 1, got {self.bracket_factor!r}"
+            )
 
 
 @dataclass(frozen=True)
 class GammaTrial:
-    """One level of the gamma search and what came of it."""
+    """One level of the gamma search and what came of it.
+
+    ``verified`` is True for a level that passed the full check (stable closed loop, norm by two
+    methods within gamma); a level that only passed the search's cheap test is not verified.
+    """
 
     gamma: float
     verified: bool
@@ -94,7 +119,8 @@ class SynthesisResult:
     gamma : float
         The level the controller was computed at; the closed loop's norm is within it.
     gamma_sb10ad : float
-        SB10AD's estimate of the optimal gamma (what ``control.hinfsyn`` reports).
+        SB10AD's estimate of the optimal gamma (what ``control.hinfsyn`` reports), NaN unless
+        ``SynthesisOptions.sb10ad_estimate``.
     norm : NormCheck
         The closed loop's norm by AB13DD and by a dense sweep.
     closed_loop : control.StateSpace
@@ -237,18 +263,21 @@ def central_controller(gp: GeneralizedPlant, gamma: float) -> tuple[ct.StateSpac
     SynthesisError
         With SLICOT's reason when no admissible controller exists at this gamma.
     """
+    Ak, Bk, Ck, Dk, rcond = _sb10fd(gp, gamma)
+    return _controller(gp, Ak, Bk, Ck, Dk), np.asarray(rcond)
+
+
+def _sb10fd(gp: GeneralizedPlant, gamma: float):
     n, m, p, ncon, nmeas = _dimensions(gp)
     sys = gp.system
     try:
-        Ak, Bk, Ck, Dk, rcond = slycot.sb10fd(
-            n, m, p, ncon, nmeas, gamma, sys.A, sys.B, sys.C, sys.D
-        )
+        return slycot.sb10fd(n, m, p, ncon, nmeas, gamma, sys.A, sys.B, sys.C, sys.D)
     except slycot.exceptions.SlycotError as exc:
         raise SynthesisError(f"SB10FD at gamma {gamma:.6g}: {_slicot_reason(exc)}") from exc
-    controller = ct.ss(
-        Ak, Bk, Ck, Dk, inputs=list(gp.measurements), outputs=list(gp.controls), name="K"
-    )
-    return controller, np.asarray(rcond)
+
+
+def _controller(gp: GeneralizedPlant, Ak, Bk, Ck, Dk) -> ct.StateSpace:
+    return ct.ss(Ak, Bk, Ck, Dk, inputs=list(gp.measurements), outputs=list(gp.controls), name="K")
 
 
 def _slicot_reason(exc: Exception) -> str:
@@ -270,8 +299,13 @@ def closed_loop(gp: GeneralizedPlant, controller: ct.StateSpace) -> ct.StateSpac
     control.StateSpace
         From the exogenous inputs to the regulated outputs; states: plant then controller.
     """
-    b = gp.partition()
-    Ak, Bk, Ck, Dk = controller.A, controller.B, controller.C, controller.D
+    A, B, C, D = _closed_loop_matrices(
+        gp.partition(), controller.A, controller.B, controller.C, controller.D
+    )
+    return ct.ss(A, B, C, D, inputs=list(gp.exogenous), outputs=list(gp.regulated))
+
+
+def _closed_loop_matrices(b: dict, Ak, Bk, Ck, Dk):
     # u = Ck xk + Dk y with y = C2 x + D21 w + D22 u  ->  solve for u.
     gain = np.linalg.inv(np.eye(Dk.shape[0]) - Dk @ b["D22"])
     Du_x = gain @ Dk @ b["C2"]
@@ -284,40 +318,204 @@ def closed_loop(gp: GeneralizedPlant, controller: ct.StateSpace) -> ct.StateSpac
     B = np.vstack([b["B1"] + b["B2"] @ Du_w, Bk @ Dy_w])
     C = np.hstack([b["C1"] + b["D12"] @ Du_x, b["D12"] @ Du_xk])
     D = b["D11"] + b["D12"] @ Du_w
-    return ct.ss(A, B, C, D, inputs=list(gp.exogenous), outputs=list(gp.regulated))
+    return A, B, C, D
 
 
-def _try_level(gp: GeneralizedPlant, gamma: float, options: SynthesisOptions):
-    """Compute and verify the central controller at one level."""
-    try:
-        controller, rcond = central_controller(gp, gamma)
-    except SynthesisError as exc:
-        return GammaTrial(gamma, False, str(exc)), None
-    cl = closed_loop(gp, controller)
-    poles = cl.poles()
-    worst = float(np.max(poles.real))
-    if worst >= 0:
-        return GammaTrial(gamma, False, f"closed loop unstable (pole real part {worst:.4g})"), None
-    try:
-        norm = verified_hinf_norm(cl, rtol=options.norm_rtol)
-    except NormMismatchError as exc:
-        return GammaTrial(gamma, False, f"norm methods disagree: {exc}"), None
-    if norm.value > gamma * (1 + options.norm_rtol):
-        reason = (
-            f"true closed-loop norm {norm.value:.6g} at {norm.ab13dd_frequency:.6g} rad/s "
-            f"exceeds gamma"
-        )
-        return GammaTrial(gamma, False, reason, norm.value), None
-    return GammaTrial(gamma, True, "verified", norm.value), (controller, rcond, cl, poles, norm)
+Level = Callable[[float, bool], tuple[GammaTrial, Any]]
+
+
+def search_gamma(
+    level: Level,
+    start: float,
+    *,
+    gamma_rtol: float,
+    max_iterations: int,
+    bracket_factor: float = 2.0,
+    gallop: bool = True,
+    backoff: float = 1.0,
+    move_up: Callable[[float, GammaTrial], float] | None = None,
+    refine: bool = True,
+    max_verifications: int = 8,
+) -> tuple[float, Any, list[GammaTrial]]:
+    """The smallest level at which a controller is verified, within ``gamma_rtol``.
+
+    ``level(gamma, verify)`` computes the controller at ``gamma`` and returns the trial and,
+    when it passes, an outcome (else None): with ``verify=False`` the cheap test (the
+    controller exists and stabilizes), with ``verify=True`` the full one. The search
+
+    1. brackets the cheap test's boundary from ``start``: down while it passes, up while it
+       fails, by ``bracket_factor`` (squared after every step when ``gallop``);
+    2. bisects that bracket (geometric mean) on the cheap test to within ``gamma_rtol``;
+    3. verifies at ``max(upper, backoff * lower)``; while that fails it moves up
+       (``move_up(gamma, trial)``; by default ``gamma (1 + 2 gamma_rtol)``), at most
+       ``max_verifications`` times;
+    4. when ``refine`` and a verification failed, bisects between the last failed and the
+       verified level with the full test.
+
+    Parameters
+    ----------
+    level : callable
+        ``level(gamma, verify) -> (GammaTrial, outcome or None)``.
+    start : float
+        First level, > 0.
+    gamma_rtol : float
+    max_iterations : int
+        Bound on the levels of steps 1 and 2 (steps 3 and 4 may add ``max_verifications``).
+    bracket_factor : float, optional
+    gallop : bool, optional
+    backoff : float, optional
+    move_up : callable, optional
+    refine : bool, optional
+    max_verifications : int, optional
+
+    Returns
+    -------
+    gamma : float
+        The verified level.
+    outcome
+        What ``level`` returned for it.
+    trials : list of GammaTrial
+        Every level tried, in order.
+
+    Raises
+    ------
+    SynthesisError
+        When the bracket finds no passing level (or no failing one above 1e-9), or no level
+        verifies; the message lists the last levels and why they failed.
+
+    Examples
+    --------
+    >>> def level(gamma, verify):  # passes above 2, verifies above 2.5
+    ...     ok = gamma > (2.5 if verify else 2.0)
+    ...     return GammaTrial(gamma, ok and verify, "ok" if ok else "no"), (gamma if ok else None)
+    >>> gamma, _, trials = search_gamma(level, 1.0, gamma_rtol=0.01, max_iterations=40)
+    >>> 2.5 < gamma < 2.5 * 1.01 ** 2
+    True
+    """
+    move_up = move_up or (lambda gamma, trial: gamma * (1 + 2 * gamma_rtol))
+    trials: list[GammaTrial] = []
+
+    def attempt(gamma: float, verify: bool):
+        trial, outcome = level(gamma, verify)
+        trials.append(trial)
+        return trial, outcome
+
+    def failure(what: str) -> SynthesisError:
+        log = "; ".join(f"gamma {t.gamma:.6g}: {t.reason}" for t in trials[-4:])
+        return SynthesisError(f"{what} after {len(trials)} levels; last levels: {log}")
+
+    factor = bracket_factor
+    _, best = attempt(start, False)
+    if best is not None:
+        upper, lower = start, None
+        while lower is None and len(trials) < max_iterations:
+            candidate = upper / factor
+            _, outcome = attempt(candidate, False)
+            if outcome is None:
+                lower = candidate
+            else:
+                upper, best = candidate, outcome
+                if upper < 1e-9:
+                    lower = 0.0
+            factor = factor * factor if gallop else factor
+    else:
+        lower, upper = start, None
+        while upper is None and len(trials) < max_iterations:
+            candidate = lower * factor
+            _, outcome = attempt(candidate, False)
+            if outcome is None:
+                lower = candidate
+                if lower > 1e12:
+                    break
+            else:
+                upper, best = candidate, outcome
+            factor = factor * factor if gallop else factor
+    if best is None or lower is None:
+        raise failure("no admissible controller bracketed")
+    while upper > max(lower, 1e-300) * (1 + gamma_rtol) and len(trials) < max_iterations:
+        middle = math.sqrt(lower * upper) if lower > 0 else upper / 2
+        _, outcome = attempt(middle, False)
+        if outcome is None:
+            lower = middle
+        else:
+            upper, best = middle, outcome
+    gamma = max(upper, backoff * lower)
+    verified, failed_full = None, None
+    limit = max_iterations + max_verifications
+    for _ in range(max_verifications):
+        trial, verified = attempt(gamma, True)
+        if verified is not None or len(trials) >= limit:
+            break
+        failed_full = gamma
+        gamma = move_up(gamma, trial)
+    if verified is None:
+        raise failure("no controller verified")
+    if refine and failed_full is not None:
+        while gamma > failed_full * (1 + gamma_rtol) and len(trials) < limit:
+            middle = math.sqrt(failed_full * gamma)
+            _, outcome = attempt(middle, True)
+            if outcome is None:
+                failed_full = middle
+            else:
+                gamma, verified = middle, outcome
+    return gamma, verified, trials
+
+
+def _continuous_level(gp: GeneralizedPlant, options: SynthesisOptions) -> Level:
+    """SB10FD's central controller at a level: stabilizing (cheap test), verified (full)."""
+    blocks = gp.partition()
+    stabilizing: dict[float, tuple] = {}  # the full test at a level reuses the cheap one's work
+
+    def level(gamma: float, verify: bool):
+        if gamma not in stabilizing:
+            try:
+                Ak, Bk, Ck, Dk, rcond = _sb10fd(gp, gamma)
+            except SynthesisError as exc:
+                return GammaTrial(gamma, False, str(exc)), None
+            matrices = _closed_loop_matrices(blocks, Ak, Bk, Ck, Dk)
+            poles = np.linalg.eigvals(matrices[0])
+            worst = float(np.max(poles.real))
+            if worst >= 0:
+                reason = f"closed loop unstable (pole real part {worst:.4g})"
+                return GammaTrial(gamma, False, reason), None
+            stabilizing[gamma] = ((Ak, Bk, Ck, Dk), np.asarray(rcond), matrices, poles)
+        if not verify:
+            return GammaTrial(gamma, False, "stabilizing (norm not checked)"), gamma
+        controller_matrices, rcond, matrices, poles = stabilizing[gamma]
+        controller = _controller(gp, *controller_matrices)
+        cl = ct.ss(*matrices, inputs=list(gp.exogenous), outputs=list(gp.regulated))
+        try:
+            norm = verified_hinf_norm(cl, rtol=options.norm_rtol)
+        except NormMismatchError as exc:
+            return GammaTrial(gamma, False, f"norm methods disagree: {exc}"), None
+        if norm.value > gamma * (1 + options.norm_rtol):
+            reason = (
+                f"true closed-loop norm {norm.value:.6g} at {norm.ab13dd_frequency:.6g} rad/s "
+                f"exceeds gamma"
+            )
+            return GammaTrial(gamma, False, reason, norm.value), None
+        return GammaTrial(gamma, True, "verified", norm.value), (controller, rcond, cl, poles, norm)
+
+    return level
+
+
+def _move_up(gamma_rtol: float) -> Callable[[float, GammaTrial], float]:
+    def move_up(gamma: float, trial: GammaTrial) -> float:
+        # Just above the norm the failed (stabilizing) controller achieved, else by half again.
+        candidate = max(gamma * 1.5, trial.true_norm * (1 + gamma_rtol) ** 2)
+        return candidate if math.isfinite(candidate) else gamma * 1.5
+
+    return move_up
 
 
 def synthesize(gp: GeneralizedPlant, options: SynthesisOptions | None = None) -> SynthesisResult:
     """Synthesize a verified H-infinity controller.
 
-    Starts at ``backoff`` times SB10AD's estimate. While a level fails verification it moves up
-    (to just above the true norm the failed controller achieved, when it was stabilizing, else
-    by half again); once a level verifies it bisects down toward the largest failed level until
-    they are within ``gamma_rtol``.
+    :func:`search_gamma` on SB10FD's central controller: bracket and bisect the smallest level
+    whose controller stabilizes the closed loop (from ``initial_gamma``), verify at ``backoff``
+    above it (the norm by AB13DD and by the sweep, within gamma); while that fails, move up to
+    just above the true norm the failed controller achieved (when it was stabilizing, else by
+    half again) and bisect down between the failed and the verified level.
 
     Parameters
     ----------
@@ -331,7 +529,7 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions | None = None) ->
     Raises
     ------
     SynthesisError
-        When an assumption of SB10AD fails (each one named), SB10AD fails, or no level within
+        When an assumption of SB10AD fails (each one named), or no level within
         ``max_iterations`` verifies (the log says why each failed).
 
     Examples
@@ -351,40 +549,25 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions | None = None) ->
     failures = check_assumptions(gp)
     if failures:
         raise SynthesisError("SB10AD assumptions fail: " + "; ".join(failures))
-    estimate = sb10ad_gamma(gp, options.initial_gamma)
-    trials: list[GammaTrial] = []
-    accepted = None
-    lower = estimate
-    gamma = estimate * options.backoff
-    while len(trials) < options.max_iterations:
-        trial, outcome = _try_level(gp, gamma, options)
-        trials.append(trial)
-        if outcome is not None:
-            accepted = (gamma, outcome)
-            break
-        lower = gamma
-        gamma = max(gamma * 1.5, trial.true_norm * (1 + options.gamma_rtol) ** 2)
-        if not math.isfinite(gamma):
-            gamma = trials[-1].gamma * 1.5
-    if accepted is None:
-        log = "; ".join(f"gamma {t.gamma:.6g}: {t.reason}" for t in trials[-5:])
-        raise SynthesisError(
-            f"no verified controller after {len(trials)} levels from SB10AD's estimate "
-            f"{estimate:.6g}; last levels: {log}"
-        )
-    upper, best = accepted
-    while upper > lower * (1 + options.gamma_rtol) and len(trials) < options.max_iterations:
-        middle = math.sqrt(lower * upper)
-        trial, outcome = _try_level(gp, middle, options)
-        trials.append(trial)
-        if outcome is None:
-            lower = middle
-        else:
-            upper, best = middle, outcome
+    gamma, best, trials = search_gamma(
+        _continuous_level(gp, options),
+        options.initial_gamma,
+        gamma_rtol=options.gamma_rtol,
+        max_iterations=options.max_iterations,
+        bracket_factor=options.bracket_factor,
+        backoff=options.backoff,
+        move_up=_move_up(options.gamma_rtol),
+    )
+    estimate = math.nan
+    if options.sb10ad_estimate:
+        try:
+            estimate = sb10ad_gamma(gp, gamma)  # SB10AD must start above the optimum
+        except SynthesisError:
+            estimate = math.nan
     controller, rcond, cl, poles, norm = best
     return SynthesisResult(
         controller=controller,
-        gamma=upper,
+        gamma=gamma,
         gamma_sb10ad=estimate,
         norm=norm,
         closed_loop=cl,

@@ -80,9 +80,6 @@ from scenario_runner.study_cache import PointCache, json_safe, point_key
 
 DEFAULT_EXPERIMENT = "grid_forming_case_iv"
 METHODS = ("continuous", "discrete", "classical")
-#: A neighbour's SB10AD gamma times this starts SB10AD's own search (it must start above the
-#: optimum, or SB10AD fails and the point is redone from 1e100).
-SEED_FACTOR = 10.0
 #: Consecutive points of a sweep line that form one task; seeds pass along a chunk, so the
 #: results do not depend on how many workers there are.
 CHUNK_SIZE = 6
@@ -690,17 +687,11 @@ class _Implemented:
 
 
 def _seeded_synthesis(gp: GeneralizedPlant, config: ControllerConfig, seed: float | None):
-    """Verified synthesis with SB10AD started from a neighbour's gamma (1e100 without one)."""
+    """Verified synthesis with the gamma bracket started at a neighbour's gamma (cold without)."""
+    options = SynthesisOptions(backoff=config.gamma_backoff, sb10ad_estimate=True)
     if seed is not None and math.isfinite(seed) and seed > 0:
-        initial = seed * SEED_FACTOR
-        try:
-            options = SynthesisOptions(backoff=config.gamma_backoff, initial_gamma=initial)
-            return synthesize(gp, options), [initial]
-        except SynthesisError as exc:
-            if "SB10AD failed" not in str(exc):
-                raise
-        return synthesize(gp, SynthesisOptions(backoff=config.gamma_backoff)), [initial, 1e100]
-    return synthesize(gp, SynthesisOptions(backoff=config.gamma_backoff)), [1e100]
+        options = replace(options, initial_gamma=seed, bracket_factor=1.05)
+    return synthesize(gp, options), options.initial_gamma
 
 
 def _implement(config: ControllerConfig, controller: ct.StateSpace, synthesis=None):
@@ -725,9 +716,9 @@ def _implement(config: ControllerConfig, controller: ct.StateSpace, synthesis=No
 
 def _continuous_point(config: ControllerConfig, seed: float | None):
     gp = build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
-    result, starts = _seeded_synthesis(gp, config, seed)
+    result, start = _seeded_synthesis(gp, config, seed)
     fields, design = _implement(config, result.controller, result)
-    fields["sb10ad_starts"] = starts
+    fields["gamma_search_start"] = start
     return fields, design
 
 
@@ -824,8 +815,7 @@ def evaluate_point(point: dict, seed: float | None = None) -> dict:
     point : dict
         From :func:`make_point`.
     seed : float, optional
-        A neighbour's gamma: SB10AD starts from ``SEED_FACTOR`` times it (continuous), the
-        discrete search brackets from it.
+        A neighbour's gamma: the gamma search (continuous and discrete) brackets from it.
 
     Returns
     -------
