@@ -265,7 +265,7 @@ def test_lu_response_is_exact_on_a_stiff_closed_loop():
 
 def random_stable(seed, n_states, n_outputs, n_inputs):
     """A dense random stable system (control.rss: real and complex poles, some slow)."""
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 - control.rss draws from numpy's global generator
     return ct.rss(n_states, n_outputs, n_inputs, strictly_proper=False)
 
 

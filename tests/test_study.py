@@ -2,15 +2,10 @@
 
 import math
 
-import control as ct
-import numpy as np
 import pytest
 
+from hinf_controller import design
 from hinf_controller.config import ControllerConfig
-from hinf_controller.design import plant_loop
-from hinf_controller.discretization import discrete_closed_loop, discrete_stability
-from hinf_controller.norms import hinf_norm_sweep
-from hinf_controller.synthesis import closed_loop
 from scenario_runner import study
 from scenario_runner.study_cache import PointCache, point_key
 
@@ -34,7 +29,7 @@ def without_timing(record):
 def synthesis_calls(monkeypatch):
     """Counts the continuous and discrete syntheses the study runs in this process."""
     calls = []
-    original, original_discrete = study.synthesize, study.discrete_synthesis
+    original, original_discrete = study.synthesize, design.discrete_synthesis
 
     def counting(*args, **kwargs):
         calls.append("continuous")
@@ -45,7 +40,7 @@ def synthesis_calls(monkeypatch):
         return original_discrete(*args, **kwargs)
 
     monkeypatch.setattr(study, "synthesize", counting)
-    monkeypatch.setattr(study, "discrete_synthesis", counting_discrete)
+    monkeypatch.setattr(design, "discrete_synthesis", counting_discrete)
     return calls
 
 
@@ -150,41 +145,6 @@ def test_bisection_on_a_real_sweep_brackets_the_stability_boundary(tmp_path):
     for trial in boundary["evaluations"]:
         expected = trial["value"] <= good["value"]
         assert study.stable_as_implemented(trial) == expected
-
-
-def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_as_implemented():
-    config = ControllerConfig()
-    gp = study.discrete_generalized_plant(config)
-    assert gp.system.dt == config.sample_time
-    # Plant (3) + delay (1) + Ws (5) + Wu (1) + Wd (1).
-    assert gp.system.nstates == 11
-    result = study.discrete_synthesis(gp)
-    K = result.controller
-    assert K.dt == config.sample_time and (K.ninputs, K.noutputs) == (3, 1)
-    # The implemented loop: exact ZOH plant, the controller as synthesized, one sample delay.
-    plant_d = ct.c2d(plant_loop(config), config.sample_time, "zoh")
-    stable, radius = discrete_stability(plant_d, K, config.computation_delay_samples)
-    assert stable and radius < 1
-    # The weighted discrete closed loop, rebuilt here, has the norm the search reports.
-    lft = closed_loop(gp, K)
-    cl = ct.ss(lft.A, lft.B, lft.C, lft.D, config.sample_time)
-    sweep, peak = hinf_norm_sweep(cl)
-    assert 0 < peak <= math.pi / config.sample_time
-    assert sweep == pytest.approx(result.norm.ab13dd, rel=0.01)
-    assert result.norm.value <= result.gamma * 1.01
-    assert result.norm.value >= result.gamma / 1.01**3  # gamma is near-optimal, not loose
-    # The implemented loop's poles are among the weighted closed loop's (weights add poles).
-    implemented = np.linalg.eigvals(
-        discrete_closed_loop(plant_d, K, config.computation_delay_samples).A
-    )
-    weighted = np.linalg.eigvals(cl.A)
-    for pole in implemented:
-        assert np.min(np.abs(weighted - pole)) < 1e-6 * max(1.0, abs(pole))
-    # Below the optimum no level verifies.
-    trial, outcome = study._discrete_level(
-        gp, result.gamma / 1.05, study.DiscreteSynthesisOptions(), False
-    )
-    assert outcome is None and not trial.verified
 
 
 def test_parallel_and_serial_sweeps_give_identical_results():

@@ -163,7 +163,7 @@ def test_gamma_search_moves_up_and_bisects_with_the_full_test_when_verification_
 
 
 def test_gamma_search_failures_name_the_last_levels():
-    with pytest.raises(SynthesisError, match="no admissible controller bracketed.*refused"):
+    with pytest.raises(SynthesisError, match="no admissible controller found.*refused"):
         search_gamma(threshold_level(math.inf, 0.0, []), 1.0, gamma_rtol=0.01, max_iterations=20)
     with pytest.raises(SynthesisError, match="no controller verified"):
         search_gamma(

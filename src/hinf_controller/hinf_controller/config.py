@@ -21,6 +21,7 @@ from inverter_plant.parameters import LclParameters, LFilterParameters
 LAWS = ("hinf", "icov", "pi")
 FORMULATIONS = ("physical", "paper")
 DISCRETIZATIONS = ("tustin", "zoh")
+SYNTHESIS_DOMAINS = ("continuous", "discrete")
 
 
 class ConfigError(ValueError):
@@ -65,7 +66,15 @@ class ControllerConfig:
     noise_weight : float
         Gain of the sensor-noise inputs of the generalized plant (0: none).
     gamma_backoff : float
-        First gamma tried, relative to SB10AD's estimate.
+        First gamma verified, relative to the largest level whose central controller does not
+        stabilize (continuous synthesis).
+    synthesis_domain : str
+        ``continuous``: H-infinity synthesis in continuous time, discretized afterwards (the
+        computation delay is only checked); ``discrete``: SB10DD synthesis at the control rate
+        with the computation delay in the model
+        (:mod:`hinf_controller.discrete_synthesis`; ``hinf`` on the grid-forming plant, with a
+        nonzero ``noise_weight``). ``discretization``, ``reduction_order`` and
+        ``fast_mode_limit`` apply to the continuous domain only.
     synthesis_timeout : float
         Seconds a synthesis may take before it is stopped.
     discretization : str
@@ -96,6 +105,7 @@ class ControllerConfig:
     disturbance_weight: str = "1/(s/3147+1)"
     noise_weight: float = 1e-5
     gamma_backoff: float = 1.01
+    synthesis_domain: str = "continuous"
     synthesis_timeout: float = 120.0
     discretization: str = "tustin"
     reduction_order: int = 0
@@ -117,6 +127,18 @@ class ControllerConfig:
             fail("formulation", f"must be one of {', '.join(FORMULATIONS)}")
         if self.discretization not in DISCRETIZATIONS:
             fail("discretization", f"must be one of {', '.join(DISCRETIZATIONS)}")
+        if self.synthesis_domain not in SYNTHESIS_DOMAINS:
+            fail(
+                "synthesis_domain",
+                f"must be one of {', '.join(SYNTHESIS_DOMAINS)}, got {self.synthesis_domain!r}",
+            )
+        if self.synthesis_domain == "discrete":
+            if self.law != "hinf":
+                fail("synthesis_domain", "discrete synthesis is for law hinf only")
+            if self.plant != "grid_forming":
+                fail("synthesis_domain", "discrete synthesis is built for the grid_forming plant")
+            if not (isinstance(self.noise_weight, int | float) and self.noise_weight > 0):
+                fail("synthesis_domain", "discrete synthesis needs noise_weight > 0")
         if self.law == "pi" and self.plant != "l_filter":
             fail("law", "the inverse-based PI is designed for the l_filter plant only")
         if self.law == "icov" and self.plant != "grid_forming":

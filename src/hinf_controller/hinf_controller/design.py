@@ -3,7 +3,10 @@
 :func:`design_controller` runs the whole chain for any law: the continuous controller (verified
 H-infinity synthesis, inverse-based PI, or classical ICOV), its ICOV reading on the
 grid-forming plant, continuous closed-loop stability against the plant, discretization at the
-control rate, and discrete closed-loop stability with the computation delay.
+control rate, and discrete closed-loop stability with the computation delay. With
+``synthesis_domain = "discrete"`` the H-infinity controller is synthesized at the control rate
+with the delay in the model (:mod:`hinf_controller.discrete_synthesis`) and only the discrete
+stability check follows.
 :func:`design_controller_guarded` runs the same chain in a child process with the configured
 time limit, which is how the node and the commands call it.
 """
@@ -17,6 +20,11 @@ import numpy as np
 
 from hinf_controller.classical import classical_icov, pi_inverse_based
 from hinf_controller.config import ControllerConfig
+from hinf_controller.discrete_synthesis import (
+    DiscreteSynthesisResult,
+    discrete_generalized_plant,
+    discrete_synthesis,
+)
 from hinf_controller.discretization import (
     DiscreteController,
     DiscretizationReport,
@@ -41,35 +49,38 @@ class ControllerDesign:
     Attributes
     ----------
     config : ControllerConfig
-    continuous : control.StateSpace
-        ``u = K y`` on the plant's measurements.
+    continuous : control.StateSpace or None
+        ``u = K y`` on the plant's measurements; None for a discrete-time synthesis.
     discrete : control.StateSpace
         The implemented controller at the control period.
-    discretization : DiscretizationReport
-    synthesis : SynthesisResult or None
-        For ``law == "hinf"``.
+    discretization : DiscretizationReport or None
+        None for a discrete-time synthesis.
+    synthesis : SynthesisResult, DiscreteSynthesisResult or None
+        For ``law == "hinf"`` (the discrete one for ``synthesis_domain == "discrete"``).
     icov : IcovAnalysis or None
-        For controllers of the grid-forming plant.
-    continuous_poles : numpy.ndarray
-        Poles of the continuous plant-controller loop.
+        For continuous controllers of the grid-forming plant.
+    continuous_poles : numpy.ndarray or None
+        Poles of the continuous plant-controller loop; None for a discrete-time synthesis.
     discrete_stable : bool
         The discrete loop, with the computation delay, is stable.
     discrete_spectral_radius : float
     """
 
     config: ControllerConfig
-    continuous: ct.StateSpace
+    continuous: ct.StateSpace | None
     discrete: ct.StateSpace
-    discretization: DiscretizationReport
-    synthesis: SynthesisResult | None
+    discretization: DiscretizationReport | None
+    synthesis: SynthesisResult | DiscreteSynthesisResult | None
     icov: IcovAnalysis | None
-    continuous_poles: np.ndarray
+    continuous_poles: np.ndarray | None
     discrete_stable: bool
     discrete_spectral_radius: float
 
     @property
-    def continuous_stable(self) -> bool:
-        """The continuous plant-controller loop is stable."""
+    def continuous_stable(self) -> bool | None:
+        """The continuous plant-controller loop is stable (None: there is no continuous one)."""
+        if self.continuous_poles is None:
+            return None
         return bool(np.all(self.continuous_poles.real < 0))
 
     def discrete_controller(self) -> DiscreteController:
@@ -82,9 +93,10 @@ class ControllerDesign:
             "law": self.config.law,
             "plant": self.config.plant,
             "formulation": self.config.formulation,
-            "controller_order": int(self.continuous.nstates),
+            "synthesis_domain": self.config.synthesis_domain,
+            "controller_order": int((self.continuous or self.discrete).nstates),
             "discrete_order": int(self.discrete.nstates),
-            "discretization": self.discretization.summary(),
+            "discretization": self.discretization and self.discretization.summary(),
             "continuous_stable": self.continuous_stable,
             "discrete_stable": self.discrete_stable,
             "discrete_spectral_radius": self.discrete_spectral_radius,
@@ -151,12 +163,16 @@ def continuous_controller(
     return result.controller, result
 
 
-def design_controller(config: ControllerConfig) -> ControllerDesign:
+def design_controller(
+    config: ControllerConfig, seed_gamma: float | None = None
+) -> ControllerDesign:
     """Design, verify and discretize the controller a configuration describes.
 
     Parameters
     ----------
     config : ControllerConfig
+    seed_gamma : float, optional
+        Where the discrete-time gamma search starts (a neighbour's gamma in a sweep).
 
     Returns
     -------
@@ -167,8 +183,44 @@ def design_controller(config: ControllerConfig) -> ControllerDesign:
     hinf_controller.synthesis.SynthesisError
         When the H-infinity synthesis fails.
     """
+    if config.law == "hinf" and config.synthesis_domain == "discrete":
+        return discrete_design(config, seed_gamma)
     controller, synthesis = continuous_controller(config)
     return implement_controller(config, controller, synthesis)
+
+
+def discrete_design(config: ControllerConfig, seed_gamma: float | None = None) -> ControllerDesign:
+    """The H-infinity controller synthesized at the control rate, with the delay in the model,
+    and the discrete loop's stability checked on the plant alone (as for any other design).
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        ``law == "hinf"``, grid-forming.
+    seed_gamma : float, optional
+        Where the gamma search starts (a neighbour's gamma in a sweep).
+
+    Returns
+    -------
+    ControllerDesign
+        ``continuous``, ``discretization``, ``icov`` and ``continuous_poles`` are None.
+    """
+    result = discrete_synthesis(discrete_generalized_plant(config), seed_gamma)
+    plant_d = ct.c2d(plant_loop(config), config.sample_time, "zoh")
+    stable, radius = discrete_stability(
+        plant_d, result.controller, config.computation_delay_samples
+    )
+    return ControllerDesign(
+        config=config,
+        continuous=None,
+        discrete=result.controller,
+        discretization=None,
+        synthesis=result,
+        icov=None,
+        continuous_poles=None,
+        discrete_stable=bool(stable),
+        discrete_spectral_radius=float(radius),
+    )
 
 
 def implement_controller(

@@ -244,7 +244,7 @@ def sb10ad_gamma(gp: GeneralizedPlant, initial_gamma: float = 1e100) -> float:
     try:
         out = slycot.sb10ad(n, m, p, ncon, nmeas, initial_gamma, sys.A, sys.B, sys.C, sys.D)
     except slycot.exceptions.SlycotError as exc:
-        raise SynthesisError(f"SB10AD failed: {_slicot_reason(exc)}") from exc
+        raise SynthesisError(f"SB10AD failed: {slicot_reason(exc)}") from exc
     return float(out[0])
 
 
@@ -273,17 +273,17 @@ def _sb10fd(gp: GeneralizedPlant, gamma: float):
     try:
         return slycot.sb10fd(n, m, p, ncon, nmeas, gamma, sys.A, sys.B, sys.C, sys.D)
     except slycot.exceptions.SlycotError as exc:
-        raise SynthesisError(f"SB10FD at gamma {gamma:.6g}: {_slicot_reason(exc)}") from exc
+        raise SynthesisError(f"SB10FD at gamma {gamma:.6g}: {slicot_reason(exc)}") from exc
 
 
 def _controller(gp: GeneralizedPlant, Ak, Bk, Ck, Dk) -> ct.StateSpace:
     return ct.ss(Ak, Bk, Ck, Dk, inputs=list(gp.measurements), outputs=list(gp.controls), name="K")
 
 
-def _slicot_reason(exc: Exception) -> str:
-    # SLICOT messages are long paragraphs; the first sentence names the cause.
+def slicot_reason(exc: Exception, length: int = 300) -> str:
+    """The first sentence of a SLICOT error (its messages are long paragraphs), cut at `length`."""
     text = " ".join(str(exc).split())
-    return text.split(". ")[0][:300]
+    return text.split(". ")[0][:length]
 
 
 def closed_loop(gp: GeneralizedPlant, controller: ct.StateSpace) -> ct.StateSpace:
@@ -336,6 +336,7 @@ def search_gamma(
     move_up: Callable[[float, GammaTrial], float] | None = None,
     refine: bool = True,
     max_verifications: int = 8,
+    label: str = "controller",
 ) -> tuple[float, Any, list[GammaTrial]]:
     """The smallest level at which a controller is verified, within ``gamma_rtol``.
 
@@ -367,6 +368,8 @@ def search_gamma(
     move_up : callable, optional
     refine : bool, optional
     max_verifications : int, optional
+    label : str, optional
+        What the controller is called in error messages.
 
     Returns
     -------
@@ -402,7 +405,7 @@ def search_gamma(
 
     def failure(what: str) -> SynthesisError:
         log = "; ".join(f"gamma {t.gamma:.6g}: {t.reason}" for t in trials[-4:])
-        return SynthesisError(f"{what} after {len(trials)} levels; last levels: {log}")
+        return SynthesisError(f"{what}; last levels: {log}")
 
     factor = bracket_factor
     _, best = attempt(start, False)
@@ -431,7 +434,7 @@ def search_gamma(
                 upper, best = candidate, outcome
             factor = factor * factor if gallop else factor
     if best is None or lower is None:
-        raise failure("no admissible controller bracketed")
+        raise failure(f"no admissible {label} found")
     while upper > max(lower, 1e-300) * (1 + gamma_rtol) and len(trials) < max_iterations:
         middle = math.sqrt(lower * upper) if lower > 0 else upper / 2
         _, outcome = attempt(middle, False)
@@ -449,7 +452,7 @@ def search_gamma(
         failed_full = gamma
         gamma = move_up(gamma, trial)
     if verified is None:
-        raise failure("no controller verified")
+        raise failure(f"no {label} verified")
     if refine and failed_full is not None:
         while gamma > failed_full * (1 + gamma_rtol) and len(trials) < limit:
             middle = math.sqrt(failed_full * gamma)

@@ -19,8 +19,8 @@ measurement:
   step, load-current disturbance within the spec (:class:`Spec`).
 - **The classical ICOV loop** (:func:`hinf_controller.classical.classical_icov`) designed
   directly at ratios 1.5 to 20, on the same plant, rate and delay.
-- **Direct discrete-time synthesis** (:func:`discrete_synthesis`, SLICOT SB10DD) on a discrete
-  generalized plant that contains the zero-order hold, the discretized weights and the
+- **Direct discrete-time synthesis** (:mod:`hinf_controller.discrete_synthesis`, SB10DD) on a
+  discrete generalized plant that contains the zero-order hold, the discretized weights and the
   computation delay, compared with the continuous design discretized afterwards.
 - The paper's formulation (``u := v_inv - v``) beside the physical one (``u = v_inv``).
 
@@ -49,30 +49,18 @@ from pathlib import Path
 
 import control as ct
 import numpy as np
-import slycot
 
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
-from hinf_controller.design import implement_controller, plant_loop
-from hinf_controller.discretization import (
-    DiscreteController,
-    discrete_stability,
-)
+from hinf_controller.design import design_controller, implement_controller
 from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
 from hinf_controller.guard import ComputationFailed, ComputationTimeout
 from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
 from hinf_controller.norms import (
-    NormCheck,
-    NormMismatchError,
     frequency_response_lu,
-    hinf_norm_ab13dd,
-    verified_hinf_norm,
 )
 from hinf_controller.synthesis import (
-    GammaTrial,
-    SynthesisError,
     SynthesisOptions,
-    closed_loop,
     synthesize,
 )
 from scenario_runner.progress import ProgressLine
@@ -157,7 +145,7 @@ def make_point(
     value : float
     method : str
         ``continuous`` (verified continuous synthesis, discretized afterwards), ``discrete``
-        (:func:`discrete_synthesis`) or ``classical`` (the ICOV law).
+        (:mod:`hinf_controller.discrete_synthesis`) or ``classical`` (the ICOV law).
     line : str
         Name of the sweep line it belongs to (not part of the cache key).
     formulation, weights, config_changes
@@ -286,332 +274,6 @@ def acceptable(record: dict, spec: Spec = Spec()) -> bool:
 
 
 # ---------------------------------------------------------------------------------------------
-# Discrete-time synthesis with the computation delay inside the model
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DiscreteSynthesisOptions:
-    """The gamma search of :func:`discrete_synthesis`.
-
-    Attributes
-    ----------
-    gamma_rtol : float
-        Stop when the verified level is within this fraction of the largest failed one.
-    norm_rtol : float
-        Allowed difference between the two norm methods and between the norm and gamma.
-    initial_gamma : float
-        First level tried when no neighbour's gamma is given.
-    max_iterations : int
-    """
-
-    gamma_rtol: float = 0.01
-    norm_rtol: float = 0.01
-    initial_gamma: float = 10.0
-    max_iterations: int = 80
-
-
-@dataclass(frozen=True)
-class DiscreteSynthesisResult:
-    """A verified discrete-time H-infinity controller.
-
-    Attributes
-    ----------
-    controller : control.StateSpace
-        At the control period, ``u_k = K y_k`` (positive feedback), applied after the delay.
-    gamma : float
-        The level it was computed at; the discrete closed loop's norm is within it.
-    norm : NormCheck
-        The discrete closed loop's norm by AB13DD and by a sweep up to the Nyquist frequency.
-    closed_loop : control.StateSpace
-        Discrete, from the exogenous inputs to the regulated outputs.
-    trials : tuple of GammaTrial
-    generalized_plant : GeneralizedPlant
-        The discrete generalized plant (balanced).
-    elapsed : float
-    """
-
-    controller: ct.StateSpace
-    gamma: float
-    norm: NormCheck
-    closed_loop: ct.StateSpace
-    trials: tuple[GammaTrial, ...]
-    generalized_plant: GeneralizedPlant
-    elapsed: float = 0.0
-
-    def summary(self) -> dict:
-        """JSON-safe figures."""
-        return {
-            "gamma": self.gamma,
-            "true_norm": self.norm.value,
-            "norm_ab13dd": self.norm.ab13dd,
-            "norm_sweep": self.norm.sweep,
-            "norm_peak_frequency": self.norm.ab13dd_frequency,
-            "controller_order": int(self.controller.nstates),
-            "gamma_trials": len(self.trials),
-            "closed_loop_spectral_radius": float(
-                np.max(np.abs(np.linalg.eigvals(self.closed_loop.A)))
-            ),
-        }
-
-
-def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
-    """The generalized plant of a grid-forming configuration at the control rate.
-
-    The plant is discretized exactly with a zero-order hold on every input (the PWM holds the
-    bridge voltage, the timeline holds ``v*`` and ``i_d``), the weights by Tustin, and the
-    control reaches the plant after ``computation_delay_samples`` unit delays. ``Wu`` weights
-    the commanded control (the delayed one has the same magnitude on the unit circle, and
-    weighting the command keeps ``D12`` of full rank). Sensor noise enters every measurement
-    with ``noise_weight`` as in :func:`hinf_controller.generalized_plant.build_generalized_plant`.
-    The state coordinates are balanced (SLICOT TB01ID), which SB10DD needs here: unbalanced,
-    its Riccati solutions were wrong by orders of magnitude near the lightly damped ``Ws``
-    resonance.
-
-    Raises
-    ------
-    ValueError
-        For a plant other than ``grid_forming`` or a zero noise weight.
-    """
-    if config.plant != "grid_forming":
-        raise ValueError("the discrete generalized plant is built for the grid_forming plant")
-    if config.noise_weight <= 0:
-        raise ValueError("discrete synthesis needs noise_weight > 0 (D21 of full row rank)")
-    ts = config.sample_time
-    model = config.plant_model()
-    weights = config.weights()
-    sys_d = ct.c2d(model.system, ts, "zoh")
-    # The physical plant has an input and an output both named v_inv, and interconnect joins
-    # equal names: inside the interconnection the command is "u_command".
-    control_input = model.control_inputs[0]
-    delay = config.computation_delay_samples
-    plant = ct.ss(
-        sys_d.A,
-        sys_d.B,
-        sys_d.C,
-        sys_d.D,
-        ts,
-        inputs=["u_applied", *model.exogenous_inputs],
-        outputs=list(model.output_names),
-        name="G",
-    )
-    blocks = [plant]
-    if delay > 0:
-        n = delay
-        blocks.append(
-            ct.ss(
-                np.eye(n, k=-1),
-                np.eye(n, 1),
-                np.eye(1, n, n - 1),
-                [[0.0]],
-                ts,
-                inputs="u_command",
-                outputs="u_applied",
-                name="delay",
-            )
-        )
-    else:
-        blocks.append(
-            ct.ss([], [], [], [[1.0]], ts, inputs="u_command", outputs="u_applied", name="delay")
-        )
-
-    def tustin(tf, inputs, outputs, name):
-        sysd = ct.c2d(ct.ss(tf), ts, "tustin")
-        return ct.ss(sysd.A, sysd.B, sysd.C, sysd.D, ts, inputs=inputs, outputs=outputs, name=name)
-
-    measurements = list(model.measurements)
-    blocks += [
-        tustin(weights.sensitivity.tf, measurements[0], "z_s", "Ws"),
-        tustin(weights.control.tf, "u_command", "z_u", "Wu"),
-        tustin(weights.disturbance.tf, "d", model.exogenous_inputs[1], "Wd"),
-        ct.ss(
-            np.zeros((0, 0)),
-            np.zeros((0, len(measurements))),
-            np.zeros((len(measurements), 0)),
-            config.noise_weight * np.eye(len(measurements)),
-            ts,
-            inputs=[f"n_{m}" for m in measurements],
-            outputs=[f"noise_{m}" for m in measurements],
-            name="noise",
-        ),
-    ]
-    blocks += [
-        ct.summing_junction(inputs=[m, f"noise_{m}"], output=f"y_{m}", name=f"sum_{m}", dt=ts)
-        for m in measurements
-    ]
-    exogenous = [model.exogenous_inputs[0], "d"] + [f"n_{m}" for m in measurements]
-    interconnected = ct.interconnect(
-        blocks,
-        inplist=exogenous + ["u_command"],
-        outlist=["z_s", "z_u"] + [f"y_{m}" for m in measurements],
-        inputs=exogenous + [control_input],
-        outputs=["z_s", "z_u"] + measurements,
-        check_unused=False,
-        dt=ts,
-    )
-    A, B, C, D = (np.array(M, dtype=float) for M in ct.ssdata(interconnected))
-    n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    _, A, B, C, _ = slycot.tb01id(n, m, p, 10.0, A.copy(), B.copy(), C.copy(), job="A")
-    system = ct.ss(
-        A, B, C, D, ts, inputs=interconnected.input_labels, outputs=interconnected.output_labels
-    )
-    return GeneralizedPlant(
-        system=system,
-        exogenous=tuple(exogenous),
-        controls=(control_input,),
-        regulated=("z_s", "z_u"),
-        measurements=tuple(measurements),
-        noise_weight=float(config.noise_weight),
-        plant=model,
-        weights=weights,
-    )
-
-
-def _discrete_level(gp: GeneralizedPlant, gamma: float, options, verify: bool):
-    sys = gp.system
-    ts = float(sys.dt)
-    n, m, p = sys.nstates, sys.ninputs, sys.noutputs
-    try:
-        _, Ak, Bk, Ck, Dk, _, _, _ = slycot.sb10dd(
-            n, m, p, gp.n_controls, gp.n_measurements, gamma, sys.A, sys.B, sys.C, sys.D
-        )
-    except slycot.exceptions.SlycotError as exc:
-        reason = " ".join(str(exc).split()).split(". ")[0][:200]
-        return GammaTrial(gamma, False, f"SB10DD: {reason}"), None
-    controller = ct.ss(
-        Ak, Bk, Ck, Dk, ts, inputs=list(gp.measurements), outputs=list(gp.controls), name="Kd"
-    )
-    lft = closed_loop(gp, controller)
-    cl = ct.ss(lft.A, lft.B, lft.C, lft.D, ts, inputs=lft.input_labels, outputs=lft.output_labels)
-    radius = float(np.max(np.abs(np.linalg.eigvals(cl.A)))) if cl.nstates else 0.0
-    if radius >= 1.0:
-        return GammaTrial(
-            gamma, False, f"closed loop unstable (spectral radius {radius:.6g})"
-        ), None
-    if verify:
-        try:
-            norm = verified_hinf_norm(cl, rtol=options.norm_rtol)
-        except NormMismatchError as exc:
-            return GammaTrial(gamma, False, f"norm methods disagree: {exc}"), None
-        value = norm.value
-    else:
-        value, _ = hinf_norm_ab13dd(cl)
-        norm = None
-    if value > gamma * (1 + options.norm_rtol):
-        return GammaTrial(gamma, False, f"closed-loop norm {value:.6g} exceeds gamma", value), None
-    return GammaTrial(gamma, True, "verified" if verify else "ab13dd", value), (
-        controller,
-        cl,
-        norm,
-    )
-
-
-def discrete_synthesis(
-    gp: GeneralizedPlant,
-    seed_gamma: float | None = None,
-    options: DiscreteSynthesisOptions | None = None,
-) -> DiscreteSynthesisResult:
-    """Discrete H-infinity synthesis (SLICOT SB10DD) with a verified gamma.
-
-    SB10DD computes the central controller at a given level; the search brackets the smallest
-    admissible level from ``seed_gamma`` (a neighbour's gamma) by doubling/halving, bisects it
-    (SB10DD, closed-loop spectral radius, AB13DD norm within gamma), then verifies the accepted
-    level with both norm methods (:func:`hinf_controller.norms.verified_hinf_norm`) and moves up
-    while that fails.
-
-    Parameters
-    ----------
-    gp : GeneralizedPlant
-        Discrete (from :func:`discrete_generalized_plant`).
-    seed_gamma : float, optional
-    options : DiscreteSynthesisOptions, optional
-
-    Returns
-    -------
-    DiscreteSynthesisResult
-
-    Raises
-    ------
-    SynthesisError
-        When ``D12``/``D21`` lack rank or no level verifies within ``max_iterations``.
-    """
-    options = options or DiscreteSynthesisOptions()
-    start = time.perf_counter()
-    sys = gp.system
-    if not sys.isdtime(strict=True):
-        raise SynthesisError("discrete_synthesis needs a discrete-time generalized plant")
-    blocks = gp.partition()
-    if np.linalg.matrix_rank(blocks["D12"]) < blocks["D12"].shape[1]:
-        raise SynthesisError("D12 is not of full column rank: Wu needs a nonzero feedthrough")
-    if np.linalg.matrix_rank(blocks["D21"]) < blocks["D21"].shape[0]:
-        raise SynthesisError("D21 is not of full row rank: set a nonzero noise_weight")
-    trials: list[GammaTrial] = []
-
-    def attempt(gamma, verify=False):
-        trial, outcome = _discrete_level(gp, gamma, options, verify)
-        trials.append(trial)
-        return outcome
-
-    gamma = float(seed_gamma) if seed_gamma and math.isfinite(seed_gamma) else options.initial_gamma
-    best = attempt(gamma)
-    if best is not None:
-        upper, lower = gamma, None
-        while lower is None and len(trials) < options.max_iterations:
-            candidate = upper / 2
-            outcome = attempt(candidate)
-            if outcome is None:
-                lower = candidate
-            else:
-                upper, best = candidate, outcome
-                if upper < 1e-9:
-                    lower = 0.0
-    else:
-        lower, upper = gamma, None
-        while upper is None and len(trials) < options.max_iterations:
-            candidate = lower * 2
-            outcome = attempt(candidate)
-            if outcome is None:
-                lower = candidate
-                if lower > 1e12:
-                    break
-            else:
-                upper, best = candidate, outcome
-    if best is None or lower is None:
-        log = "; ".join(f"gamma {t.gamma:.6g}: {t.reason}" for t in trials[-4:])
-        raise SynthesisError(f"no admissible discrete controller found; last levels: {log}")
-    while (
-        upper > max(lower, 1e-300) * (1 + options.gamma_rtol)
-        and len(trials) < options.max_iterations
-    ):
-        middle = math.sqrt(lower * upper) if lower > 0 else upper / 2
-        outcome = attempt(middle)
-        if outcome is None:
-            lower = middle
-        else:
-            upper, best = middle, outcome
-    # The accepted level, verified by both norm methods; move up while that fails.
-    verified = None
-    for _ in range(8):
-        verified = attempt(upper, verify=True)
-        if verified is not None or len(trials) >= options.max_iterations + 8:
-            break
-        upper *= 1 + 2 * options.gamma_rtol
-    if verified is None:
-        log = "; ".join(f"gamma {t.gamma:.6g}: {t.reason}" for t in trials[-4:])
-        raise SynthesisError(f"no discrete controller verified; last levels: {log}")
-    controller, cl, norm = verified
-    return DiscreteSynthesisResult(
-        controller=controller,
-        gamma=upper,
-        norm=norm,
-        closed_loop=cl,
-        trials=tuple(trials),
-        generalized_plant=gp,
-        elapsed=time.perf_counter() - start,
-    )
-
-
-# ---------------------------------------------------------------------------------------------
 # Reading controllers as ICOV loops
 # ---------------------------------------------------------------------------------------------
 
@@ -676,16 +338,6 @@ def icov_reading(controller: ct.StateSpace, parameters, frequencies=None, prefix
 # ---------------------------------------------------------------------------------------------
 
 
-class _Implemented:
-    """What :func:`scenario_runner.closed_loop.simulate` needs of a design: the discrete law."""
-
-    def __init__(self, discrete: ct.StateSpace):
-        self.discrete = discrete
-
-    def discrete_controller(self) -> DiscreteController:
-        return DiscreteController.from_statespace(self.discrete)
-
-
 def _seeded_synthesis(gp: GeneralizedPlant, config: ControllerConfig, seed: float | None):
     """Verified synthesis with the gamma bracket started at a neighbour's gamma (cold without)."""
     options = SynthesisOptions(backoff=config.gamma_backoff, sb10ad_estimate=True)
@@ -723,25 +375,20 @@ def _continuous_point(config: ControllerConfig, seed: float | None):
 
 
 def _discrete_point(config: ControllerConfig, seed: float | None):
-    gp = discrete_generalized_plant(config)
-    result = discrete_synthesis(gp, seed)
-    ts = config.sample_time
-    stable, radius = discrete_stability(
-        ct.c2d(plant_loop(config), ts, "zoh"), result.controller, config.computation_delay_samples
-    )
+    design = design_controller(config.replace(synthesis_domain="discrete"), seed)
     fields = {
         "law": "hinf",
         "formulation": config.formulation,
-        **result.summary(),
+        **design.synthesis.summary(),
         "continuous_stable": None,
-        "discrete_stable": bool(stable),
-        "discrete_spectral_radius": float(radius),
+        "discrete_stable": design.discrete_stable,
+        "discrete_spectral_radius": design.discrete_spectral_radius,
         "computation_delay_samples": config.computation_delay_samples,
     }
-    reading = icov_reading(result.controller, config.parameters)
+    reading = icov_reading(design.discrete, config.parameters)
     fields.update(reading)
     fields.update({f"impl_{k}": v for k, v in reading.items()})
-    return fields, _Implemented(result.controller)
+    return fields, design
 
 
 def _classical_point(config: ControllerConfig, options: dict):
