@@ -380,6 +380,7 @@ def frequency_response_modal(sys, omega) -> np.ndarray:
 
     Examples
     --------
+    >>> import control as ct
     >>> G = ct.tf([1], [1, 1])
     >>> frequency_response_modal(G, [0.0, 1.0])[:, 0, 0].round(12)
     array([1. +0.j , 0.5-0.5j])

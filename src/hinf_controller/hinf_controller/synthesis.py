@@ -388,12 +388,12 @@ def search_gamma(
 
     Examples
     --------
-    >>> def level(gamma, verify):  # passes above 2, verifies above 2.5
-    ...     ok = gamma > (2.5 if verify else 2.0)
+    >>> def level(gamma, verify):  # the cheap test passes above 2, the full one above 2.03
+    ...     ok = gamma > (2.03 if verify else 2.0)
     ...     return GammaTrial(gamma, ok and verify, "ok" if ok else "no"), (gamma if ok else None)
     >>> gamma, _, trials = search_gamma(level, 1.0, gamma_rtol=0.01, max_iterations=40)
-    >>> 2.5 < gamma < 2.5 * 1.01 ** 2
-    True
+    >>> bool(2.03 < gamma < 2.03 * 1.01), len(trials)
+    (True, 14)
     """
     move_up = move_up or (lambda gamma, trial: gamma * (1 + 2 * gamma_rtol))
     trials: list[GammaTrial] = []
