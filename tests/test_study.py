@@ -1,4 +1,5 @@
-"""The bandwidth study core: cache, failures, bisection, discrete synthesis, parallel runs."""
+"""The bandwidth study core: cache, failures, bisection, discrete synthesis, parallel runs
+(the sweep engine itself, on a real dask scheduler and workers: test_sweep.py)."""
 
 import math
 
@@ -12,6 +13,7 @@ from hinf_controller.discretization import discrete_closed_loop, discrete_stabil
 from hinf_controller.norms import hinf_norm_sweep
 from hinf_controller.synthesis import closed_loop
 from scenario_runner import study
+from scenario_runner.progress import SweepProgress
 from scenario_runner.study_cache import PointCache, point_key
 
 # The 10-state problem synthesizes in ~0.1 s; no Table I runs in these tests (0.6 s each).
@@ -187,12 +189,13 @@ def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_as_implemented
     assert outcome is None and not trial.verified
 
 
-def test_parallel_and_serial_sweeps_give_identical_results():
+def test_a_local_dask_cluster_gives_the_serial_results():
     values = (10.0, 31.6, 100.0, 316.0, 1000.0, 3147.0, 1e4, 3.16e4)  # two chunks
     lines = line("wd_pole", values)
     serial = study.StudyRunner(None, workers=0).run_lines(lines)["test"]
     with study.StudyRunner(None, workers=2, timeout=60) as runner:
         parallel = runner.run_lines(lines)["test"]
+        assert runner.sweep._cluster is not None and runner.workers == 2
     assert len(serial) == len(parallel) == len(values)
     assert [without_timing(r) for r in serial] == [without_timing(r) for r in parallel]
     # The second chunk starts without a seed, as in the serial run.
@@ -201,7 +204,7 @@ def test_parallel_and_serial_sweeps_give_identical_results():
 
 
 def test_progress_is_quiet_when_not_a_terminal(capsys):
-    progress = study.Progress()
+    progress = SweepProgress()
     progress.add(3, "x")
     progress.advance(False, False)
     progress.close()

@@ -7,7 +7,14 @@ reliable bound is a separate process that is killed when its time is up.
 
 The child comes from a ``forkserver``: forking the server (which has imported nothing of the
 caller) is cheap and safe even when the caller runs rclpy's threads, which a plain ``fork`` of
-the caller would not be.
+the caller would not be. The server imports python-control, slycot, scipy.linalg and the
+module of the first function it runs (and ``preload``), once per calling process, so a child
+starts with them loaded.
+
+A daemonic process may not have children (``multiprocessing`` refuses): a dask worker started
+by a nanny is daemonic unless dask's ``distributed.worker.daemon`` setting is False
+(``DASK_DISTRIBUTED__WORKER__DAEMON=False``); :mod:`scenario_runner.sweep` sets it for the
+clusters it starts and checks it on the ones it joins.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ import copyreg
 import multiprocessing
 import os
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import control
@@ -45,6 +52,10 @@ def _reduce_statespace(sys: control.StateSpace):
 copyreg.pickle(control.StateSpace, _reduce_statespace)
 
 
+#: What every child starts with (the forkserver imports them once).
+PRELOAD = ("control", "slycot", "scipy.linalg")
+
+
 class ComputationTimeout(RuntimeError):
     """The child process did not finish within its time limit and was killed."""
 
@@ -57,31 +68,159 @@ class ComputationFailed(RuntimeError):
         self.exception_type = exception_type
 
 
-def _child(connection, function, args, kwargs):
-    try:
+def _serve(connection) -> None:
+    """The child: run the calls that arrive until told to stop or the caller has gone."""
+    while True:
+        try:
+            message = connection.recv()
+        except (EOFError, OSError):
+            return  # the caller has gone
+        if message is None:
+            return
+        function, args, kwargs = message
         try:
             answer = ("ok", function(*args, **kwargs))
         except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent
             detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
             answer = ("error", (type(exc).__name__, str(exc) or detail))
-        connection.send(answer)
-    except (BrokenPipeError, EOFError):
-        pass  # the caller has gone (stopped, or gave up waiting): nobody to answer
-    finally:
-        connection.close()
+        try:
+            try:
+                connection.send(answer)
+            except (BrokenPipeError, EOFError):
+                raise
+            except Exception as exc:  # noqa: BLE001 - e.g. a result that does not pickle
+                reason = f"the result cannot be sent: {exc}"
+                connection.send(("error", (type(exc).__name__, reason)))
+        except (BrokenPipeError, EOFError, OSError):
+            return  # the caller has gone (stopped, or gave up waiting): nobody to answer
 
 
 def _context():
     # The matrices are small (tens of states): a multi-threaded BLAS only adds contention, and
     # on this project's 2-core machines it made SB10AD 10-50 times slower under load.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["control", "slycot", "scipy.linalg"])
-    return context
+    return multiprocessing.get_context("forkserver")
+
+
+class GuardedProcess:
+    """A child process that runs calls one at a time, each with a time limit.
+
+    The child is started at the first call and kept for the next ones (its imports and caches
+    stay warm); a call that overruns its limit, or a child that dies, ends it, and the next
+    call starts a new one. :func:`call_with_timeout` is one call on a new child.
+
+    Parameters
+    ----------
+    preload : sequence of str
+        Further modules for the forkserver to import when this process starts it (it starts
+        once per process, with the modules asked for then; the called function's module and
+        :data:`PRELOAD` are always among them).
+
+    Examples
+    --------
+    >>> import math
+    >>> with GuardedProcess() as guarded:
+    ...     guarded.call(math.sqrt, (16.0,), timeout=30), guarded.call(math.sqrt, (9.0,))
+    (4.0, 3.0)
+    """
+
+    def __init__(self, preload: Sequence[str] = ()):
+        self.preload = tuple(preload)
+        self._process = None
+        self._connection = None
+
+    def __enter__(self) -> GuardedProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _start(self, function) -> None:
+        if multiprocessing.current_process().daemon:
+            raise ComputationFailed(
+                "this process is daemonic and may not start the child process that bounds the "
+                "computation's time (a dask worker: set distributed.worker.daemon to False, "
+                "e.g. DASK_DISTRIBUTED__WORKER__DAEMON=False)",
+                "DaemonicProcess",
+            )
+        context = _context()
+        module = getattr(function, "__module__", None)
+        modules = [*PRELOAD, *([module] if module and module != "__main__" else []), *self.preload]
+        context.set_forkserver_preload(list(dict.fromkeys(modules)))
+        parent, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child,))
+        self._process.start()
+        child.close()
+        self._connection = parent
+
+    def call(
+        self,
+        function: Callable[..., Any],
+        args: tuple = (),
+        kwargs: dict | None = None,
+        timeout: float = 60,
+    ) -> Any:
+        """Call ``function(*args, **kwargs)`` in the child; arguments as for
+        :func:`call_with_timeout`, which documents the result and the errors."""
+        if self._process is None or not self._process.is_alive():
+            self.kill()
+            self._start(function)
+        try:
+            self._connection.send((function, args, kwargs or {}))
+        except (BrokenPipeError, EOFError, OSError) as exc:
+            code = self._process.exitcode
+            self.kill()
+            raise ComputationFailed(
+                f"the computation process died (exit code {code})", "ProcessDied"
+            ) from exc
+        if not self._connection.poll(timeout):
+            self.kill()
+            raise ComputationTimeout(
+                f"{getattr(function, '__name__', function)} did not finish within {timeout:g} s "
+                "and was stopped"
+            )
+        try:
+            status, payload = self._connection.recv()
+        except (EOFError, OSError) as exc:
+            self._process.join(5)
+            code = self._process.exitcode
+            self.kill()
+            raise ComputationFailed(
+                f"the computation process died (exit code {code})", "ProcessDied"
+            ) from exc
+        if status == "error":
+            exception_type, message = payload
+            raise ComputationFailed(message, exception_type)
+        return payload
+
+    def kill(self) -> None:
+        """End the child now (if there is one) and reap it."""
+        if self._process is not None:
+            if self._process.is_alive():
+                self._process.kill()
+            self._process.join(5)
+            self._process = None
+        if self._connection is not None:
+            self._connection.close()
+            self._connection = None
+
+    def close(self) -> None:
+        """Let the child exit (it is killed if it has not within 1 s)."""
+        if self._process is not None and self._process.is_alive():
+            try:
+                self._connection.send(None)
+            except (BrokenPipeError, EOFError, OSError):
+                pass
+            self._process.join(1.0)
+        self.kill()
 
 
 def call_with_timeout(
-    function: Callable[..., Any], args: tuple = (), kwargs: dict | None = None, timeout: float = 60
+    function: Callable[..., Any],
+    args: tuple = (),
+    kwargs: dict | None = None,
+    timeout: float = 60,
+    preload: Sequence[str] = (),
 ) -> Any:
     """Call ``function(*args, **kwargs)`` in a child process and return its result.
 
@@ -93,6 +232,8 @@ def call_with_timeout(
         Its arguments; they and the result must be picklable.
     timeout : float
         Seconds before the child is killed.
+    preload : sequence of str
+        As for :class:`GuardedProcess`.
 
     Returns
     -------
@@ -103,7 +244,8 @@ def call_with_timeout(
     ComputationTimeout
         When the time limit passed; the child has been killed.
     ComputationFailed
-        When the function raised, or the child died without an answer.
+        When the function raised, or the child died without an answer, or this process is
+        daemonic and may not start one (``exception_type`` ``"DaemonicProcess"``).
 
     Examples
     --------
@@ -111,32 +253,5 @@ def call_with_timeout(
     >>> call_with_timeout(math.sqrt, (16.0,), timeout=30)
     4.0
     """
-    context = _context()
-    receiver, sender = context.Pipe(duplex=False)
-    process = context.Process(target=_child, args=(sender, function, args, kwargs or {}))
-    process.start()
-    sender.close()
-    try:
-        if not receiver.poll(timeout):
-            raise ComputationTimeout(
-                f"{getattr(function, '__name__', function)} did not finish within {timeout:g} s "
-                "and was stopped"
-            )
-        try:
-            status, payload = receiver.recv()
-        except EOFError as exc:
-            process.join(5)
-            raise ComputationFailed(
-                f"the computation process died (exit code {process.exitcode})", "ProcessDied"
-            ) from exc
-    finally:
-        # A child that answered is exiting on its own: let it, and kill only one that hangs.
-        process.join(1.0)
-        if process.is_alive():
-            process.kill()
-        process.join(5)
-        receiver.close()
-    if status == "error":
-        exception_type, message = payload
-        raise ComputationFailed(message, exception_type)
-    return payload
+    with GuardedProcess(preload) as guarded:
+        return guarded.call(function, args, kwargs, timeout)

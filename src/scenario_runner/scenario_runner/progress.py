@@ -53,3 +53,66 @@ class ProgressLine:
             self.stream.write("\n")
             self.stream.flush()
             self._shown = False
+
+
+class SweepProgress:
+    """How many points of a sweep are done (and how many came from the cache or failed).
+
+    Parameters
+    ----------
+    stream : file, optional
+        ``sys.stderr`` by default.
+    enabled : bool, optional
+        As for :class:`ProgressLine` (by default on exactly when ``stream`` is a terminal).
+
+    Examples
+    --------
+    >>> import io
+    >>> progress = SweepProgress(io.StringIO(), enabled=True)
+    >>> progress.add(2, "sweep"); progress.advance(cached=True, failed=False)
+    >>> progress.done, progress.cached, progress.total
+    (1, 1, 2)
+    """
+
+    def __init__(self, stream=None, enabled: bool | None = None):
+        self.line = ProgressLine(stream, enabled)
+        self.total = self.done = self.cached = self.failed = 0
+        self.label = ""
+        self.start = time.perf_counter()
+        self._lock = threading.Lock()
+
+    @property
+    def enabled(self) -> bool:
+        return self.line.enabled
+
+    def add(self, count: int, label: str = "") -> None:
+        """``count`` more points to do, under ``label``."""
+        with self._lock:
+            self.total += count
+            self.label = label or self.label
+        self._render()
+
+    def advance(self, cached: bool, failed: bool) -> None:
+        """One point done."""
+        with self._lock:
+            self.done += 1
+            self.cached += cached
+            self.failed += failed
+        self._render()
+
+    def _render(self) -> None:
+        with self._lock:
+            elapsed = time.perf_counter() - self.start
+            computed = self.done - self.cached
+            rate = computed / elapsed if elapsed > 0 else 0.0
+            left = self.total - self.done
+            eta = f"{left / rate:4.0f} s" if rate > 0 and left else "   -"
+            text = (
+                f"{self.label[:28]:<28} {self.done:4d}/{self.total:<4d} "
+                f"cached {self.cached:4d}  failed {self.failed:3d}  {rate:5.1f} pts/s  eta {eta}"
+            )
+        self.line.show(text, force=self.done == self.total)
+
+    def close(self) -> None:
+        """End the line."""
+        self.line.close()

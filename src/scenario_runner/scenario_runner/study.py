@@ -24,9 +24,10 @@ measurement:
   computation delay, compared with the continuous design discretized afterwards.
 - The paper's formulation (``u := v_inv - v``) beside the physical one (``u = v_inv``).
 
-Points run on a pool of worker processes (:class:`StudyRunner`, one per core, each killable on
-a time limit), seeded with the gamma of their neighbour along the sweep, and cached on disk
-(:mod:`scenario_runner.study_cache`). The command ``bandwidth_study`` writes the data
+Points run on dask.distributed (:class:`StudyRunner` on :class:`scenario_runner.sweep.Sweep`:
+a local cluster of one worker per core, or a running cluster by its scheduler's address; each
+point killable on a time limit), seeded with the gamma of their neighbour along the sweep, and
+cached on disk (:mod:`scenario_runner.study_cache`). The command ``bandwidth_study`` writes the data
 (CSV/JSON), figures and ``study.md`` with the answers.
 """
 
@@ -36,14 +37,9 @@ import argparse
 import csv
 import json
 import math
-import multiprocessing
-import os
-import queue
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -59,7 +55,6 @@ from hinf_controller.discretization import (
     discrete_stability,
 )
 from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
-from hinf_controller.guard import ComputationFailed, ComputationTimeout
 from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
 from hinf_controller.norms import (
     NormCheck,
@@ -75,8 +70,9 @@ from hinf_controller.synthesis import (
     closed_loop,
     synthesize,
 )
-from scenario_runner.progress import ProgressLine
+from scenario_runner.progress import SweepProgress
 from scenario_runner.study_cache import PointCache, json_safe, point_key
+from scenario_runner.sweep import Sweep
 
 DEFAULT_EXPERIMENT = "grid_forming_case_iv"
 METHODS = ("continuous", "discrete", "classical")
@@ -861,153 +857,70 @@ def evaluate_point(point: dict, seed: float | None = None) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# Running many points: worker processes, seeds along a line, the cache, progress
+# Running many points: the sweep engine, seeds along a line, the cache, progress
 # ---------------------------------------------------------------------------------------------
 
 
-def _worker_main(connection) -> None:
-    """A worker process: evaluate points sent over the pipe until told to stop."""
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    while True:
-        try:
-            message = connection.recv()
-        except EOFError:
-            return
-        if message is None:
-            return
-        point, seed = message
-        connection.send(evaluate_point(point, seed))
-
-
-class _Worker:
-    """A persistent worker process that is killed and replaced when a point overruns."""
-
-    def __init__(self, context):
-        self._context = context
-        self._start()
-
-    def _start(self):
-        parent, child = self._context.Pipe()
-        self.process = self._context.Process(target=_worker_main, args=(child,), daemon=True)
-        self.process.start()
-        child.close()
-        self.connection = parent
-
-    def _restart(self):
-        self.kill()
-        self._start()
-
-    def evaluate(self, point: dict, seed: float | None, timeout: float) -> dict:
-        try:
-            self.connection.send((point, seed))
-            if not self.connection.poll(timeout):
-                self._restart()
-                raise ComputationTimeout(
-                    f"point did not finish within {timeout:g} s and was stopped"
-                )
-            return self.connection.recv()
-        except (EOFError, BrokenPipeError, ConnectionResetError, OSError) as exc:
-            code = self.process.exitcode
-            self._restart()
-            raise ComputationFailed(
-                f"the worker process died (exit code {code})", "ProcessDied"
-            ) from exc
-
-    def kill(self):
-        if self.process.is_alive():
-            self.process.kill()
-        self.process.join(5)
-        self.connection.close()
-
-    def close(self):
-        try:
-            self.connection.send(None)
-            self.process.join(5)
-        except (OSError, BrokenPipeError):
-            pass
-        self.kill()
-
-
-class Progress:
-    """How many points of a batch are done (and cached, failed), on one terminal line."""
-
-    def __init__(self, stream=None, enabled: bool | None = None):
-        self.line = ProgressLine(stream, enabled)
-        self.total = self.done = self.cached = self.failed = 0
-        self.label = ""
-        self.start = time.perf_counter()
-        self._lock = threading.Lock()
-
-    @property
-    def enabled(self) -> bool:
-        return self.line.enabled
-
-    def add(self, count: int, label: str = "") -> None:
-        with self._lock:
-            self.total += count
-            self.label = label or self.label
-        self._render()
-
-    def advance(self, cached: bool, failed: bool) -> None:
-        with self._lock:
-            self.done += 1
-            self.cached += cached
-            self.failed += failed
-        self._render()
-
-    def _render(self) -> None:
-        with self._lock:
-            elapsed = time.perf_counter() - self.start
-            computed = self.done - self.cached
-            rate = computed / elapsed if elapsed > 0 else 0.0
-            left = self.total - self.done
-            eta = f"{left / rate:4.0f} s" if rate > 0 and left else "   -"
-            text = (
-                f"{self.label[:28]:<28} {self.done:4d}/{self.total:<4d} "
-                f"cached {self.cached:4d}  failed {self.failed:3d}  {rate:5.1f} pts/s  eta {eta}"
-            )
-        self.line.show(text, force=self.done == self.total)
-
-    def close(self) -> None:
-        self.line.close()
+def _failure(point: dict, seed: float | None, reason: str) -> dict:
+    """The record of a point whose evaluation hung past its time limit or died."""
+    return json_safe({"status": "failed", "reason": reason, "seed_gamma": seed, "simulated": False})
 
 
 class StudyRunner:
-    """Evaluates points on worker processes, with a cache and neighbour seeding.
+    """Evaluates study points on a :class:`scenario_runner.sweep.Sweep`, cached, seeded.
 
     Parameters
     ----------
     cache : PointCache, optional
-    workers : int
-        Worker processes (one per core). 0 evaluates in this process (no time limit; what
-        the tests use to count synthesis calls).
+    workers : int, optional
+        Worker processes of the local dask cluster (default: one per core). 0 evaluates in
+        this process (no time limit; what the tests use to count synthesis calls).
     timeout : float
-        Seconds a point may take before its worker is killed and the point recorded as failed.
-    progress : Progress, optional
+        Seconds a point may take before its process is killed and the point recorded as
+        failed (such a failure is not cached: a rerun tries the point again).
+    progress : SweepProgress, optional
+    scheduler : str, optional
+        Address of a running dask scheduler to use instead of a local cluster.
 
     Notes
     -----
     A sweep line is cut into chunks of :data:`CHUNK_SIZE` consecutive points; a chunk is one
-    task, and within it each point is seeded with its predecessor's gamma. The cut does not
-    depend on the number of workers, so serial and parallel runs give identical records.
-    Use as a context manager (the worker processes stop at exit).
+    chain of the sweep, and within it each point is seeded with its predecessor's gamma. The
+    cut does not depend on the number of workers, so serial and parallel runs give identical
+    records. Use as a context manager (a local cluster stops at exit).
     """
 
     def __init__(
         self,
         cache: PointCache | None = None,
-        workers: int = 2,
+        workers: int | None = None,
         timeout: float = 120.0,
-        progress: Progress | None = None,
+        progress: SweepProgress | None = None,
+        scheduler: str | None = None,
     ):
-        self.cache = cache if cache is not None else PointCache(None)
-        self.workers = max(0, int(workers))
-        self.timeout = float(timeout)
-        self.progress = progress or Progress(enabled=False)
-        self.computed = 0
-        self._pool: queue.Queue | None = None
-        self._all_workers: list[_Worker] = []
-        self._lock = threading.Lock()
+        self.sweep = Sweep(
+            workers,
+            scheduler,
+            timeout,
+            cache,
+            progress or SweepProgress(enabled=False),
+            # What a point's Table I run imports: loaded once in each worker's guarded child.
+            preload=("scenario_runner.closed_loop", "scenario_runner.metrics"),
+        )
+
+    @property
+    def cache(self) -> PointCache:
+        return self.sweep.cache
+
+    @property
+    def computed(self) -> int:
+        """Points evaluated (not from the cache) so far."""
+        return self.sweep.computed
+
+    @property
+    def workers(self) -> int:
+        """Points evaluated at once (0: in this process)."""
+        return self.sweep.workers
 
     def __enter__(self):
         return self
@@ -1016,85 +929,50 @@ class StudyRunner:
         self.close()
 
     def close(self) -> None:
-        for worker in self._all_workers:
-            worker.close()
-        self._all_workers.clear()
-        self._pool = None
+        self.sweep.close()
 
-    def _workers(self) -> queue.Queue:
-        if self._pool is None:
-            context = multiprocessing.get_context("forkserver")
-            context.set_forkserver_preload(["control", "slycot", "scipy.linalg"])
-            self._pool = queue.Queue()
-            for _ in range(self.workers):
-                worker = _Worker(context)
-                self._all_workers.append(worker)
-                self._pool.put(worker)
-        return self._pool
-
-    def _compute(self, point: dict, seed: float | None) -> dict:
-        if self.workers == 0:
-            return evaluate_point(point, seed)
-        pool = self._workers()
-        worker = pool.get()
-        try:
-            return worker.evaluate(point, seed, self.timeout)
-        except (ComputationTimeout, ComputationFailed) as exc:
-            return json_safe(
-                {"status": "failed", "reason": str(exc), "seed_gamma": seed, "simulated": False}
-            )
-        finally:
-            pool.put(worker)
-
-    def evaluate_one(self, point: dict, seed: float | None = None) -> dict:
-        """A point's record, from the cache or computed (and then stored)."""
-        identity = cache_identity(point)
-        record = self.cache.get(identity)
-        cached = record is not None
-        if record is None:
-            record = self._compute(point, seed)
-            with self._lock:
-                self.computed += 1
-            self.cache.put(identity, record)
-        self.progress.advance(cached, record.get("status") != "ok")
-        return {**point, **record, "key": point_key(identity), "cached": cached}
-
-    def _chain(self, points: Sequence[dict], seed: float | None) -> list[dict]:
-        records = []
-        for point in points:
-            record = self.evaluate_one(point, seed)
-            records.append(record)
-            seed = _seed_of(record, seed)
-        return records
-
-    def _map(self, tasks: list[Callable[[], list[dict]]]) -> list[list[dict]]:
-        if self.workers <= 1 or len(tasks) <= 1:
-            return [task() for task in tasks]
-        with ThreadPoolExecutor(max_workers=self.workers) as executor:
-            futures = [executor.submit(task) for task in tasks]
-            return [f.result() for f in futures]
+    @staticmethod
+    def _records(points: Sequence[dict], records: Sequence[dict]) -> list[dict]:
+        out = []
+        for point, record in zip(points, records, strict=True):
+            fields = dict(record)
+            cached = fields.pop("cached")
+            key = point_key(cache_identity(point))
+            out.append({**point, **fields, "key": key, "cached": cached})
+        return out
 
     def run_lines(self, lines: dict[str, list[dict]], label: str = "") -> dict[str, list[dict]]:
         """Evaluate sweep lines (each ordered along its parameter); records in the same order."""
-        tasks, owners = [], []
-        total = 0
+        chains, owners = [], []
         for name, points in lines.items():
             for begin in range(0, len(points), CHUNK_SIZE):
-                chunk = points[begin : begin + CHUNK_SIZE]
-                tasks.append(lambda chunk=chunk: self._chain(chunk, None))
+                chains.append(points[begin : begin + CHUNK_SIZE])
                 owners.append(name)
-                total += len(chunk)
-        self.progress.add(total, label)
+        records = self.sweep.map_chains(
+            evaluate_point,
+            chains,
+            _seed_of,
+            key=cache_identity,
+            failure=_failure,
+            label=label,
+        )
         results: dict[str, list[dict]] = {name: [] for name in lines}
-        for name, records in zip(owners, self._map(tasks), strict=True):
-            results[name].extend(records)
+        for name, chain, chain_records in zip(owners, chains, records, strict=True):
+            results[name].extend(self._records(chain, chain_records))
         return results
 
     def evaluate_many(self, items: Sequence[tuple[dict, float | None]], label: str = "") -> list:
         """Evaluate independent points (each with its own seed) concurrently."""
-        self.progress.add(len(items), label)
-        tasks = [lambda p=p, s=s: [self.evaluate_one(p, s)] for p, s in items]
-        return [records[0] for records in self._map(tasks)]
+        points = [point for point, _ in items]
+        records = self.sweep.map(
+            evaluate_point,
+            points,
+            [seed for _, seed in items],
+            key=cache_identity,
+            failure=_failure,
+            label=label,
+        )
+        return self._records(points, records)
 
 
 def _seed_of(record: dict, fallback: float | None) -> float | None:
@@ -2939,7 +2817,8 @@ def _differences_text(result: StudyResult, spec: Spec, base: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line: ``bandwidth_study --output DIR [--cache DIR] [--workers N] [--quick]``."""
+    """Command line: ``bandwidth_study --output DIR [--cache DIR] [--workers N | --scheduler
+    ADDRESS] [--quick]``."""
     parser = argparse.ArgumentParser(
         prog="bandwidth_study", description=__doc__.splitlines()[0].rstrip(",")
     )
@@ -2948,7 +2827,20 @@ def main(argv: list[str] | None = None) -> int:
         "--cache", type=Path, default=None, help="point cache (default: OUTPUT/cache)"
     )
     parser.add_argument("--no-cache", action="store_true", help="compute every point again")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes of the local dask cluster (default: one per core; 0: all in "
+        "this process, no time limit)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="a running dask scheduler (tcp://host:port) whose workers evaluate the points",
+    )
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per point")
     parser.add_argument("--quick", action="store_true", help="2 points a decade, no map")
     parser.add_argument("--per-decade", type=int, default=None)
@@ -2968,8 +2860,10 @@ def main(argv: list[str] | None = None) -> int:
         plan = replace(plan, per_decade=args.per_decade)
     spec = Spec(args.settle_cycles, args.disturbance_peak, args.icov_mismatch)
     cache = PointCache(None if args.no_cache else (args.cache or args.output / "cache"))
-    progress = Progress()
-    with StudyRunner(cache, args.workers, args.timeout, progress) as runner:
+    if args.workers is not None and args.workers < 0:
+        parser.error("--workers must be 0 or more")
+    progress = SweepProgress()
+    with StudyRunner(cache, args.workers, args.timeout, progress, args.scheduler) as runner:
         result = run_study(
             runner,
             plan,
