@@ -37,8 +37,10 @@ def quick_lines(subset: str) -> dict[str, list[dict]]:
     return lines
 
 
-def timed(lines: dict[str, list[dict]], workers: int) -> tuple[float, float, int]:
-    """``(start-up s, sweep s, failed points)`` of the lines on ``workers`` (0: in process)."""
+def timed(lines: dict[str, list[dict]], workers: int) -> tuple[float, float, int, float]:
+    """``(start-up s, sweep s, failed points, load)`` of the lines on ``workers`` (0: in
+    process); ``load`` is the machine's 1-minute load average at the end (other work on the
+    cores shows there)."""
     start = time.perf_counter()
     with study.StudyRunner(None, workers=workers, timeout=300) as runner:
         if workers:
@@ -50,7 +52,7 @@ def timed(lines: dict[str, list[dict]], workers: int) -> tuple[float, float, int
         records = runner.run_lines(lines)
         end = time.perf_counter()
     failed = sum(r["status"] != "ok" for rs in records.values() for r in rs)
-    return ready - start, end - ready, failed
+    return ready - start, end - ready, failed, os.getloadavg()[0]
 
 
 def main() -> None:
@@ -66,13 +68,16 @@ def main() -> None:
         f"bandwidth_study --quick, subset '{args.subset}': {count} points in {chains} chains, "
         f"{len(os.sched_getaffinity(0))} cores"
     )
-    results: dict[int, list[tuple[float, float, int]]] = {0: [], 1: [], 2: []}
+    results: dict[int, list[tuple[float, float, int, float]]] = {0: [], 1: [], 2: []}
     if not args.no_serial:
         results[0].append(timed(lines, 0))
     for _ in range(args.repeat):
         for workers in (1, 2):  # interleaved: this machine's speed drifts
             results[workers].append(timed(lines, workers))
-    print(f"{'configuration':<28} {'start-up s':>10} {'sweep s':>9} {'points/s':>9} {'failed':>7}")
+    print(
+        f"{'configuration':<28} {'start-up s':>10} {'sweep s':>9} {'points/s':>9} {'failed':>7} "
+        f"{'load':>5}"
+    )
     names = {
         0: "in process (workers=0)",
         1: "local cluster, 1 worker",
@@ -89,12 +94,16 @@ def main() -> None:
         spread = f" ({low:.1f}-{high:.1f})" if len(runs) > 1 else ""
         print(
             f"{names[workers]:<28} {startup:10.1f} {sweep:9.1f} {count / sweep:9.2f} "
-            f"{max(r[2] for r in runs):7d}{spread}"
+            f"{max(r[2] for r in runs):7d} {max(r[3] for r in runs):5.1f}{spread}"
         )
     speedup = medians[1] / medians[2]
     print(f"speed-up of 2 workers over 1: {speedup:.2f}x (medians of {args.repeat} rounds)")
     if 0 in medians:
         print(f"1 worker against in process: {medians[0] / medians[1]:.2f}x")
+    print(
+        "load: 1-minute load average at the end of the configuration's last run; above the "
+        "number of cores, other work shares them and the speed-up says little about 2 cores."
+    )
 
 
 if __name__ == "__main__":

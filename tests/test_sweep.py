@@ -236,6 +236,29 @@ def test_the_cache_answers_a_rerun_without_a_cluster_and_an_extended_one_compute
     assert records[2]["doubled"] == 6.0 and records[2]["seed"] == 4.0
 
 
+def test_a_point_in_two_chains_gets_the_record_of_its_first_occurrence_as_in_serial(
+    scheduler_address, tmp_path
+):
+    """x=4 ends the first chain and starts the second: the serial run computes it in the first
+    chain (seeded) and the second takes it from the cache; on the cluster the second chain
+    gets there first and must wait for it rather than compute it unseeded."""
+    chains = [[{"x": 1.0}, {"x": 2.0}, {"x": 3.0}, {"x": 4.0}], [{"x": 4.0}, {"x": 5.0}]]
+
+    def key(point):
+        return {"x": point["x"]}
+
+    def run(**where):
+        with Sweep(cache=PointCache(tmp_path / str(where)), **where) as sweep:
+            records = sweep.map_chains(ev.doubled, chains, ev.carry_doubled, key=key)
+        assert sweep.computed == 5
+        return [[{k: v for k, v in r.items() if k != "pid"} for r in rs] for rs in records]
+
+    serial = run(workers=0)
+    assert serial[0][3]["seed"] == 6.0 and serial[1][0] == {**serial[0][3], "cached": True}
+    assert serial[1][1]["seed"] == 8.0
+    assert run(scheduler=scheduler_address) == serial
+
+
 def test_the_study_cache_survives_a_distributed_run(scheduler_address, tmp_path):
     lines = {"wd": study_lines()["wd"][:3]}
     with study.StudyRunner(PointCache(tmp_path), scheduler=scheduler_address) as runner:

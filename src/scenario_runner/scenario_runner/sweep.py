@@ -45,7 +45,7 @@ from typing import Any
 
 from hinf_controller.guard import ComputationFailed, ComputationTimeout, GuardedProcess
 from scenario_runner.progress import SweepProgress
-from scenario_runner.study_cache import PointCache
+from scenario_runner.study_cache import PointCache, point_key
 
 #: ``function(point, seed) -> record``: what a sweep evaluates.
 Evaluation = Callable[[Any, Any], dict]
@@ -316,12 +316,28 @@ class Sweep:
                 record = failure(point, seed[c], reason)
             finish(c, record, cached=False)
 
+        # A point that occurs twice (in two chains, with different seeds) is computed once
+        # when a cache is kept, as in the serial run: by its first occurrence in the serial
+        # order (chain by chain); a later one waits for that record.
+        first: dict[str, tuple[int, int]] = {}
+        if key is not None and self.cache.directory is not None:
+            for c, chain in enumerate(chains):
+                for i, point in enumerate(chain):
+                    first.setdefault(point_key(key(point)), (c, i))
+        waiting: set[int] = set()
+
         def next_uncached(c: int):
-            """Take the chain's cached points; its next point to compute, or None at its end."""
+            """Take the chain's cached points; its next point to compute, or None at its end
+            or while it waits for an earlier occurrence of its next point."""
             while position[c] < len(chains[c]):
                 point = chains[c][position[c]]
                 stored = self.cache.get(key(point)) if key is not None else None
                 if stored is None:
+                    here = (c, position[c])
+                    oc, oi = first.get(point_key(key(point)), here) if first else here
+                    if (oc, oi) != here and results[oc][oi] is None:
+                        waiting.add(c)
+                        return None
                     return point
                 finish(c, stored, cached=True)
             return None
@@ -336,10 +352,12 @@ class Sweep:
 
         pending: dict = {}
 
-        def submit(c: int):
+        def start(c: int) -> list:
+            """Send chain ``c``'s next point to compute (its future in a list, or nothing)."""
+            waiting.discard(c)
             point = next_uncached(c)
             if point is None:
-                return None
+                return []
             future = self.client().submit(
                 _run_on_worker,
                 function,
@@ -350,12 +368,22 @@ class Sweep:
                 pure=False,
             )
             pending[future] = c
-            return future
+            return [future]
 
-        futures = [f for c in range(len(chains)) if (f := submit(c)) is not None]
-        if not futures:
-            return results  # type: ignore[return-value]  # all from the cache
-        finished = as_completed(futures)
+        def start_waiting() -> list:
+            """Start the waiting chains whose earlier occurrence has its record now."""
+            new, changed = [], True
+            while changed:
+                changed = False
+                for c in sorted(waiting):
+                    before = position[c]
+                    started = start(c)
+                    changed |= bool(started) or position[c] != before or c not in waiting
+                    new += started
+            return new
+
+        futures = [f for c in range(len(chains)) for f in start(c)] + start_waiting()
+        finished = as_completed(futures) if futures else []
         try:
             for future in finished:
                 c = pending.pop(future)
@@ -364,9 +392,11 @@ class Sweep:
                 except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the point failed
                     answer = (None, f"{type(exc).__name__}: {exc}")
                 computed(c, *answer)
-                if (following := submit(c)) is not None:
+                for following in start(c) + start_waiting():
                     finished.add(following)
         finally:
             for future in pending:
                 future.cancel()
+        if waiting:  # cannot happen: a chain waits only for an earlier one, which goes on
+            raise SweepError(f"chains {sorted(waiting)} were left waiting")
         return results  # type: ignore[return-value]
