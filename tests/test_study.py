@@ -1,4 +1,5 @@
-"""The bandwidth study core: cache, failures, bisection, discrete synthesis, parallel runs."""
+"""The bandwidth study core: cache, failures, bisection, parallel runs
+(the sweep engine itself, on a real dask scheduler and workers: test_sweep.py)."""
 
 import math
 
@@ -7,6 +8,7 @@ import pytest
 from hinf_controller import design
 from hinf_controller.config import ControllerConfig
 from scenario_runner import study
+from scenario_runner.progress import SweepProgress
 from scenario_runner.study_cache import PointCache, point_key
 
 # The 10-state problem synthesizes in ~0.1 s; no Table I runs in these tests (0.6 s each).
@@ -147,12 +149,13 @@ def test_bisection_on_a_real_sweep_brackets_the_stability_boundary(tmp_path):
         assert study.stable_as_implemented(trial) == expected
 
 
-def test_parallel_and_serial_sweeps_give_identical_results():
+def test_a_local_dask_cluster_gives_the_serial_results():
     values = (10.0, 31.6, 100.0, 316.0, 1000.0, 3147.0, 1e4, 3.16e4)  # two chunks
     lines = line("wd_pole", values)
     serial = study.StudyRunner(None, workers=0).run_lines(lines)["test"]
     with study.StudyRunner(None, workers=2, timeout=60) as runner:
         parallel = runner.run_lines(lines)["test"]
+        assert runner.sweep._cluster is not None and runner.workers == 2
     assert len(serial) == len(parallel) == len(values)
     assert [without_timing(r) for r in serial] == [without_timing(r) for r in parallel]
     # The second chunk starts without a seed, as in the serial run.
@@ -161,7 +164,7 @@ def test_parallel_and_serial_sweeps_give_identical_results():
 
 
 def test_progress_is_quiet_when_not_a_terminal(capsys):
-    progress = study.Progress()
+    progress = SweepProgress()
     progress.add(3, "x")
     progress.advance(False, False)
     progress.close()
