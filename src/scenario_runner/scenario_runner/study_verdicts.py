@@ -1,0 +1,75 @@
+"""The study's verdicts on a point's record: stable as implemented, works, ICOV-like,
+acceptable (a candidate for the smallest ratio), and the spec that defines them.
+
+They apply to stored records, so changing the spec re-judges a study without recomputing it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What "works as implemented" means (applied to stored records, so it is not cached).
+
+    Attributes
+    ----------
+    settle_cycles : float
+        Every segment of the Table I run (two reference steps, one load-current step) must
+        settle within this many grid cycles (the paper: "within two cycles").
+    disturbance_peak : float
+        Largest voltage error after the load-current step, relative to the reference peak (the
+        paper: "no appreciable change in the voltage").
+    icov_mismatch : float
+        Largest ``|K2 + K3| / max(|K2|, |K3|)`` below ``omega_i`` for the controller to be read
+        as an ICOV loop at all; above it the ratio ``omega_i / omega_v`` describes no inner
+        and outer loop.
+    """
+
+    settle_cycles: float = 2.0
+    disturbance_peak: float = 0.05
+    icov_mismatch: float = 0.5
+
+
+def _number(record: dict, name: str) -> float:
+    value = record.get(name)
+    return (
+        float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
+    )
+
+
+def stable_as_implemented(record: dict) -> bool:
+    """Synthesized, continuous loop not unstable, discrete loop with the delay stable."""
+    return (
+        record.get("status") == "ok"
+        and record.get("continuous_stable") is not False
+        and record.get("discrete_stable") is True
+    )
+
+
+def works(record: dict, spec: Spec = Spec()) -> bool:
+    """Stable as implemented and the simulated run meets the tracking and disturbance spec."""
+    if not stable_as_implemented(record) or not record.get("simulated"):
+        return False
+    if record.get("trip_reason"):
+        return False
+    limits = (
+        (_number(record, "tracking_settling_cycles"), spec.settle_cycles),
+        (_number(record, "disturbance_settling_cycles"), spec.settle_cycles),
+        (_number(record, "disturbance_peak_relative"), spec.disturbance_peak),
+    )
+    return all(math.isfinite(value) and value <= limit for value, limit in limits)
+
+
+def icov_like(record: dict, spec: Spec = Spec()) -> bool:
+    """The controller reads as an ICOV loop (finite ratio, K2 ~ -K3 within the spec)."""
+    mismatch = _number(record, "k2_k3_mismatch_below_omega_i")
+    ratio = _number(record, "bandwidth_ratio")
+    return math.isfinite(ratio) and ratio > 0 and mismatch <= spec.icov_mismatch
+
+
+def acceptable(record: dict, spec: Spec = Spec()) -> bool:
+    """Works as implemented and has an ICOV reading: a candidate for the smallest ratio."""
+    return works(record, spec) and icov_like(record, spec)
