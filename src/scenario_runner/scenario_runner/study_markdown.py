@@ -1,4 +1,5 @@
-"""``study.md``: the study's tables and, around them, the text of :mod:`study_text`."""
+"""``study.md``: the study's tables and, around them, the text of
+:mod:`scenario_runner.study_answers` and :mod:`scenario_runner.study_findings`."""
 
 from __future__ import annotations
 
@@ -6,17 +7,17 @@ import math
 from typing import TYPE_CHECKING
 
 from hinf_controller.config import ControllerConfig
-from scenario_runner.study_text import (
+from scenario_runner.study_answers import _q1_text, _q2_text, _q3_text
+from scenario_runner.study_findings import (
     _choice_text,
     _classical_text,
     _differences_text,
     _discrete_text,
+)
+from scenario_runner.study_text import (
     _elapsed_summary,
     _failure,
     _ok,
-    _q1_text,
-    _q2_text,
-    _q3_text,
     _span,
     _spearman,
     _table,
