@@ -64,6 +64,7 @@ def record(point, **fields):
     if point["method"] == "classical":
         out["icov_omega_i_target"] = point["config"]["icov_omega_i"]
         out["icov_omega_v_target"] = point["config"]["icov_omega_v"]
+        out["resonant_bandwidth"] = 10.0
     out.update(fields)
     return out
 
@@ -358,6 +359,7 @@ def test_markdown_has_every_section_and_the_tables(baseline):
         assert heading in text
     assert "| physical | 2 | 2e+03 | 6.93e+03 | 0.289 |" in text  # case IV row
     assert "| classical/omega_v=500Hz | 10 |" in text
+    assert "resonant gain 100 times Kp, width 10 rad/s" in text
     assert "Run: 3 points computed, 4 from the cache, 2 s in total" in text
 
 

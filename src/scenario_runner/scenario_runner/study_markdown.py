@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import TYPE_CHECKING
 
+from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
 from scenario_runner.study_answers import _q1_text, _q2_text, _q3_text
 from scenario_runner.study_findings import (
@@ -258,10 +260,16 @@ def study_markdown(result: StudyResult) -> str:
     classical = {n: r for n, r in lines_.items() if n.startswith("classical/")}
     if classical:
         out += ["", "## The classical ICOV loop designed at a given ratio", ""]
+        # The resonant gain ratio is classical_icov's default; the width is recorded per point.
+        gain = inspect.signature(classical_icov).parameters["resonant_gain_ratio"].default
+        widths = sorted(
+            {_number(r, "resonant_bandwidth") for rs in classical.values() for r in rs} - {math.nan}
+        )
+        width = ", ".join(f"{w:g}" for w in widths if math.isfinite(w)) or "-"
         out += [
             "classical_icov: inner P (Ki = omega_i L_i), outer PR (Kp = omega_v C, resonant "
-            "gain 10, width 10 rad/s), same plant, rate, delay and run. 'measured' is the paper's "
-            "-3 dB reading of the resulting loops.",
+            f"gain {gain:g} times Kp, width {width} rad/s), same plant, rate, delay and run. "
+            "'measured' is the paper's -3 dB reading of the resulting loops.",
             "",
         ]
         rows = []
