@@ -18,6 +18,7 @@ from hinf_controller.config import ControllerConfig
 from scenario_runner import study
 from scenario_runner import study_rules as rules
 from scenario_runner.closed_loop import Recording
+from scenario_runner.study_data import read_result
 from scenario_runner.study_markdown import study_markdown
 from scenario_runner.study_text import _ws_crossover
 
@@ -761,3 +762,36 @@ def test_rules_choose_by_their_thresholds():
     assert rules.below_one(2.0) == "not below" and rules.below_one(math.nan) == "not below"
     assert rules.matches_paper_order(500.0) == "matches"
     assert rules.matches_paper_order(0.27) == "differs"
+
+
+def test_a_result_read_back_from_its_data_files_renders_the_same_study_md(tmp_path):
+    plan = study.StudyPlan(
+        per_decade=1,
+        parameters=("wd_pole",),
+        discrete=False,
+        paper_formulation=False,
+        stability_map=False,
+        classical=False,
+    )
+    lines = {
+        name: [record(p, **wd_fields(p["value"])) for p in points]
+        for name, points in study.weight_lines(plan, "continuous").items()
+    }
+    structure = []
+    for point in study.structure_points():
+        entry = record(point, k3_over_k2_max=1.3, k2_k3_mismatch_below_omega_i=0.45)
+        entry["label"] = point["label"]
+        structure.append(entry)
+    records = lines["continuous/physical/wd_pole"]
+    chosen = {"continuous/bandwidth_ratio": records[5], "continuous/impl_bandwidth_ratio": None}
+    timings = {"total_s": 1.0, "points_computed": 0, "cache_hits": 18}
+    result = study.StudyResult(lines, [], structure, chosen, [], study.Spec(), plan, timings)
+    study.write_data(result, tmp_path)
+    again = read_result(tmp_path)
+    assert again.plan == plan and again.spec == result.spec
+    assert study_markdown(again) == study_markdown(result)
+    (tmp_path / "points.csv").write_text(
+        (tmp_path / "points.csv").read_text().replace("continuous/physical/wd_pole,", "x,", 1)
+    )
+    with pytest.raises(ValueError, match="does not hold the plan's points"):
+        read_result(tmp_path)
