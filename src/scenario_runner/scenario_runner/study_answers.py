@@ -84,7 +84,8 @@ def _q1_text(lines_, spec, wd, wd_like, ws_rows) -> list[str]:
         wd_omega_v = [_number(r, "omega_v") for r in wd]
         reach = rules.omega_v_reach(rules.spread(wd_omega_v), rules.spread(other_omega_v))
         if reach != "none":
-            top = max(wd, key=lambda r: _number(r, "omega_v") if _number(r, "omega_v") else 0)
+            finite = [r for r in wd if math.isfinite(_number(r, "omega_v"))]
+            top = max(finite, key=lambda r: _number(r, "omega_v"))
             place = rules.where_extreme(top["value"], [r["value"] for r in wd_like])
             sentence += (
                 " Only the Wd pole moves omega_v far"
