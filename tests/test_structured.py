@@ -1,0 +1,245 @@
+"""Fixed-structure H-infinity tuning of the classical ICOV loop (no ROS).
+
+The known optimum is derived by hand; the grid-forming checks compare the tuner's results with
+independent computations (the norm recomputed by two methods on a loop closed by
+``synthesis.closed_loop``, the full-order synthesis, the grid reading of ``analyze_icov``).
+"""
+
+import json
+import math
+
+import control as ct
+import numpy as np
+import pytest
+
+from hinf_controller.classical import classical_icov
+from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
+from hinf_controller.icov import analyze_icov, bandwidth, default_frequencies
+from hinf_controller.norms import verified_hinf_norm
+from hinf_controller.structured import (
+    BARRIER,
+    IcovStructure,
+    LawMatrices,
+    TuningOptions,
+    closed_loop_bandwidth,
+    closed_loop_objective,
+    icov_controller,
+    inner_bandwidth,
+    inner_gain_for_bandwidth,
+    outer_bandwidth,
+    tune,
+    tune_icov,
+)
+from hinf_controller.synthesis import closed_loop, synthesize
+from scenario_runner.experiment import load_experiment
+
+L_I, R_I, CAP = 1.5e-3, 0.1, 20e-6
+SMALL = TuningOptions(max_evaluations=80, polish_evaluations=0)
+
+
+def first_order_problem(a: float, rho: float) -> GeneralizedPlant:
+    """``x' = -a x + w + u``, ``z = [x, rho u]``, ``y = x``.
+
+    With ``u = -k y`` the map ``w -> z`` is ``[1, -rho k] / (s + a + k)``, whose peak is at
+    ``w = 0``: ``sqrt(1 + rho^2 k^2) / (a + k)``. Its derivative vanishes at
+    ``k* = 1 / (rho^2 a)``, where the norm is ``rho / sqrt(1 + rho^2 a^2)``.
+    """
+    system = ct.ss(
+        [[-a]],
+        [[1.0, 1.0]],
+        [[1.0], [0.0], [1.0]],
+        [[0.0, 0.0], [0.0, rho], [0.0, 0.0]],
+        inputs=["w", "u"],
+        outputs=["z1", "z2", "y"],
+    )
+    return GeneralizedPlant(system, ("w",), ("u",), ("z1", "z2"), ("y",), 0.0, None, None)
+
+
+def static_gain(x: np.ndarray) -> LawMatrices:
+    """``u = -exp(x) y``: a static negative-feedback gain on a log scale."""
+    return LawMatrices(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), -np.exp(x)[None, :])
+
+
+@pytest.mark.parametrize(("a", "rho"), [(1.0, 1.0), (2.0, 0.5), (0.5, 3.0)])
+def test_tuner_recovers_the_closed_form_static_gain(a, rho):
+    gp = first_order_problem(a, rho)
+    best_gain = 1 / (rho**2 * a)
+    best_norm = rho / math.sqrt(1 + rho**2 * a**2)
+    starts = [np.array([math.log(best_gain) + offset]) for offset in (-3.0, 2.5)]
+    result = tune(gp, static_gain, starts, [(-10.0, 10.0)])
+    assert math.exp(result.x[0]) == pytest.approx(best_gain, rel=1e-3)
+    assert result.objective == pytest.approx(best_norm, rel=1e-6)
+    # Both starts reach it (the problem is unimodal on k > -a).
+    assert max(result.start_objectives) == pytest.approx(best_norm, rel=1e-6)
+
+
+def test_destabilizing_gain_gets_the_barrier_and_a_slope_back():
+    gp = first_order_problem(1.0, 1.0)
+    # u = +2 y: pole at +1; u = +5 y: pole at +4 (further from stability, larger value).
+    plus = [
+        LawMatrices(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[k]]))
+        for k in (2.0, 5.0)
+    ]
+    values = [closed_loop_objective(gp, law) for law in plus]
+    assert values[0] >= BARRIER
+    assert values[1] > values[0]
+    assert closed_loop_objective(gp, None) > values[1]
+
+
+def test_structured_law_is_the_classical_icov_at_the_same_gains():
+    w_r = 2 * math.pi * 60
+    omega_i, omega_v, h, w_c = 2 * math.pi * 2000, 2 * math.pi * 200, 100.0, 20.0
+    reference = classical_icov(L_I, CAP, omega_i, omega_v, w_r, resonant_bandwidth=w_c)
+    kc, kp = omega_i * L_I, omega_v * CAP
+    gains = {"inner_gain": kc, "outer_gain": kp, "resonant_gain": h * kp, "resonant_bandwidth": w_c}
+    law = icov_controller(IcovStructure(grid_frequency=w_r), gains)
+    w = np.array([1.0, 100.0, w_r * 0.999, w_r, 3e3, 1e5])
+    np.testing.assert_allclose(
+        law.frequency_response(w).complex, reference.frequency_response(w).complex, rtol=1e-9
+    )
+
+
+def test_pi_inner_law_adds_an_integrator_to_every_channel():
+    structure = IcovStructure(inner="PI", resonant_bandwidth=5.0)
+    gains = {"inner_gain": 8.0, "inner_integral_gain": 800.0, "outer_gain": 0.01,
+             "resonant_gain": 1.0}  # fmt: skip
+    law = icov_controller(structure, gains)
+    s = 1j * np.array([0.5, 50.0, 2e3])
+    kc = 8.0 + 800.0 / s
+    kv = 0.01 + 1.0 * 2 * 5.0 * s / (s**2 + 2 * 5.0 * s + structure.grid_frequency**2)
+    response = law.frequency_response(s.imag).complex[0]  # (inputs, frequencies)
+    np.testing.assert_allclose(response[0], kc * kv, rtol=1e-9)
+    np.testing.assert_allclose(response[1], kc, rtol=1e-9)
+    np.testing.assert_allclose(response[2], -kc, rtol=1e-9)
+
+
+@pytest.mark.parametrize("inner", ["P", "PI"])
+def test_closed_form_bandwidths_match_the_grid_reading(inner):
+    rng = np.random.default_rng(3)
+    structure = IcovStructure(inner=inner)
+    w = default_frequencies()
+    for _ in range(5):
+        gains = {
+            "inner_gain": 10 ** rng.uniform(0, 2),
+            "inner_integral_gain": 10 ** rng.uniform(1, 4),
+            "outer_gain": 10 ** rng.uniform(-3, -1),
+            "resonant_gain": 10 ** rng.uniform(-1, 3),
+            "resonant_bandwidth": 10 ** rng.uniform(-1, 1.5),
+        }
+        gains = {n: gains[n] for n in structure.gain_names}
+        reading = analyze_icov(icov_controller(structure, gains), L_I, R_I, CAP, w)
+        assert inner_bandwidth(structure, gains, L_I, R_I) == pytest.approx(
+            reading.omega_i, rel=5e-3
+        )
+        assert outer_bandwidth(structure, gains, CAP) == pytest.approx(reading.omega_v, rel=5e-3)
+
+
+@pytest.mark.parametrize("inner", ["P", "PI"])
+def test_inner_gain_is_solved_for_an_exact_bandwidth(inner):
+    structure = IcovStructure(inner=inner)
+    gains = {"inner_gain": 1.0, "inner_integral_gain": 300.0, "outer_gain": 0.01,
+             "resonant_gain": 1.0, "resonant_bandwidth": 1.0}  # fmt: skip
+    for target in (500.0, 5e3, 5e4):
+        kc = inner_gain_for_bandwidth(structure, gains, target, L_I, R_I)
+        solved = {**gains, "inner_gain": kc, "inner_integral_gain": 300.0 * kc}
+        assert inner_bandwidth(structure, solved, L_I, R_I) == pytest.approx(target, rel=1e-9)
+        # The grid reading of the stack agrees to its resolution.
+        loop = icov_controller(structure, {n: solved[n] for n in structure.gain_names})
+        w = default_frequencies()
+        k2 = loop.frequency_response(w).complex[0, 1]
+        assert bandwidth(k2 / (1j * w * L_I + R_I), w) == pytest.approx(target, rel=5e-3)
+
+
+def test_closed_loop_bandwidth_of_an_integrator():
+    assert closed_loop_bandwidth([250.0], [1.0, 0.0]) == pytest.approx(250.0, rel=1e-12)
+    assert math.isnan(closed_loop_bandwidth([0.1], [1.0, 1.0]))  # |T| = 0.09 < -3 dB always
+
+
+# --- the grid-forming problem ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def case_iv():
+    config = load_experiment("grid_forming_case_iv").controller
+    gp = build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
+    return config, gp
+
+
+@pytest.fixture(scope="module")
+def full_order(case_iv):
+    return synthesize(case_iv[1])
+
+
+def test_structure_and_plant_formulation_must_match(case_iv):
+    config, gp = case_iv
+    with pytest.raises(ValueError, match="paper"):
+        tune_icov(gp, config.parameters, IcovStructure(voltage_feedforward=True), options=SMALL)
+    with pytest.raises(ValueError, match="ratio"):
+        tune_icov(gp, config.parameters, IcovStructure(), ratio=-1.0, options=SMALL)
+
+
+def test_reported_gamma_is_the_verified_norm_and_the_ratio_is_met(case_iv):
+    config, gp = case_iv
+    design = tune_icov(gp, config.parameters, IcovStructure("PI"), ratio=3.0, options=SMALL)
+    # Closed again, independently of the tuner's own closing.
+    cl = closed_loop(gp, design.controller)
+    assert np.all(np.linalg.eigvals(cl.A).real < 0)
+    check = verified_hinf_norm(cl, rtol=0.05)
+    assert design.gamma == pytest.approx(check.value, rel=1e-6)
+    assert design.verification.stable
+    # The search's AB13DD value is not above what is reported (reported = conservative).
+    assert design.tuning.objective <= design.gamma * (1 + 1e-9)
+    reading = analyze_icov(design.controller, L_I, R_I, CAP)
+    assert reading.ratio == pytest.approx(3.0, rel=0.01)
+    assert design.ratio == pytest.approx(reading.ratio, rel=1e-12)
+
+
+@pytest.mark.parametrize(("inner", "ratio"), [("PI", 1.0), ("P", 10.0), ("PI", None)])
+def test_no_structured_design_beats_the_full_order_optimum(case_iv, full_order, inner, ratio):
+    config, gp = case_iv
+    design = tune_icov(gp, config.parameters, IcovStructure(inner), ratio=ratio, options=SMALL)
+    assert design.verification.stable
+    # The full-order gamma is a bisected level (1 % tolerance) above SB10AD's estimate.
+    assert design.gamma >= full_order.gamma * (1 - 0.01)
+    assert design.gamma >= full_order.gamma_sb10ad * (1 - 1e-6)
+
+
+def test_command_writes_designs_with_margin_not_computed(tmp_path):
+    from scenario_runner.structured_icov import Plan, run, write_results
+
+    plan = Plan(
+        structures=(IcovStructure("PI"),),
+        ratios=(2.0,),
+        discrete_structures=(),
+        discrete_ratios=(),
+        n_starts=1,
+        options=TuningOptions(max_evaluations=40, polish_evaluations=0),
+    )
+    result = run(plan, log=lambda text: None)
+    paths = write_results(result, tmp_path)
+    data = json.loads((tmp_path / "structured_icov.json").read_text())
+    assert [d["ratio_imposed"] for d in data["designs"]] == [True, False]
+    keys = {"ratio", "gamma_structured", "gamma_full_order", "structure", "gains", "omega_i",
+            "omega_v", "works", "margin_lower"}  # fmt: skip
+    for d in data["designs"]:
+        assert keys <= set(d)
+        assert d["margin_lower"] is None and "not computed" in d["margin_lower_status"]
+        assert isinstance(d["works"], bool)
+        assert d["gamma_structured"] >= d["gamma_full_order"] * 0.99
+    # The free design also starts from the grid's optimum, so it is not worse than it.
+    grid, free = data["designs"]
+    assert free["gamma_structured"] <= grid["gamma_structured"] * 1.01
+    text = (tmp_path / "structured_icov.md").read_text()
+    assert "No structured design beats the full-order optimum" in text
+    assert "not computed" in text
+    assert all(p.exists() for p in paths)
+
+
+def test_findings_flag_a_design_below_the_full_order():
+    from scenario_runner.structured_icov import findings
+
+    design = {"structure": "P/PR", "domain": "continuous", "ratio": 1.0, "ratio_imposed": True,
+              "gamma_structured": 2.0, "gamma_full_order": 3.0, "gamma_ratio_to_full_order": 2 / 3,
+              "works": False}  # fmt: skip
+    lines = findings({"designs": [design]})
+    assert "verification failed" in lines[0]
