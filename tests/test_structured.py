@@ -208,10 +208,7 @@ def test_command_writes_designs_with_margin_not_computed(tmp_path):
     from scenario_runner.structured_icov import Plan, run, write_results
 
     plan = Plan(
-        structures=(IcovStructure("PI"),),
-        ratios=(2.0,),
-        discrete_structures=(),
-        discrete_ratios=(),
+        jobs=((IcovStructure("PI"), "continuous", (2.0,)),),
         n_starts=1,
         options=TuningOptions(max_evaluations=40, polish_evaluations=0),
     )

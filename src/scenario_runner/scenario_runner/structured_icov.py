@@ -70,57 +70,51 @@ def robustness_margin_lower(config: ControllerConfig, controller) -> float | Non
     return None
 
 
+#: The grid of imposed ratios of the full run.
+RATIOS = (0.3, 0.5, 1.0, 2.0, 3.0, 10.0, 30.0)
+
+
 @dataclass(frozen=True)
 class Plan:
     """What a run computes.
 
     Attributes
     ----------
-    structures : tuple of IcovStructure
-        Continuous-time structures, each free and on ``ratios``.
-    ratios : tuple of float
-        Imposed ``omega_i / omega_v``.
-    discrete_structures : tuple of IcovStructure
-        Tuned against the discrete generalized plant (delay inside), free and on
-        ``discrete_ratios``.
-    discrete_ratios : tuple of float
+    jobs : tuple of (IcovStructure, str, tuple of float)
+        Structure, ``continuous`` or ``discrete`` (the discrete generalized plant with the
+        computation delay inside), and the imposed ratios; every job also tunes the free design.
     n_starts : int
         Seeded starts per design (the neighbouring ratio's optimum is an extra start).
     options : TuningOptions
     """
 
-    structures: tuple[IcovStructure, ...]
-    ratios: tuple[float, ...]
-    discrete_structures: tuple[IcovStructure, ...]
-    discrete_ratios: tuple[float, ...]
+    jobs: tuple[tuple[IcovStructure, str, tuple[float, ...]], ...]
     n_starts: int
     options: TuningOptions
 
     @classmethod
     def full(cls) -> Plan:
-        """P/PR, PI/PR and PI/PR with voltage feedforward on nine ratios; PI/PR in discrete
-        time on five."""
+        """P/PR, PI/PR and PI/PR with voltage feedforward on :data:`RATIOS`; PI/PR in discrete
+        time on four of them."""
         return cls(
-            structures=(
-                IcovStructure("P"),
-                IcovStructure("PI"),
-                IcovStructure("PI", voltage_feedforward=True),
+            jobs=(
+                (IcovStructure("P"), "continuous", RATIOS),
+                (IcovStructure("PI"), "continuous", RATIOS),
+                (IcovStructure("PI", voltage_feedforward=True), "continuous", RATIOS),
+                (IcovStructure("PI"), "discrete", (0.3, 1.0, 3.0, 10.0)),
             ),
-            ratios=(0.3, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 30.0),
-            discrete_structures=(IcovStructure("PI"),),
-            discrete_ratios=(0.3, 1.0, 3.0, 10.0, 30.0),
-            n_starts=3,
-            options=TuningOptions(max_evaluations=500),
+            n_starts=2,
+            options=TuningOptions(max_evaluations=400),
         )
 
     @classmethod
     def quick(cls) -> Plan:
-        """P/PR free, PI/PR free and on five ratios, one seeded start each, continuous only."""
+        """P/PR free; PI/PR free and on five ratios; one seeded start each, continuous only."""
         return cls(
-            structures=(IcovStructure("P"), IcovStructure("PI")),
-            ratios=(0.3, 1.0, 3.0, 10.0, 30.0),
-            discrete_structures=(),
-            discrete_ratios=(),
+            jobs=(
+                (IcovStructure("P"), "continuous", ()),
+                (IcovStructure("PI"), "continuous", (0.3, 1.0, 3.0, 10.0, 30.0)),
+            ),
             n_starts=1,
             options=TuningOptions(max_evaluations=250, polish_evaluations=0),
         )
@@ -217,18 +211,14 @@ def run(plan: Plan, experiment_name: str = DEFAULT_EXPERIMENT, log=print) -> dic
     base = load_experiment(experiment_name)
     references: dict[str, dict] = {}
     designs: list[dict] = []
-    jobs = [(s, "continuous") for s in plan.structures]
-    jobs += [(s, "discrete") for s in plan.discrete_structures]
-    for structure, domain in jobs:
+    for structure, domain, ratios in plan.jobs:
         experiment = base.with_controller(formulation=structure.formulation)
         config = experiment.controller
         if domain == "continuous":
             model = config.plant_model()
             gp = build_generalized_plant(model, config.weights(), config.noise_weight)
-            ratios = plan.ratios
         else:
             gp = discrete_generalized_plant(config)
-            ratios = plan.discrete_ratios
         key = f"{domain}/{structure.formulation}"
         if key not in references:
             references[key] = full_order_reference(gp)
