@@ -176,6 +176,8 @@ def test_structure_and_plant_formulation_must_match(case_iv):
         tune_icov(gp, config.parameters, IcovStructure(voltage_feedforward=True), options=SMALL)
     with pytest.raises(ValueError, match="ratio"):
         tune_icov(gp, config.parameters, IcovStructure(), ratio=-1.0, options=SMALL)
+    with pytest.raises(ValueError, match="grid frequency"):
+        tune_icov(gp, config.parameters, IcovStructure(grid_frequency=2 * math.pi * 50))
 
 
 def test_reported_gamma_is_the_verified_norm_and_the_ratio_is_met(case_iv):

@@ -716,8 +716,9 @@ def tune_icov(
     Raises
     ------
     ValueError
-        When the structure's formulation is not the plant's, ``ratio`` is not positive, or no
-        start leads to a stabilizing controller.
+        When the structure's formulation is not the plant's, its resonance is not at the
+        plant's grid frequency, ``ratio`` is not positive, or no start leads to a stabilizing
+        controller.
     """
     plant = gp.plant
     if plant.name != "grid_forming" or plant.formulation != structure.formulation:
@@ -727,6 +728,11 @@ def tune_icov(
         )
     if ratio is not None and not (math.isfinite(ratio) and ratio > 0):
         raise ValueError(f"ratio must be a positive number, got {ratio!r}")
+    if not math.isclose(structure.grid_frequency, parameters.omega_r, rel_tol=1e-9):
+        raise ValueError(
+            f"the resonant term sits at {structure.grid_frequency:.6g} rad/s but the plant's "
+            f"grid frequency is {parameters.omega_r:.6g} rad/s"
+        )
     inductance, resistance = parameters.inverter_inductance, parameters.inverter_resistance
     capacitance = parameters.capacitance
     control_input = gp.controls[0]
