@@ -698,9 +698,9 @@ def tune_icov(
         Impose ``omega_i / omega_v`` (a constraint, by eliminating the inner gain); free when
         None.
     n_starts : int
-        Starts: the given ``initial_gains``, the factor-of-ten classical design, then seeded
-        random log-normal perturbations of it (one decade standard deviation), up to this many
-        in all (the given ones come on top).
+        Starts: the given ``initial_gains``, then the factor-of-ten classical design and seeded
+        random log-normal perturbations of it (one decade standard deviation), this many in all
+        (the given ones come on top; 0: the given ones only).
     seed : int
         Seed of the perturbations.
     options : TuningOptions, optional
@@ -774,8 +774,10 @@ def tune_icov(
 
     base = vector(nominal_gains(structure, inductance, capacitance))
     rng = np.random.default_rng(seed)
-    starts = [vector(g) for g in initial_gains] + [base]
-    starts += [base + rng.normal(0.0, math.log(10.0), base.size) for _ in range(n_starts - 1)]
+    starts = [vector(g) for g in initial_gains]
+    if n_starts > 0:
+        starts.append(base)
+        starts += [base + rng.normal(0.0, math.log(10.0), base.size) for _ in range(n_starts - 1)]
     starts = [np.clip(s, [b[0] for b in bounds], [b[1] for b in bounds]) for s in starts]
     result = tune(gp, controller_of, starts, bounds, options)
     if result.objective >= BARRIER:

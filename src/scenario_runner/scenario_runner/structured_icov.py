@@ -205,6 +205,92 @@ def design_entry(
     }
 
 
+def tune_job(
+    plan: Plan,
+    structure: IcovStructure,
+    domain: str,
+    ratios: tuple[float, ...],
+    gp: GeneralizedPlant,
+    experiment,
+    reference: dict,
+    log=print,
+) -> list[dict]:
+    """The designs of one job: every imposed ratio, then the free design (JSON entries)."""
+    config = experiment.controller
+    entries: list[dict] = []
+
+    def attempt(ratio, n_starts, initial):
+        try:
+            return tune_icov(
+                gp,
+                config.parameters,
+                structure,
+                ratio=ratio,
+                n_starts=n_starts,
+                options=plan.options,
+                initial_gains=initial,
+            )
+        except ValueError as exc:
+            log(f"{structure.label()} {domain} ratio {ratio}: {exc}")
+            return None
+
+    # Forward along the grid, each ratio also started from its lower neighbour's optimum;
+    # then backward, each ratio started from its upper neighbour's optimum only, kept when
+    # better; then the free design, also started from the grid's best optimum.
+    tuned: dict[float | None, tuple[StructuredDesign, float, str]] = {}
+    for k, ratio in enumerate(ratios):
+        start = time.perf_counter()
+        before = [tuned[ratios[k - 1]][0].gains] if k and ratios[k - 1] in tuned else []
+        design = attempt(ratio, plan.n_starts, before)
+        if design is not None:
+            tuned[ratio] = (design, time.perf_counter() - start, "forward")
+    for k in range(len(ratios) - 2, -1, -1):
+        ratio, upper = ratios[k], ratios[k + 1]
+        if upper not in tuned:
+            continue
+        start = time.perf_counter()
+        design = attempt(ratio, 0, [tuned[upper][0].gains])
+        elapsed = time.perf_counter() - start
+        if design is not None and (ratio not in tuned or design.gamma < tuned[ratio][0].gamma):
+            previous_elapsed = tuned[ratio][1] if ratio in tuned else 0.0
+            tuned[ratio] = (design, previous_elapsed + elapsed, "backward")
+    start = time.perf_counter()
+    best = min((t[0] for t in tuned.values()), key=lambda d: d.gamma, default=None)
+    design = attempt(None, plan.n_starts, [best.gains] if best else [])
+    if design is not None:
+        tuned[None] = (design, time.perf_counter() - start, "free")
+    for ratio in (*ratios, None):
+        if ratio not in tuned:
+            entries.append(
+                {
+                    "ratio": ratio,
+                    "ratio_imposed": ratio is not None,
+                    "domain": domain,
+                    "structure": structure.label(),
+                    "gamma_structured": None,
+                    "gamma_full_order": reference["gamma"],
+                    "failed": "no stabilizing controller found",
+                    "works": False,
+                    "margin_lower": None,
+                    "margin_lower_status": MARGIN_NOT_COMPUTED,
+                }
+            )
+            continue
+        design, elapsed, found_by = tuned[ratio]
+        verdict = table1_verdict(experiment, config, design)
+        margin = robustness_margin_lower(config, design.controller)
+        entry = design_entry(design, domain, reference, verdict, margin, elapsed)
+        entry["found_by"] = found_by
+        entries.append(entry)
+        log(
+            f"{entry['structure']} {domain} ratio "
+            f"{'free' if ratio is None else f'{ratio:g}'}: gamma {design.gamma:.4g} "
+            f"(full order {reference['gamma']:.4g}, {found_by} pass), measured ratio "
+            f"{design.ratio:.3g}, works {entry['works']}, {elapsed:.0f} s"
+        )
+    return entries
+
+
 def run(plan: Plan, experiment_name: str = DEFAULT_EXPERIMENT, log=print) -> dict:
     """Tune every design of a plan; the content of ``structured_icov.json``."""
     begin = time.perf_counter()
@@ -224,57 +310,8 @@ def run(plan: Plan, experiment_name: str = DEFAULT_EXPERIMENT, log=print) -> dic
             references[key] = full_order_reference(gp)
             log(f"full-order {key}: gamma {references[key]['gamma']:.4g}")
         reference = references[key]
-        previous: list[dict] = []
-        best: tuple[float, dict] | None = None
-        # The grid first, each ratio also started from its neighbour's optimum; then the free
-        # design, also started from the best optimum of the grid (so it is not worse).
-        for ratio in (*ratios, None):
-            if ratio is None and best is not None:
-                previous = [best[1]]
-            start = time.perf_counter()
-            try:
-                design = tune_icov(
-                    gp,
-                    config.parameters,
-                    structure,
-                    ratio=ratio,
-                    n_starts=plan.n_starts,
-                    options=plan.options,
-                    initial_gains=previous,
-                )
-            except ValueError as exc:
-                log(f"{structure.label()} {domain} ratio {ratio}: {exc}")
-                designs.append(
-                    {
-                        "ratio": ratio,
-                        "ratio_imposed": ratio is not None,
-                        "domain": domain,
-                        "structure": structure.label(),
-                        "gamma_structured": None,
-                        "gamma_full_order": reference["gamma"],
-                        "failed": str(exc),
-                        "works": False,
-                        "margin_lower": None,
-                        "margin_lower_status": MARGIN_NOT_COMPUTED,
-                    }
-                )
-                continue
-            if ratio is not None:
-                previous = [design.gains]
-                if best is None or design.gamma < best[0]:
-                    best = (design.gamma, design.gains)
-            verdict = table1_verdict(experiment, config, design)
-            margin = robustness_margin_lower(config, design.controller)
-            entry = design_entry(
-                design, domain, reference, verdict, margin, time.perf_counter() - start
-            )
-            designs.append(entry)
-            log(
-                f"{entry['structure']} {domain} ratio "
-                f"{'free' if ratio is None else f'{ratio:g}'}: gamma {design.gamma:.4g} "
-                f"(full order {reference['gamma']:.4g}), measured ratio {design.ratio:.3g}, "
-                f"works {entry['works']}, {entry['elapsed_s']:.0f} s"
-            )
+
+        designs += tune_job(plan, structure, domain, ratios, gp, experiment, reference, log)
     return json_safe(
         {
             "experiment": experiment_name,
