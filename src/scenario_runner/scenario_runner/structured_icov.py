@@ -116,7 +116,7 @@ class Plan:
                 (IcovStructure("PI"), "continuous", (0.3, 1.0, 3.0, 10.0, 30.0)),
             ),
             n_starts=1,
-            options=TuningOptions(max_evaluations=250, polish_evaluations=0),
+            options=TuningOptions(max_evaluations=150, polish_evaluations=0),
         )
 
 
