@@ -538,11 +538,15 @@ def figure(result: dict, path: Path) -> Path:
                     markersize=13,
                     markerfacecolor=color if d["works"] else "white",
                 )
-    for k, (key, ref) in enumerate(result["full_order"].items()):
-        axis.axhline(ref["gamma"], color="k", linestyle=[":", "-."][k % 2], linewidth=1)
+    # One line per distinct full-order gamma (both formulations give the same to 4 digits).
+    levels: dict[str, list[str]] = {}
+    for key, ref in result["full_order"].items():
+        levels.setdefault(f"{ref['gamma']:.4g}", []).append(key)
+    for k, (level, keys) in enumerate(levels.items()):
+        axis.axhline(float(level), color="k", linestyle=[":", "-."][k % 2], linewidth=1)
         axis.annotate(
-            f"full order, {key}: {ref['gamma']:.3g}",
-            (0.31, ref["gamma"]),
+            f"full order ({', '.join(keys)}): {level}",
+            (0.31, float(level)),
             fontsize=7,
             va="bottom",
         )
