@@ -18,7 +18,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import matplotlib
@@ -579,8 +579,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", type=Path, required=True)
     parser.add_argument("--quick", action="store_true", help="fewer structures, ratios, starts")
     parser.add_argument("--experiment", default=DEFAULT_EXPERIMENT)
+    parser.add_argument(
+        "--only",
+        action="append",
+        metavar="JOB",
+        help="run only this job of the plan, e.g. 'PI/PR+ff continuous' (repeatable)",
+    )
     args = parser.parse_args(argv)
     plan = Plan.quick() if args.quick else Plan.full()
+    if args.only:
+        jobs = [j for j in plan.jobs if f"{j[0].label()} {j[1]}" in args.only]
+        known = ", ".join(f"'{j[0].label()} {j[1]}'" for j in plan.jobs)
+        if len(jobs) != len(set(args.only)):
+            parser.error(f"--only must name jobs of the plan: {known}")
+        plan = replace(plan, jobs=tuple(jobs))
     result = run(plan, args.experiment, log=lambda text: print(text, file=sys.stderr, flush=True))
     paths = write_results(result, args.output)
     print(
