@@ -1,7 +1,6 @@
 """H-infinity norms: AB13DD, the pole-adapted sweep and their cross-check."""
 
 import math
-import time
 from fractions import Fraction
 
 import control as ct
@@ -98,16 +97,13 @@ def test_mimo_methods_agree_and_match_a_dense_local_sweep():
     assert brute == pytest.approx(check.value, rel=1e-6)
 
 
-def test_sweep_of_a_30_state_mimo_system_is_fast():
+def test_sweep_of_a_30_state_mimo_system_finds_the_peak():
+    # Its speed is a benchmark figure (benchmarks/bench_synthesis.py), not a test.
     frequencies = np.geomspace(10.0, 1e5, 15)
     dampings = np.geomspace(1e-3, 0.3, 15)
     G = modal_mimo(frequencies, dampings, 3, 3, seed=2)
     assert G.nstates == 30
-    hinf_norm_sweep(G)  # warm-up (imports, first LAPACK calls)
-    start = time.perf_counter()
     norm, _ = hinf_norm_sweep(G)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 1.0
     assert norm == pytest.approx(hinf_norm_ab13dd(G)[0], rel=1e-6)
 
 

@@ -29,6 +29,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from hinf_controller.config import ControllerConfig  # noqa: E402
 from hinf_controller.design import implement_controller  # noqa: E402
+from hinf_controller.discrete_synthesis import (  # noqa: E402
+    discrete_generalized_plant,
+    discrete_synthesis,
+)
 from hinf_controller.generalized_plant import (  # noqa: E402
     GeneralizedPlant,
     build_generalized_plant,
@@ -43,16 +47,7 @@ from hinf_controller.synthesis import synthesize  # noqa: E402
 from inverter_plant.serialization import json_safe  # noqa: E402
 from scenario_runner.closed_loop import simulate  # noqa: E402
 from scenario_runner.experiment import load_experiment  # noqa: E402
-
-# The discrete generalized plant and its synthesis live in the study module for now (being
-# moved into hinf_controller): this is the one place that imports them.
-from scenario_runner.study import (  # noqa: E402
-    DEFAULT_EXPERIMENT,
-    discrete_generalized_plant,
-    discrete_synthesis,
-    run_fields,
-    works,
-)
+from scenario_runner.study import DEFAULT_EXPERIMENT, run_fields, works  # noqa: E402
 
 #: Relative tolerance of "no structured design beats the full-order optimum": the full-order
 #: gamma is itself a bisected level (synthesis gamma_rtol) and each norm is checked to 1 %.
