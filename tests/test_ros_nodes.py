@@ -55,7 +55,7 @@ def test_named_array_round_trip():
     stamp = samples_to_stamp(150_000, 2e-4)
     assert (stamp.sec, stamp.nanosec) == (30, 0)
     assert codec.decode(codec.encode(150_000, values, 150_000, 2e-4)) is not None
-    with pytest.raises(ValueError, match="not a non-negative integer"):
+    with pytest.raises(ValueError, match="not an integer in"):
         NamedArray.sample_of(np.array([2.5, 0.0]))
     # Another serialization of the same names (a frame_id): decoded through rclpy.
     message.header.frame_id = "inverter"
@@ -116,6 +116,8 @@ class Harness:
         self.control_pub = self.node.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
         self.measurement_pub = self.node.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
         self.timeline_pub = self.node.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
+        self.event_pub = self.node.create_publisher(String, EVENT_TOPIC, EVENT_QOS)
+        self.frames: dict[str, list[str]] = {"measurement": [], "control": [], "state": []}
         for key, topic, kind, qos in (
             ("measurement", MEASUREMENT_TOPIC, JointState, STREAM_QOS),
             ("control", CONTROL_TOPIC, JointState, STREAM_QOS),
@@ -139,6 +141,8 @@ class Harness:
             elif key == "record":
                 message = (message.layout.dim[1].label, list(message.data))
             else:
+                with self.lock:
+                    self.frames[key].append(message.header.frame_id)
                 message = (list(message.name), list(message.position))
             with self.lock:
                 self.received[key].append(message)
@@ -156,6 +160,10 @@ class Harness:
     def last(self, key):
         with self.lock:
             return self.received[key][-1]
+
+    def last_frame(self, key):
+        with self.lock:
+            return self.frames[key][-1]
 
     def events(self, name, run_id):
         with self.lock:
@@ -206,10 +214,11 @@ def start_run(harness, run_id, timeline):
     )
 
 
-def send_control(harness, sample, value=1.0, names=("sample", "v_inv")):
+def send_control(harness, sample, value=1.0, names=("sample", "v_inv"), run_id=""):
     from sensor_msgs.msg import JointState
 
     message = JointState(name=list(names), position=[float(sample), value])
+    message.header.frame_id = run_id
     harness.control_pub.publish(message)
 
 
@@ -239,28 +248,43 @@ def test_plant_refuses_invalid_parameters_with_the_reason(plant):
     assert node.settings.parameters.inductance == 3e-3
 
 
-def test_plant_reports_duplicates_and_trips_on_a_lost_sample(plant):
+def test_plant_refuses_controls_of_another_run_or_out_of_order(plant):
+    """Refused controls change nothing: counted, reported, and the pending sample waits."""
     node, harness = plant
     assert set_parameter(node, "plant", "l_filter").successful
+    assert set_parameter(node, "controller_timeout", 1.0).successful
     start_run(harness, "run-1", l_filter_timeline())
     assert wait_until(lambda: harness.count("measurement") == 1, 5)
     names, values = harness.last("measurement")
     assert names == ["sample", "i_err"] and values[0] == 0.0
-    send_control(harness, 0)
+    send_control(harness, 0, run_id="run-1")
     assert wait_until(lambda: harness.count("measurement") == 2 and harness.count("state"), 5)
     state_names, row = harness.last("state")
     assert state_names[:2] == ["sample", "time"] and state_names[-1] == "command_v_inv"
     assert row[0] == 0.0 and row[-1] == 1.0
-    send_control(harness, 0)  # a duplicate: ignored, reported, counted
+    send_control(harness, 0, run_id="run-1")  # a duplicate: ignored, reported, counted
     assert wait_until(lambda: harness.diagnosed("duplicate or late control for sample 0"), 5)
+    send_control(harness, 4, run_id="run-1")  # sample 1 is pending
+    assert wait_until(lambda: harness.diagnosed("future control for sample 4"), 5)
+    send_control(harness, 1, run_id="run-0")  # the right index, another run's
+    assert wait_until(lambda: harness.diagnosed("of run 'run-0' during run 'run-1'"), 5)
+    send_control(harness, 1e300, run_id="run-1")  # an index no run reaches
+    assert wait_until(lambda: harness.diagnosed("sample index 1e+300 is not an integer"), 5)
     assert harness.count("state") == 1
-    send_control(harness, 4)  # sample 1 is pending: 3 samples lost
-    assert wait_until(lambda: harness.events("tripped", "run-1"), 5)
+    send_control(harness, 1, value=2.0, run_id="run-1")  # the pending one: applied
+    assert wait_until(lambda: harness.count("state") == 2, 5)
+    assert harness.last("state")[1][-1] == 2.0
+    assert wait_until(lambda: harness.events("tripped", "run-1"), 5)  # nothing for sample 2
     (event,) = harness.events("tripped", "run-1")
-    assert event["run_id"] == "run-1" and event["sample"] == 1 and event["rows"] == 1
-    assert "control for sample 4 arrived while sample 1 was pending" in event["reason"]
-    assert event["anomalies"]["duplicate_controls"] == 1
-    assert event["anomalies"]["future_controls"] == 1
+    assert event["run_id"] == "run-1" and event["sample"] == 2 and event["rows"] == 2
+    assert event["reason"] == "no control for sample 2 within 1 s (controller missing?)"
+    assert event["anomalies"] == {
+        "duplicate_controls": 1,
+        "future_controls": 1,
+        "mislabelled_controls": 1,
+        "foreign_controls": 1,
+    }
+    assert max(len(m) for _, _, m in harness.diagnostics) < 400
 
 
 def test_plant_trips_when_no_control_comes(plant):
@@ -284,7 +308,7 @@ def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
         # A parameter change during the run is accepted but only applies to the next run.
         if k == 2:
             assert set_parameter(node, "over_current", 1e-3).successful
-        send_control(harness, k, value=10.0)
+        send_control(harness, k, value=10.0, run_id="run-end")
     assert wait_until(lambda: harness.events("finished", "run-end"), 5)
     (event,) = harness.events("finished", "run-end")
     assert event["sample"] == 5 and event["rows"] == 6 and not event["reason"]
@@ -307,7 +331,7 @@ def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
     assert len(harness.events("started", "run-end")) == 1
     for k in range(6):
         assert wait_until(lambda k=k: harness.count("measurement") == 7 + k, 5)
-        send_control(harness, k, value=10.0)
+        send_control(harness, k, value=10.0, run_id="run-next")
         if wait_until(lambda: harness.events("tripped", "run-next"), 0.5):
             break
     (event,) = harness.events("tripped", "run-next")
@@ -328,7 +352,7 @@ def test_free_running_plant_applies_each_answer_one_period_later(plant):
 
     def answer(data):  # the control for sample k is k volts: the row shows which one was used
         sample = codec.decode(data)[0]
-        send_control(harness, int(sample), value=float(sample))
+        send_control(harness, int(sample), value=float(sample), run_id="run-free")
 
     harness.node.create_subscription(JointState, MEASUREMENT_TOPIC, answer, STREAM_QOS, raw=True)
     start_run(harness, "run-free", l_filter_timeline(end_sample=15))
@@ -418,10 +442,13 @@ def test_controller_serves_measurements_and_reports_anomalies(isolated_context):
     try:
         names = ["sample", "v_err", "i", "i_inv"]
 
-        def measure(sample, values, message_names=names):
-            harness.measurement_pub.publish(
-                JointState(name=list(message_names), position=[float(sample), *values])
-            )
+        def measure(sample, values, message_names=names, run_id="run-a"):
+            message = JointState(name=list(message_names), position=[float(sample), *values])
+            message.header.frame_id = run_id
+            harness.measurement_pub.publish(message)
+
+        def event(name, run_id):
+            harness.event_pub.publish(json_message({"event": name, "run_id": run_id}))
 
         measure(0, [1.0, 0.0, 0.0])
         assert wait_until(lambda: harness.diagnosed("no controller has been designed"), 5)
@@ -434,32 +461,54 @@ def test_controller_serves_measurements_and_reports_anomalies(isolated_context):
         control_names, control = harness.last("control")
         assert control_names == ["sample", "v_inv"] and control[0] == 0.0
         assert control[1] == reference.step([1.0, 0.0, 0.0])[0]
+        assert harness.last_frame("control") == "run-a"  # the control carries the run id
 
-        measure(1, [math.nan, 0.0, 0.0])  # refused, not advanced, nothing published
-        assert wait_until(lambda: harness.diagnosed("refused measurement 1"), 5)
-        measure(2, [0.5, 0.1, 0.2])
-        assert wait_until(lambda: harness.count("control") == 2, 5)
-        assert harness.last("control")[1] == [2.0, reference.step([0.5, 0.1, 0.2])[0]]
-        measure(2, [0.5, 0.1, 0.2])  # a duplicate
-        assert wait_until(lambda: harness.diagnosed("duplicate or late measurement 2"), 5)
-        measure(5, [0.5, 0.1, 0.2])  # 3 and 4 lost: reported, then served
-        assert wait_until(lambda: harness.diagnosed("measurements 3..4 never arrived"), 5)
-        assert wait_until(lambda: harness.count("control") == 3, 5)
-        measure(6, [0.5, 0.1], ["sample", "v_err", "i"])
+        # Refused, each without changing any state: the next real sample is served as if
+        # they had never come.
+        measure(1, [math.nan, 0.0, 0.0])  # not finite
+        assert wait_until(lambda: harness.diagnosed("refused measurement 1: not finite"), 5)
+        measure(1001, [math.nan, 0.0, 0.0])  # not finite, and far in the future
+        measure(1000, [0.5, 0.1, 0.2])  # in the future
+        assert wait_until(lambda: harness.diagnosed("future measurement 1000 (expected 1"), 5)
+        measure(0, [9.0, 9.0, 9.0])  # a reset in the middle of the run
+        assert wait_until(lambda: harness.diagnosed("duplicate or late measurement 0"), 5)
+        measure(0, [9.0, 9.0, 9.0], run_id="")  # another run's start, not announced
+        assert wait_until(lambda: harness.diagnosed("the plant has not announced"), 5)
+        measure(1, [9.0, 9.0, 9.0], run_id="run-b")  # another run's sample
+        assert wait_until(lambda: harness.diagnosed("refused measurement 1 of run 'run-b'"), 5)
+        measure(1e300, [0.5, 0.1, 0.2])  # an index no run reaches: a short reason
+        assert wait_until(lambda: harness.diagnosed("sample index 1e+300 is not an integer"), 5)
+        measure(1, [0.5, 0.1], ["sample", "v_err", "i"])
         assert wait_until(lambda: harness.diagnosed("refused measurement ['sample'"), 5)
-        assert harness.count("control") == 3
+        assert harness.count("control") == 1
+        measure(1, [0.5, 0.1, 0.2])
+        assert wait_until(lambda: harness.count("control") == 2, 5)
+        assert harness.last("control")[1] == [1.0, reference.step([0.5, 0.1, 0.2])[0]]
         assert node.anomalies == {
-            "refused_measurements": 1,
-            "mislabelled_measurements": 1,
-            "lost_measurements": 2,
-            "duplicate_measurements": 1,
+            "refused_measurements": 2,
+            "mislabelled_measurements": 2,
+            "foreign_measurements": 2,
+            "out_of_order_measurements": 2,
             "measurements_without_controller": 0,  # counted before the run started
         }
-        # Sample 0 starts a new run from rest, with its own counts.
-        measure(0, [1.0, 0.0, 0.0])
+        assert max(len(m) for _, _, m in harness.diagnostics) < 400
+        # The plant's final event: the run's counters are published.
+        event("finished", "run-a")
+        assert wait_until(lambda: harness.diagnosed("run run-a ended: 2 measurement(s)"), 5)
+        # A new run starts from rest, with its own counts.
+        measure(0, [1.0, 0.0, 0.0], run_id="run-c")
+        assert wait_until(lambda: harness.count("control") == 3, 5)
+        assert harness.last("control")[1] == [0.0, control[1]]
+        assert harness.last_frame("control") == "run-c"
+        assert not any(node.anomalies.values())
+        # A run announced by the plant before its measurement 0 arrives... and after.
+        measure(0, [1.0, 0.0, 0.0], run_id="run-d")
+        assert wait_until(lambda: harness.diagnosed("refused measurement 0 of run 'run-d'"), 5)
+        assert harness.count("control") == 3
+        event("started", "run-d")  # the kept measurement 0 is served now
         assert wait_until(lambda: harness.count("control") == 4, 5)
         assert harness.last("control")[1] == [0.0, control[1]]
-        assert not any(node.anomalies.values())
+        assert harness.last_frame("control") == "run-d"
     finally:
         harness.close()
 

@@ -14,9 +14,18 @@ start-up parameters as soon as the node spins.
 
 A new design replaces the running controller between two samples, started with
 ``bumpless_start(last_output, last_measurement)`` so that the control output does not jump;
-a failed design leaves the running controller in place. A measurement with sample index 0
-starts a run: the controller's state is reset to zero, as in the in-process simulation, and
-the anomaly counters (published with every anomaly on /diagnostics) restart.
+a failed design leaves the running controller in place.
+
+Runs: every measurement carries its run id (``header.frame_id``) and sample index, and each
+control goes out with the same run id. Measurement 0 of a new run id starts that run (the
+controller's state reset to zero, as in the in-process simulation, and the anomaly counters
+restart) when no run is in progress, when the plant's ``/inverter/event`` said the current one
+ended, or when the plant announced the new one (event ``started``); a measurement 0 that
+arrives before the announcement waits for it. Every other measurement is served only if it is
+the current run's next sample with finite values; anything else (another run's, out of order,
+non-finite, mislabelled) is refused before it touches any state: counted, reported on
+/diagnostics. When the plant's final event of a run arrives the node publishes the run's
+counters (diagnostic ``run <id> ended``), which the scenario puts in the report.
 
 The synthesis service answers when the design is done, without holding the executor: its
 callback starts the worker and returns a "deferred" marker; the node keeps the request's header
@@ -54,6 +63,8 @@ from inverter_plant.ros_interface import (
     CONTROLLER_NODE,
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
+    EVENT_QOS,
+    EVENT_TOPIC,
     LATCHED_QOS,
     MEASUREMENT_TOPIC,
     PLANT_PARAMETER_FIELDS,
@@ -61,12 +72,15 @@ from inverter_plant.ros_interface import (
     STREAM_QOS,
     SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
+    MessageError,
     NamedArray,
     diagnostic_array,
     json_message,
     json_safe,
+    parse_json,
     plant_parameter_overrides,
     run_node,
+    short_text,
 )
 
 #: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
@@ -97,6 +111,29 @@ def controller_config(values: dict[str, Any]) -> ControllerConfig:
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(str(exc)) from None
+
+
+#: Run ids whose end or start the node remembers (plant events).
+_KNOWN_RUNS = 64
+
+#: The counters of a run (published with every anomaly and when the run ends).
+ANOMALY_KINDS = (
+    "refused_measurements",
+    "mislabelled_measurements",
+    "foreign_measurements",
+    "out_of_order_measurements",
+    "measurements_without_controller",
+)
+
+
+@dataclasses.dataclass
+class _Run:
+    """The run being served: its id, its codecs, the next sample index."""
+
+    run_id: str
+    measurement: NamedArray
+    control: NamedArray
+    expected: int = 0
 
 
 @dataclasses.dataclass
@@ -150,14 +187,12 @@ class ControllerNode(Node):
         self._last_output: np.ndarray | None = None
         self._last_measurement: np.ndarray | None = None
         self._last_sample = -1
-        self._expected = 0
-        self.anomalies = {
-            "refused_measurements": 0,
-            "mislabelled_measurements": 0,
-            "lost_measurements": 0,
-            "duplicate_measurements": 0,
-            "measurements_without_controller": 0,
-        }
+        self._run: _Run | None = None
+        self._started_runs: list[str] = []  # announced by the plant (event "started")
+        self._ended_runs: list[str] = []  # ended (event "finished" or "tripped")
+        self._waiting_start: bytes | None = None  # a measurement 0 before its announcement
+        self.anomalies = dict.fromkeys(ANOMALY_KINDS, 0)
+        self.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
         self._reported = 0
         self._start_timer = None
         if self.get_parameter("synthesize_on_start").value:
@@ -203,69 +238,134 @@ class ControllerNode(Node):
 
     def _on_measurement(self, data: bytes) -> None:
         with self._lock:
-            active = self._active
-            if active is None:
-                self._anomaly(
-                    "measurements_without_controller",
-                    "measurement received but no controller has been designed yet "
-                    "(nothing published)",
-                )
-                return
-            row = active.measurement.decode(data)
-            if row is None:
-                self._anomaly(
-                    "mislabelled_measurements",
-                    f"refused measurement {NamedArray.describe(data)}: the controller expects "
-                    f"{active.measurement.names} (nothing published)",
-                )
-                return
-            try:
-                sample = NamedArray.sample_of(row)
-            except ValueError as exc:
-                self._anomaly("mislabelled_measurements", f"refused measurement: {exc}")
-                return
-            controller = active.controller
-            if sample == 0:  # a new run: from rest, with its own anomaly counts
-                controller.reset()
-                self.anomalies = dict.fromkeys(self.anomalies, 0)
-            elif sample != self._expected:
-                if sample < self._expected:
-                    self._anomaly(
-                        "duplicate_measurements",
-                        f"duplicate or late measurement {sample} (expected {self._expected}; "
-                        "ignored)",
-                    )
-                    return
-                self.anomalies["lost_measurements"] += sample - self._expected
-                self._anomaly(
-                    "lost_measurements",
-                    f"measurements {self._expected}..{sample - 1} never arrived",
-                    count=False,
-                )
-            measurement = row[1:]  # a view of the received bytes, which are immutable
-            self._expected = sample + 1
-            try:
-                output = controller.step(measurement)
-            except ValueError as exc:
-                self._anomaly(
-                    "refused_measurements",
-                    f"refused measurement {sample}: {exc} (controller not advanced, nothing "
-                    "published)",
-                )
-                return
-            self._control_pub.publish(
-                active.control.encode_stamped(sample, output, active.measurement.stamp_of(data))
-            )
-            self._last_output = output
-            self._last_measurement = measurement
-            self._last_sample = sample
+            self._serve(data)
 
-    def _anomaly(self, kind: str, text: str, count: bool = True) -> None:
-        if count:
-            self.anomalies[kind] += 1
+    def _serve(self, data: bytes) -> None:
+        """Answer a measurement, or refuse it without changing any state (see the module
+        docstring)."""
+        active = self._active
+        if active is None:
+            self._anomaly(
+                "measurements_without_controller",
+                "measurement received but no controller has been designed yet (nothing published)",
+            )
+            return
+        run = self._run
+        codec = active.measurement if run is None else run.measurement
+        try:
+            found = codec.read(data)
+            if found is None:
+                raise MessageError(
+                    f"{NamedArray.describe(data)}: the controller expects {codec.names} "
+                    "(nothing published)"
+                )
+            frame, row = found
+            sample = NamedArray.sample_of(row)
+        except MessageError as exc:
+            self._anomaly("mislabelled_measurements", f"refused measurement {exc}")
+            return
+        measurement = row[1:]  # a view of the received bytes, which are immutable
+        if not all(map(math.isfinite, measurement)):
+            self._anomaly(
+                "refused_measurements",
+                f"refused measurement {sample}: not finite (controller not advanced, nothing "
+                "published)",
+            )
+            return
+        new_run = run is None or frame != run.run_id
+        if new_run:
+            if sample != 0:
+                self._anomaly(
+                    "foreign_measurements",
+                    f"refused measurement {sample} of run {short_text(frame, 80)!r}: "
+                    + ("no run" if run is None else f"run {run.run_id!r}")
+                    + " is in progress and a run starts at sample 0 (ignored)",
+                )
+                return
+            if not self._may_start(frame):
+                self._waiting_start = data  # served if the plant announces this run
+                self._anomaly(
+                    "foreign_measurements",
+                    f"refused measurement 0 of run {short_text(frame, 80)!r}: run "
+                    f"{run.run_id!r} is in progress and the plant has not announced the new "
+                    "one (kept until it does)",
+                )
+                return
+        elif sample != run.expected:
+            what = "duplicate or late" if sample < run.expected else "future"
+            self._anomaly(
+                "out_of_order_measurements",
+                f"{what} measurement {sample} (expected {run.expected}; ignored)",
+            )
+            return
+        controller = active.controller
+        if new_run:
+            saved = controller.state
+            controller.reset()  # a new run: from rest
+        try:
+            output = controller.step(measurement)
+        except ValueError as exc:
+            if new_run:
+                controller.reset(saved)
+            self._anomaly(
+                "refused_measurements",
+                f"refused measurement {sample}: {exc} (controller not advanced, nothing published)",
+            )
+            return
+        if new_run:
+            model = active.config.plant_model()
+            run = self._run = _Run(
+                frame,
+                NamedArray(model.measurements, frame_id=frame),
+                NamedArray(model.control_inputs, frame_id=frame),
+            )
+            self.anomalies = dict.fromkeys(ANOMALY_KINDS, 0)
+            self._reported = 0
+            self._waiting_start = None
+        run.expected = sample + 1
+        self._control_pub.publish(run.control.encode_stamped(sample, output, codec.stamp_of(data)))
+        self._last_output = output
+        self._last_measurement = measurement
+        self._last_sample = sample
+
+    def _may_start(self, run_id: str) -> bool:
+        """Whether measurement 0 of `run_id` may start a run now."""
+        run = self._run
+        return run is None or run.run_id in self._ended_runs or run_id in self._started_runs
+
+    def _on_event(self, message: String) -> None:
+        """The plant's run events: which runs started and ended."""
+        try:
+            event = parse_json(message)
+            name, run_id = str(event["event"]), str(event["run_id"])
+        except (ValueError, KeyError):
+            return
+        if name not in ("started", "finished", "tripped"):
+            return
+        with self._lock:
+            known = self._started_runs if name == "started" else self._ended_runs
+            if run_id in known:
+                return
+            known.append(run_id)
+            del known[:-_KNOWN_RUNS]
+            waiting = self._waiting_start
+            if name == "started" and waiting is not None:
+                self._waiting_start = None
+                self._serve(waiting)
+            run = self._run
+            if name != "started" and run is not None and run.run_id == run_id:
+                self._diagnose(
+                    "warn" if any(self.anomalies.values()) else "ok",
+                    f"run {run_id} ended: {run.expected} measurement(s) served",
+                    {"run_id": run_id, "served": run.expected, **self.anomalies},
+                )
+
+    def _anomaly(self, kind: str, text: str) -> None:
+        self.anomalies[kind] += 1
         self._reported += 1
         if self._reported <= _ANOMALY_REPORTS or self._reported % 1000 == 0:
-            self._diagnose("warn", text, dict(self.anomalies))
+            run_id = "" if self._run is None else self._run.run_id
+            self._diagnose("warn", short_text(text), {"run_id": run_id, **self.anomalies})
 
     # --- synthesis -------------------------------------------------------------------------
 

@@ -21,12 +21,18 @@ computation_delay_samples : int
     Samples between a control's arrival and its application (1: the next PWM period).
 mode : str
     ``lockstep`` (default): the plant waits for the control of each sample; deterministic.
-    ``free_running``: a wall-clock timer advances the plant at ``real_time_factor`` times real
-    time. Measurement ``k`` goes out at wall time ``k Ts / real_time_factor`` and the last
-    control received is applied to it one sample period later, so that a controller that
-    answers within a period is one sample behind, as on a DSP; a plant that falls behind
-    catches up with the controls it holds. This is for watching a run live: it depends on
-    timing and is not deterministic.
+    ``free_running``: a wall-clock timer paces the plant at ``real_time_factor`` times real
+    time. Measurement ``k`` goes out at wall time ``k Ts / real_time_factor``; the control of
+    sample ``k`` is due one sample period later (its deadline, when the measurement of
+    ``k + 1`` is due), and is applied then, so that a controller that answers within a period
+    is one sample behind on the wall clock, as on a DSP. Every control that misses its
+    deadline is counted (``missed``, ``worst_lateness_s`` in the run's events, diagnostics
+    and report).
+deadline_policy : str
+    What free-running mode does when a control misses its deadline. ``wait`` (default): the
+    plant waits for it (paced lock-step: the plant never outruns the controller, and the run
+    equals the lock-step run bit for bit; a late sample is caught up). ``hold``: the plant
+    applies the last control it received, as a DSP does; such a run depends on timing.
 real_time_factor : double
     Simulated seconds per wall second in free-running mode (default 0.01).
 controller_timeout : double
@@ -83,6 +89,7 @@ from inverter_plant.ros_interface import (
     STATE_TOPIC,
     STREAM_QOS,
     TIMELINE_TOPIC,
+    MessageError,
     NamedArray,
     RecordBlock,
     diagnostic_array,
@@ -92,10 +99,12 @@ from inverter_plant.ros_interface import (
     plant_parameter_overrides,
     run_node,
     samples_to_stamp,
+    short_text,
 )
 from inverter_plant.sample_loop import SampleLoop
 
 MODES = ("lockstep", "free_running")
+DEADLINE_POLICIES = ("wait", "hold")
 
 #: Anomaly diagnostics published per run before they are only counted (then one in 1000).
 _ANOMALY_REPORTS = 50
@@ -112,6 +121,7 @@ class PlantSettings:
     implementation: PlantImplementation
     computation_delay_samples: int
     mode: str
+    deadline_policy: str
     real_time_factor: float
     controller_timeout: float
     clock_period: float
@@ -190,6 +200,11 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
     mode = values["mode"]
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    policy = values["deadline_policy"]
+    if policy not in DEADLINE_POLICIES:
+        raise ValueError(
+            f"deadline_policy: must be one of {', '.join(DEADLINE_POLICIES)}, got {policy!r}"
+        )
     return PlantSettings(
         kind=kind,
         formulation=values["formulation"],
@@ -198,10 +213,45 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
         implementation=implementation,
         computation_delay_samples=int(delay),
         mode=mode,
+        deadline_policy=policy,
         real_time_factor=_positive("real_time_factor", values["real_time_factor"]),
         controller_timeout=_positive("controller_timeout", values["controller_timeout"]),
         clock_period=_positive("clock_period", values["clock_period"]),
     )
+
+
+@dataclass
+class DeadlineMisses:
+    """Controls that missed their deadline in a free-running run (wall seconds).
+
+    Examples
+    --------
+    >>> misses = DeadlineMisses("wait")
+    >>> misses.late(3, 0.002), misses.late(3, 0.004), misses.late(5, 0.001)
+    (None, None, None)
+    >>> misses.as_dict()
+    {'policy': 'wait', 'missed': 2, 'worst_lateness_s': 0.004}
+    """
+
+    policy: str
+    missed: int = 0
+    worst_lateness_s: float = 0.0
+    _last_missed: int = -1
+
+    def late(self, sample: int, lateness: float) -> None:
+        """Sample `sample`'s control is `lateness` s past its deadline (each sample counts once:
+        samples are marked in order, a late answer to an earlier one only updates the worst)."""
+        if sample > self._last_missed:
+            self._last_missed = sample
+            self.missed += 1
+        self.worst_lateness_s = max(self.worst_lateness_s, lateness)
+
+    def as_dict(self) -> dict:
+        return {
+            "policy": self.policy,
+            "missed": self.missed,
+            "worst_lateness_s": self.worst_lateness_s,
+        }
 
 
 class _Run:
@@ -217,10 +267,11 @@ class _Run:
         self.wait_for_recorder = wait_for_recorder
         self.state = "waiting"  # waiting -> running -> ended
         model = loop.model
-        self.measurement = NamedArray(model.measurements)
-        self.control = NamedArray(model.control_inputs)
+        # Every sample-rate message carries the run id (header.frame_id).
+        self.measurement = NamedArray(model.measurements, frame_id=run_id)
+        self.control = NamedArray(model.control_inputs, frame_id=run_id)
         self.n_control = len(model.control_inputs)
-        self.state_codec = NamedArray(loop.record_names, include_sample=False)
+        self.state_codec = NamedArray(loop.record_names, include_sample=False, frame_id=run_id)
         self.record = RecordBlock(loop.record_names, RECORD_BLOCK_ROWS)
         self.flushed_wall = time.time()
         self.clock_every = max(1, round(settings.clock_period / self.sample_time))
@@ -229,16 +280,33 @@ class _Run:
         self.created = time.monotonic()
         self.pending_since = self.created
         self.wall_start = self.created
-        self.held = np.zeros(self.n_control)
         self.last_control_wall = self.created
         self.anomalies = {
             "duplicate_controls": 0,
             "future_controls": 0,
             "mislabelled_controls": 0,
+            "foreign_controls": 0,
         }
         self.reported = 0
+        self.refused_since_pending = 0  # refusals while the pending sample waited
+        self.last_refusal = ""
         self.timer = None
-        self.published = -1  # free-running: the last sample whose measurement went out
+        # Free-running: the last sample whose measurement went out, the control received for
+        # the pending sample, the last control received (hold), the wall period of a sample.
+        self.published = -1
+        self.answered = -1
+        self.answer = np.zeros(self.n_control)
+        self.held = np.zeros(self.n_control)
+        self.held_sample = -1
+        self.period = self.sample_time / settings.real_time_factor
+        self.deadlines = (
+            DeadlineMisses(settings.deadline_policy) if settings.mode == "free_running" else None
+        )
+
+    def due(self, sample: int) -> float:
+        """Free-running: the wall time (monotonic) measurement `sample` is due; the control
+        of `sample` is due at ``due(sample + 1)``."""
+        return self.wall_start + sample * self.period
 
 
 class PlantNode(Node):
@@ -261,6 +329,7 @@ class PlantNode(Node):
         self._declare("modulation", "bipolar", "switched: bipolar | unipolar")
         self._declare("switching_frequency_hz", 20e3, "switched: carrier, a multiple of the rate")
         self._declare("mode", "lockstep", "lockstep | free_running")
+        self._declare("deadline_policy", "wait", "free-running, control late: wait | hold")
         self._declare("real_time_factor", 0.01, "free-running: sim s per wall s")
         self._declare("controller_timeout", 2.0, "wall s without a control before a trip")
         self._declare("clock_period", 1e-3, "sim s between /clock messages")
@@ -414,6 +483,7 @@ class PlantNode(Node):
         if going_on and lockstep:
             run.expected = sample + 1
             run.pending_since = time.monotonic()
+            run.refused_since_pending = 0
             self._publish_measurement(run)
         if run.record.add(row, now) or now - run.flushed_wall >= RECORD_FLUSH_PERIOD:
             self._flush_record(run, now)
@@ -431,6 +501,12 @@ class PlantNode(Node):
             self._record_pub.publish(run.record.message())
 
     def _on_control(self, data: bytes) -> None:
+        """A control: applied when it is the pending sample's of this run, else refused.
+
+        A refused control (another run's, out of order, mislabelled, undecodable) changes
+        nothing: it is counted, reported on /diagnostics, and the pending sample keeps
+        waiting (bounded by ``controller_timeout``).
+        """
         run = self._run
         if run is None or run.state != "running":
             self._stray_controls += 1
@@ -441,12 +517,31 @@ class PlantNode(Node):
                     {"stray_controls": self._stray_controls},
                 )
             return
-        row = run.control.decode(data)
-        if run.settings.mode == "free_running":
-            self._hold_control(run, row, data)
+        try:
+            found = run.control.read(data)
+            if found is None:
+                raise MessageError(
+                    f"control message {NamedArray.describe(data)} does not match the plant's "
+                    f"{run.control.names}"
+                )
+            frame, row = found
+            sample = NamedArray.sample_of(row)
+        except MessageError as exc:
+            self._refuse(run, "mislabelled_controls", f"refused control: {exc}")
             return
-        if row is None or row[0] != run.expected:
-            self._control_anomaly(run, row, data)
+        if frame != run.run_id:
+            self._refuse(
+                run,
+                "foreign_controls",
+                f"refused control for sample {sample} of run {short_text(frame, 80)!r} during "
+                f"run {run.run_id!r}",
+            )
+            return
+        if run.settings.mode == "free_running":
+            self._free_running_control(run, sample, row[1:])
+            return
+        if sample != run.expected:
+            self._out_of_order(run, sample, run.expected)
             return
         try:
             self._apply(run, row[1:], lockstep=True)
@@ -454,70 +549,77 @@ class PlantNode(Node):
             run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
             self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
 
-    def _control_anomaly(self, run: _Run, row: np.ndarray | None, data: bytes) -> None:
-        """A control that is not the one pending: report, count, and ignore or trip."""
-        if row is None:
-            run.anomalies["mislabelled_controls"] += 1
-            reason = (
-                f"control message {NamedArray.describe(data)} does not match the plant's "
-                f"{run.control.names} at sample {run.expected}"
-            )
-            run.loop.trip(reason)
-            self._end_run(run, "tripped", run.expected, reason)
-            return
-        try:
-            sample = NamedArray.sample_of(row)
-        except ValueError as exc:
-            reason = f"control with an invalid sample index at sample {run.expected}: {exc}"
-            run.loop.trip(reason)
-            self._end_run(run, "tripped", run.expected, reason)
-            return
-        if sample < run.expected:
-            run.anomalies["duplicate_controls"] += 1
-            self._anomaly(
-                run,
-                f"duplicate or late control for sample {sample} while sample {run.expected} is "
-                "pending (ignored)",
-            )
-            return
-        run.anomalies["future_controls"] += 1
-        reason = (
-            f"control for sample {sample} arrived while sample {run.expected} was pending: "
-            f"{sample - run.expected} sample(s) lost"
-        )
-        run.loop.trip(reason)
-        self._end_run(run, "tripped", run.expected, reason)
+    def _refuse(self, run: _Run, kind: str, text: str) -> None:
+        run.anomalies[kind] += 1
+        run.refused_since_pending += 1
+        run.last_refusal = short_text(text, 160)
+        self._anomaly(run, short_text(text))
 
-    def _hold_control(self, run: _Run, row: np.ndarray | None, data: bytes) -> None:
-        if row is None:
-            run.anomalies["mislabelled_controls"] += 1
-            self._anomaly(run, f"mislabelled control {NamedArray.describe(data)} (ignored)")
+    def _out_of_order(self, run: _Run, sample: int, pending: int) -> None:
+        if sample < pending:
+            kind, what = "duplicate_controls", "duplicate or late"
+        else:
+            kind, what = "future_controls", "future"
+        self._refuse(
+            run,
+            kind,
+            f"{what} control for sample {sample} while sample {pending} is pending (ignored)",
+        )
+
+    def _free_running_control(self, run: _Run, sample: int, control: np.ndarray) -> None:
+        """Free-running: keep the pending sample's control until its deadline (see `_pace`)."""
+        now = time.monotonic()
+        pending = run.loop.sample
+        late = now - run.due(sample + 1)
+        if sample == pending and run.published == pending and run.answered < pending:
+            run.answered = sample
+            run.answer = control.copy()
+        elif run.settings.deadline_policy == "hold" and run.held_sample < sample < pending:
+            pass  # an answer to a sample the held control was applied to: the new held one
+        else:
+            self._out_of_order(run, sample, pending)
             return
-        run.held = row[1:].copy()
-        run.last_control_wall = time.monotonic()
+        run.last_control_wall = now
+        if sample > run.held_sample:
+            run.held, run.held_sample = control.copy(), sample
+        if late > 0:
+            run.deadlines.late(sample, late)
+        if sample == pending and late >= 0:
+            self._pace(run)  # its deadline has passed: applied now
 
     def _free_running_tick(self) -> None:
         run = self._run
         if run is None or run.state != "running" or run.settings.mode != "free_running":
             return
-        elapsed = time.monotonic() - run.wall_start
-        # The last sample whose time has come (its measurement is due).
-        due = int(elapsed * run.settings.real_time_factor / run.sample_time)
+        self._pace(run)
+
+    def _pace(self, run: _Run) -> None:
+        """Free-running: publish the measurements that are due, apply the controls whose
+        deadline has come; a control missing at its deadline is waited for or held."""
         try:
             while run.state == "running":
+                now = time.monotonic()
                 sample = run.loop.sample
                 if run.published < sample:
-                    if sample > due:
+                    if now < run.due(sample):
                         break
                     run.expected = sample
+                    run.refused_since_pending = 0
                     if not self._publish_measurement(run):
                         self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
                         break
                     run.published = sample
-                elif sample + 1 <= due:  # a period after its measurement: apply the control
-                    self._apply(run, run.held, lockstep=False)
-                else:
+                    continue
+                deadline = run.due(sample + 1)
+                if now < deadline:
                     break
+                if run.answered == sample:
+                    self._apply(run, run.answer, lockstep=False)
+                    continue
+                run.deadlines.late(sample, now - deadline)
+                if run.settings.deadline_policy == "wait":
+                    break  # applied when it arrives (`_free_running_control`)
+                self._apply(run, run.held, lockstep=False)
         except Exception as exc:  # noqa: BLE001
             run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
             self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
@@ -559,6 +661,11 @@ class PlantNode(Node):
             )
         else:
             return
+        if run.refused_since_pending:
+            reason += (
+                f"; {run.refused_since_pending} control(s) refused meanwhile, the last: "
+                f"{run.last_refusal}"
+            )
         run.loop.trip(reason)
         self._end_run(run, "tripped", run.expected, reason)
 
@@ -566,14 +673,19 @@ class PlantNode(Node):
         if run.state == "ended":
             return
         run.state = "ended"
+        reason = short_text(reason or "")
         if run.timer is not None:
             self.destroy_timer(run.timer)
             run.timer = None
         self._flush_record(run, time.time())  # every row is out before the final event
-        self._publish_event(event, sample, reason or "", run.run_id, run.rows, run.anomalies)
+        deadlines = None if run.deadlines is None else run.deadlines.as_dict()
+        self._publish_event(event, sample, reason, run.run_id, run.rows, run.anomalies, deadlines)
         level = "ok" if event == "finished" else "error"
         text = f"run {run.run_id} {event} at sample {sample}" + (f": {reason}" if reason else "")
-        self._diagnose(level, text, {"rows": run.rows, **run.anomalies})
+        values = {"run_id": run.run_id, "rows": run.rows, **run.anomalies}
+        if deadlines is not None:
+            values.update({f"deadline_{k}": v for k, v in deadlines.items()})
+        self._diagnose(level, text, values)
         if event == "tripped":
             self.get_logger().warning(text)
         else:
@@ -585,22 +697,26 @@ class PlantNode(Node):
     # --- reporting -------------------------------------------------------------------------
 
     def _publish_event(
-        self, event: str, sample: int, reason: str, run_id: str, rows: int, anomalies: dict
+        self,
+        event: str,
+        sample: int,
+        reason: str,
+        run_id: str,
+        rows: int,
+        anomalies: dict,
+        deadlines: dict | None = None,
     ) -> None:
-        self._event_pub.publish(
-            json_message(
-                json_safe(
-                    {
-                        "event": event,
-                        "sample": int(sample),
-                        "reason": reason,
-                        "run_id": run_id,
-                        "rows": int(rows),
-                        "anomalies": dict(anomalies),
-                    }
-                )
-            )
-        )
+        content = {
+            "event": event,
+            "sample": int(sample),
+            "reason": short_text(reason),
+            "run_id": run_id,
+            "rows": int(rows),
+            "anomalies": dict(anomalies),
+        }
+        if deadlines is not None:
+            content["deadlines"] = deadlines
+        self._event_pub.publish(json_message(json_safe(content)))
 
     def _anomaly(self, run: _Run, text: str) -> None:
         run.reported += 1
@@ -609,7 +725,7 @@ class PlantNode(Node):
 
     def _diagnose(self, level: str, message: str, values: dict | None = None) -> None:
         self._diagnostics_pub.publish(
-            diagnostic_array(f"{PLANT_NODE}: run", level, message, values)
+            diagnostic_array(f"{PLANT_NODE}: run", level, short_text(message), values)
         )
 
     def _publish_status(self) -> None:
@@ -618,6 +734,8 @@ class PlantNode(Node):
         if run is None:
             message = "idle: waiting for a timeline"
         else:
+            if run.deadlines is not None:
+                values.update({f"deadline_{k}": v for k, v in run.deadlines.as_dict().items()})
             values.update(
                 {
                     "run_id": run.run_id,

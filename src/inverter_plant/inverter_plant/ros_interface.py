@@ -129,8 +129,11 @@ __all__ = [
     "SAMPLE",
     "PLANT_PARAMETER_PREFIX",
     "PLANT_PARAMETER_FIELDS",
+    "MAX_SAMPLE_INDEX",
+    "MessageError",
     "NamedArray",
     "RecordBlock",
+    "short_text",
     "stamp_bytes",
     "plant_parameter_overrides",
     "samples_to_stamp",
@@ -213,6 +216,29 @@ DIAGNOSTICS_QOS = QoSProfile(
 #: First name of every measurement, control and state message: the sample index.
 SAMPLE = "sample"
 
+#: The largest sample index a message may carry: every integer up to it is exact in float64.
+MAX_SAMPLE_INDEX = 2**53
+
+#: Characters of a reason or diagnostic before it is cut (a reason is read, not parsed).
+REASON_LIMIT = 300
+
+
+def short_text(text: str, limit: int = REASON_LIMIT) -> str:
+    """`text` cut to `limit` characters (the cut marked with an ellipsis).
+
+    Examples
+    --------
+    >>> short_text("x" * 10, 5)
+    'xxxx…'
+    """
+    text = str(text)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+class MessageError(ValueError):
+    """A sample-rate message that cannot be read: not a JointState, or a bad sample index."""
+
+
 #: Plant parameters are ROS parameters named ``plant_parameters.<field>``.
 PLANT_PARAMETER_PREFIX = "plant_parameters."
 
@@ -273,13 +299,15 @@ def stamp_bytes(sample: int, sample_time: float) -> bytes:
 class NamedArray:
     """A JointState with one fixed list of signal names, as serialized CDR bytes.
 
-    The sample-rate topics carry ``name = ["sample", *signals]`` and ``position = [k,
-    *values]``. Publishers send bytes (``Publisher.publish`` accepts a serialized message) and
-    subscribers take bytes (``raw=True``): the message is serialized once by rclpy into a
-    template, and each sample only writes its values and stamp into a copy of it, and reads
-    them back as a float64 view. A message in any other layout (another ``frame_id``, extra
-    fields, a different publisher's CDR) is deserialized instead, so every valid JointState
-    with these names is accepted.
+    The sample-rate topics carry ``name = ["sample", *signals]``, ``position = [k,
+    *values]`` and the run id in ``header.frame_id``. Publishers send bytes
+    (``Publisher.publish`` accepts a serialized message) and subscribers take bytes
+    (``raw=True``): the message is serialized once by rclpy into a template, cut to its exact
+    CDR size (rclpy's output carries 8 bytes past the last field, which strict readers such as
+    rosbags refuse), and each sample only writes its values and stamp into a copy of it, and
+    reads them back as a float64 view. A message in any other layout (another ``frame_id``,
+    extra fields, a different publisher's CDR) is deserialized instead, so every valid
+    JointState with these names is accepted.
 
     Parameters
     ----------
@@ -287,40 +315,46 @@ class NamedArray:
         Names after ``sample``.
     include_sample : bool, default True
         False when `signal_names` already starts with ``sample`` (the state rows).
+    frame_id : str, default ""
+        The ``header.frame_id`` of the messages encoded (the run id).
 
     Examples
     --------
-    >>> codec = NamedArray(["v_err", "i", "i_inv"])
+    >>> codec = NamedArray(["v_err", "i", "i_inv"], frame_id="run-1")
     >>> data = codec.encode(3, np.array([1.0, 2.0, 3.0]), 3, 5e-5)
     >>> message = deserialize_message(data, JointState)
     >>> list(message.name), list(message.position), message.header.stamp.nanosec
     (['sample', 'v_err', 'i', 'i_inv'], [3.0, 1.0, 2.0, 3.0], 150000)
-    >>> codec.decode(data).tolist(), codec.decode(serialize_message(message)).tolist()
-    ([3.0, 1.0, 2.0, 3.0], [3.0, 1.0, 2.0, 3.0])
+    >>> codec.read(data)[0], codec.decode(serialize_message(message)).tolist()
+    ('run-1', [3.0, 1.0, 2.0, 3.0])
     >>> NamedArray(["v_err"]).decode(data) is None  # other names
     True
     """
 
-    def __init__(self, signal_names: Sequence[str], include_sample: bool = True):
+    def __init__(self, signal_names: Sequence[str], include_sample: bool = True, frame_id=""):
         names = [SAMPLE, *signal_names] if include_sample else list(signal_names)
         if not names or names[0] != SAMPLE:
             raise ValueError(f"the first name must be {SAMPLE!r}, got {names!r}")
         self.names: list[str] = names
+        self.frame_id = str(frame_id)
         self.size = size = len(names)
         marks = np.arange(1.0, size + 1.0) * math.pi * 1e100  # values no name can contain
         message = JointState(name=names, position=array.array("d", marks.tobytes()))
         message.header.stamp = Time(sec=_STAMP_MARK[0], nanosec=_STAMP_MARK[1])
+        message.header.frame_id = self.frame_id
         data = serialize_message(message)
         self._stamp_offset = _find_once(data, _STAMP.pack(*_STAMP_MARK))
         self._values_offset = _find_once(data, marks.tobytes())
         self._values_end = self._values_offset + 8 * size
+        # The message ends with the empty velocity and effort (two uint32 counts).
+        self._end = self._values_end + 8
         # What identifies this layout: the encapsulation kind (CDR, little-endian), every byte
         # between the stamp and the values but the alignment padding (which a serializer
         # leaves uninitialized: it differs between processes), and the empty velocity and
         # effort after the values.
         spans = [(0, data[:2])]
         spans += _cdr_spans(data, self._stamp_offset + 8, len(names))
-        spans.append((self._values_end, data[self._values_end : self._values_end + 8]))
+        spans.append((self._values_end, data[self._values_end : self._end]))
         # One regular expression over the message: the spans literally, anything between them
         # (stamp, padding, values); matching it is one C call per message.
         pattern, at = b"", 0
@@ -329,8 +363,9 @@ class NamedArray:
                 raise RuntimeError("unexpected JointState serialization: overlapping fields")
             pattern += b".{%d}" % (offset - at) + re.escape(part)
             at = offset + len(part)
-        self._layout = re.compile(pattern, re.DOTALL)
-        template = bytearray(data)
+        # At most the 8 bytes rclpy appends may follow (8-byte alignment of the whole).
+        self._layout = re.compile(pattern + b".{0,8}\\Z", re.DOTALL)
+        template = bytearray(data[: self._end])
         template[self._stamp_offset : self._stamp_offset + 8] = bytes(8)
         template[self._values_offset : self._values_end] = bytes(8 * size)
         self._template = template
@@ -366,34 +401,46 @@ class NamedArray:
         self._matched = data
         return True
 
-    def decode(self, data: bytes) -> np.ndarray | None:
-        """``[sample, *values]`` of a serialized JointState with these names, else None.
+    def read(self, data: bytes) -> tuple[str, np.ndarray] | None:
+        """``(frame_id, [sample, *values])`` of a serialized JointState with these names.
 
         A float64 view of `data` for a message in this codec's layout; a new array for any
-        other serialization of a JointState with exactly these names and values.
+        other serialization of a JointState with exactly these names and values; None for a
+        JointState with other names or another number of values.
+
+        Raises
+        ------
+        MessageError
+            If `data` is not a serialized JointState.
         """
         if self._is_template(data):
-            return np.frombuffer(data, np.float64, self.size, self._values_offset)
-        message = deserialize_message(data, JointState)
+            return self.frame_id, np.frombuffer(data, np.float64, self.size, self._values_offset)
+        message = _joint_state(data)
         if message.name != self.names or len(message.position) != self.size:
             return None
-        return np.array(message.position, dtype=np.float64)
+        return message.header.frame_id, np.array(message.position, dtype=np.float64)
+
+    def decode(self, data: bytes) -> np.ndarray | None:
+        """``[sample, *values]`` of a serialized JointState with these names, else None
+        (see `read`)."""
+        found = self.read(data)
+        return None if found is None else found[1]
 
     def stamp_of(self, data: bytes) -> bytes:
         """The 8 CDR bytes of a serialized JointState's stamp (to stamp a reply with)."""
         if self._is_template(data):
             return data[self._stamp_offset : self._stamp_offset + 8]
-        stamp = deserialize_message(data, JointState).header.stamp
+        stamp = _joint_state(data).header.stamp
         return _STAMP.pack(stamp.sec, stamp.nanosec)
 
     @staticmethod
     def describe(data: bytes) -> str:
         """The names and value count of a serialized JointState, for a diagnostic."""
         try:
-            message = deserialize_message(data, JointState)
-        except Exception as exc:  # noqa: BLE001 - a diagnostic never raises
-            return f"undecodable JointState ({exc})"
-        return f"{list(message.name)} with {len(message.position)} values"
+            message = _joint_state(data)
+        except MessageError as exc:
+            return str(exc)
+        return short_text(f"{list(message.name)} with {len(message.position)} values", 200)
 
     @staticmethod
     def sample_of(row: np.ndarray) -> int:
@@ -401,15 +448,29 @@ class NamedArray:
 
         Raises
         ------
-        ValueError
-            If the row is empty or its index is not a non-negative integer.
+        MessageError
+            If the row is empty or its index is not an integer in ``[0, MAX_SAMPLE_INDEX]``.
         """
         if len(row) == 0:
-            raise ValueError("empty message: no sample index")
+            raise MessageError("empty message: no sample index")
         index = float(row[0])
-        if not (index >= 0 and index == int(index)):
-            raise ValueError(f"sample index {index!r} is not a non-negative integer")
+        if not (0 <= index <= MAX_SAMPLE_INDEX and index == int(index)):
+            raise MessageError(
+                f"sample index {index:.6g} is not an integer in [0, 2**53]"
+                if math.isfinite(index)
+                else f"sample index {index} is not an integer in [0, 2**53]"
+            )
         return int(index)
+
+
+def _joint_state(data: bytes) -> JointState:
+    """A serialized JointState, deserialized; MessageError when it is not one."""
+    try:
+        return deserialize_message(data, JointState)
+    except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds for bad bytes
+        raise MessageError(
+            f"undecodable JointState ({len(data)} bytes): {short_text(exc, 120)}"
+        ) from None
 
 
 def _cdr_spans(data: bytes, offset: int, n_names: int) -> list[tuple[int, bytes]]:

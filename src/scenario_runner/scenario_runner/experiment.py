@@ -1,15 +1,20 @@
 """Experiment files: a plant, a controller and a timeline of steps, in YAML.
 
-An experiment file has the sections ``plant`` (``kind``, ``formulation``, ``parameters``),
-``controller`` (any :class:`hinf_controller.config.ControllerConfig` field but the plant ones),
+An experiment file has the sections ``plant`` (``kind``, ``formulation``, ``parameters`` and
+the :class:`inverter_plant.implementation.PlantImplementation` fields), ``controller`` (``law``
+and any other :class:`hinf_controller.config.ControllerConfig` field but the plant ones),
 ``protection`` (over-current and over-voltage limits), ``timeline`` (``end_time`` and the
-``events``: time, signal, amplitude, optional ``frequency_hz``) and ``metrics`` (which reference
-and output to compare, and the settling tolerance). The paper's runs ship with the package, in
-``scenario_runner/experiments``; a path to any other file works as well.
+``events``: time, signal, amplitude, optional ``frequency_hz`` and ``phase``) and ``metrics``
+(which reference and output to compare, and the settling tolerance); ``name`` and
+``description`` are optional. Every section must be present (none is silently defaulted);
+the keys that may be left out, and their defaults, are in README.md ("Experiment files").
+The paper's runs ship with the package, in ``scenario_runner/experiments``; a path to any
+other file works as well.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -142,6 +147,7 @@ def load_experiment(name_or_path: str | Path = DEFAULT_EXPERIMENT) -> Experiment
     Raises
     ------
     ExperimentError
+        One line: the file, the field and the rule.
 
     Examples
     --------
@@ -153,71 +159,162 @@ def load_experiment(name_or_path: str | Path = DEFAULT_EXPERIMENT) -> Experiment
     try:
         content = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise ExperimentError(f"{path}: not valid YAML: {exc}") from exc
+        mark = getattr(exc, "problem_mark", None)
+        where = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise ExperimentError(_one_line(f"{path}: not valid YAML{where}: {problem}")) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ExperimentError(_one_line(f"{path}: cannot be read: {exc}")) from None
     return experiment_from_mapping(content, str(path))
 
 
-def experiment_from_mapping(content: Any, origin: str = "<mapping>") -> Experiment:
-    """Validate an experiment given as a mapping (see :func:`load_experiment`)."""
-    if not isinstance(content, dict):
-        raise ExperimentError(f"{origin}: an experiment is a mapping of sections")
-    unknown = sorted(set(content) - set(SECTIONS))
-    if unknown:
-        raise ExperimentError(
-            f"{origin}: unknown section(s) {', '.join(unknown)}; known: {', '.join(SECTIONS)}"
-        )
+#: Sections an experiment file must have; ``name`` and ``description`` are optional.
+REQUIRED_SECTIONS = ("plant", "controller", "protection", "timeline", "metrics")
+TIMELINE_KEYS = ("end_time", "events")
+METRICS_KEYS = ("reference", "output", "tolerance")
+#: The longest run a file may ask for: the recorder keeps every row in memory.
+MAX_SAMPLES = 10_000_000
 
-    def section(name: str) -> dict:
-        value = content.get(name) or {}
+
+def _one_line(text: str, limit: int = 400) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def experiment_from_mapping(content: Any, origin: str = "<mapping>") -> Experiment:
+    """Validate an experiment given as a mapping (see :func:`load_experiment`).
+
+    Every section is checked by the core type it becomes (`PlantImplementation`,
+    `ControllerConfig`, `ProtectionLimits`, `Timeline`), so a field added to one of them is
+    accepted here without a second list of keys.
+
+    Raises
+    ------
+    ExperimentError
+        ``"<origin>: <section>: <field>: <rule>"``, one line.
+    """
+
+    def fail(field: str, rule: Any) -> ExperimentError:
+        return ExperimentError(_one_line(f"{origin}: {field}: {rule}"))
+
+    if not isinstance(content, dict):
+        raise ExperimentError(
+            f"{origin}: an experiment is a mapping of the sections {', '.join(SECTIONS)}"
+        )
+    unknown = sorted(map(str, set(content) - set(SECTIONS)))
+    if unknown:
+        raise fail(unknown[0], f"unknown section; known: {', '.join(SECTIONS)}")
+    missing = [name for name in REQUIRED_SECTIONS if name not in content]
+    if missing:
+        raise fail(missing[0], "missing section (required: " + ", ".join(REQUIRED_SECTIONS) + ")")
+
+    def section(name: str, keys=None) -> dict:
+        value = content[name]
+        if value is None:
+            value = {}
         if not isinstance(value, dict):
-            raise ExperimentError(f"{origin}: section {name!r} must be a mapping")
+            raise fail(name, f"must be a mapping, got {type(value).__name__}")
+        unknown = sorted(map(str, set(value) - set(keys))) if keys is not None else []
+        if unknown:
+            raise fail(f"{name}: {unknown[0]}", f"unknown key; known: {', '.join(keys)}")
         return value
 
-    plant = section("plant")
-    unknown = sorted(set(plant) - set(PLANT_KEYS))
-    if unknown:
-        raise ExperimentError(
-            f"{origin}: plant: unknown key(s) {', '.join(unknown)}; known: {', '.join(PLANT_KEYS)}"
-        )
+    for name in ("name", "description"):
+        if name in content and not isinstance(content[name], str):
+            raise fail(name, f"must be a string, got {type(content[name]).__name__}")
+
+    plant = section("plant", PLANT_KEYS)
+    if "kind" not in plant:
+        raise fail("plant: kind", "required (l_filter, lcl_grid_following or grid_forming)")
     try:
         implementation = PlantImplementation.from_mapping(
             {k: plant[k] for k in PlantImplementation.__dataclass_fields__ if k in plant}
         )
     except (TypeError, ValueError) as exc:
-        raise ExperimentError(f"{origin}: plant: {exc}") from exc
+        raise fail("plant", exc) from None
+    controller_section = section("controller")
+    for key in ("plant", "formulation", "plant_parameters"):
+        if key in controller_section:
+            raise fail(
+                f"controller: {key}",
+                "set in the plant section (kind, formulation, parameters), not here",
+            )
+    if "law" not in controller_section:
+        raise fail("controller: law", "required (the control law: hinf, icov or pi)")
+    parameters = plant.get("parameters", {})
+    if parameters is None:
+        parameters = {}
+    if not isinstance(parameters, dict):
+        raise fail("plant: parameters", f"must be a mapping, got {type(parameters).__name__}")
     try:
         controller = ControllerConfig.from_mapping(
             {
-                **section("controller"),
-                "plant": plant.get("kind", "grid_forming"),
+                **controller_section,
+                "plant": plant["kind"],
                 "formulation": plant.get("formulation", "physical"),
-                "plant_parameters": plant.get("parameters") or {},
+                "plant_parameters": parameters,
             }
         )
-    except (ConfigError, TypeError) as exc:
-        raise ExperimentError(f"{origin}: controller/plant: {exc}") from exc
+        model = controller.plant_model()
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise fail("controller/plant", exc) from None
     try:
         protection = ProtectionLimits.from_mapping(section("protection"))
-    except ValueError as exc:
-        raise ExperimentError(f"{origin}: protection: {exc}") from exc
-    timeline_section = section("timeline")
-    model = controller.plant_model()
-    try:
-        timeline = Timeline.from_times(
-            model.exogenous_inputs,
-            controller.sample_time,
-            float(timeline_section["end_time"]),
-            timeline_section.get("events") or [],
+    except (TypeError, ValueError) as exc:
+        raise fail("protection", exc) from None
+    timeline_section = section("timeline", TIMELINE_KEYS)
+    for key in TIMELINE_KEYS:
+        if key not in timeline_section:
+            raise fail(f"timeline: {key}", "required")
+    events = timeline_section["events"]
+    if events is None:
+        events = []
+    if not isinstance(events, list):
+        raise fail("timeline: events", f"must be a list, got {type(events).__name__}")
+    end_time = timeline_section["end_time"]
+    sample_time = controller.sample_time
+    if isinstance(end_time, bool) or not isinstance(end_time, int | float):
+        raise fail("timeline: end_time", f"must be a number of seconds, got {end_time!r}")
+    if math.isfinite(end_time) and end_time / sample_time > MAX_SAMPLES:
+        raise fail(
+            "timeline: end_time",
+            f"at most {MAX_SAMPLES} samples ({MAX_SAMPLES * sample_time:g} s at this rate; "
+            "the recording is kept in memory)",
         )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ExperimentError(f"{origin}: timeline: {exc}") from exc
-    metrics = section("metrics")
+    try:
+        for index, event in enumerate(events):
+            try:
+                Timeline.from_times(model.exogenous_inputs, sample_time, end_time, [event])
+            except (TypeError, ValueError) as exc:
+                if "end_time" in str(exc):
+                    raise
+                raise fail(f"timeline: events[{index}]", exc) from None
+        timeline = Timeline.from_times(model.exogenous_inputs, sample_time, end_time, events)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ExperimentError):
+            raise
+        raise fail("timeline", exc) from None
+    metrics = section("metrics", METRICS_KEYS)
     reference = metrics.get("reference", model.exogenous_inputs[0])
     output = metrics.get("output", model.output_names[1])
     if reference not in model.exogenous_inputs:
-        raise ExperimentError(f"{origin}: metrics: {reference!r} is not an exogenous input")
+        raise fail(
+            "metrics: reference",
+            f"{reference!r} is not an exogenous input of the plant "
+            f"({', '.join(model.exogenous_inputs)})",
+        )
     if output not in model.output_names:
-        raise ExperimentError(f"{origin}: metrics: {output!r} is not an output of the plant")
+        raise fail(
+            "metrics: output",
+            f"{output!r} is not an output of the plant ({', '.join(model.output_names)})",
+        )
+    tolerance = metrics.get("tolerance", 0.02)
+    if (
+        isinstance(tolerance, bool)
+        or not isinstance(tolerance, int | float)
+        or not (math.isfinite(tolerance) and tolerance > 0)
+    ):
+        raise fail("metrics: tolerance", f"must be a positive number, got {tolerance!r}")
     frequencies = {s.frequency_hz for s in timeline.steps if s.signal == reference}
     return Experiment(
         name=str(content.get("name", Path(origin).stem)),
@@ -229,6 +326,6 @@ def experiment_from_mapping(content: Any, origin: str = "<mapping>") -> Experime
         reference=reference,
         output=output,
         frequency_hz=max(frequencies) if frequencies else 0.0,
-        tolerance=float(metrics.get("tolerance", 0.02)),
+        tolerance=float(tolerance),
         source=content,
     )

@@ -36,6 +36,14 @@ MAIN_CURRENT = {"grid_forming": "i", "lcl_grid_following": "i_g"}
 
 #: Outcomes of a run.
 FINISHED, TRIPPED, FAILED = "finished", "tripped", "failed"
+#: The timeline ran to its end, but sample anomalies were counted (refused messages, rows
+#: missing): not a clean run.
+ANOMALOUS = "finished_with_anomalies"
+#: Exit codes of ``run_experiment`` and ``scenario_node`` by outcome (README, "What a run
+#: guarantees"); 2 is a usage error or an invalid experiment file, 5 a scenario process that
+#: died (the report written by run_experiment from its spool), 130 an interrupted command.
+EXIT_CODES = {FINISHED: 0, TRIPPED: 1, ANOMALOUS: 3, FAILED: 4}
+EXIT_USAGE, EXIT_SCENARIO_DIED, EXIT_INTERRUPTED = 2, 5, 130
 
 
 @dataclass
@@ -45,9 +53,10 @@ class RunOutcome:
     Attributes
     ----------
     status : str
-        ``finished`` (the timeline ran to its end), ``tripped`` (the plant's protection or a
-        missing controller stopped it) or ``failed`` (the run could not be made: a refused
-        parameter, a failed synthesis, a timeout).
+        ``finished`` (the timeline ran to its end, no anomaly), ``finished_with_anomalies``
+        (it ran to its end, but messages were refused or rows are missing), ``tripped`` (the
+        plant's protection or a missing controller stopped it) or ``failed`` (the run could
+        not be made: a refused parameter, a failed synthesis, a timeout, a dead process).
     reason : str
         Why it tripped or failed ("" when finished).
     run_id : str
@@ -64,6 +73,11 @@ class RunOutcome:
         on the plant's clock).
     end_sample : int or None
         The last sample the plant reported (event ``sample``).
+    deadlines : dict or None
+        Free-running runs: the deadline policy, the controls that missed their deadline and
+        the worst lateness (wall s).
+    dead_processes : list of str
+        Node processes that died during the run (filled by run_experiment).
     """
 
     status: str
@@ -74,11 +88,13 @@ class RunOutcome:
     diagnostics: list = field(default_factory=list)
     wall_time: dict = field(default_factory=dict)
     end_sample: int | None = None
+    deadlines: dict | None = None
+    dead_processes: list = field(default_factory=list)
 
     @property
     def exit_code(self) -> int:
-        """0 when finished, 1 otherwise."""
-        return 0 if self.status == FINISHED else 1
+        """The process exit code for this outcome (`EXIT_CODES`)."""
+        return EXIT_CODES[self.status]
 
 
 def run_metrics(experiment: Experiment, recording: Recording) -> list[dict]:
@@ -317,6 +333,9 @@ def write_report(
         "status": outcome.status,
         "trip_reason": outcome.reason if outcome.status == TRIPPED else None,
         "failure_reason": outcome.reason if outcome.status == FAILED else None,
+        "anomaly_reason": outcome.reason if outcome.status == ANOMALOUS else None,
+        "dead_processes": outcome.dead_processes,
+        "deadlines": outcome.deadlines,
         "samples_recorded": rows,
         "end_sample": outcome.end_sample,
         "timeline_end_sample": experiment.timeline.end_sample if experiment else None,
@@ -357,7 +376,7 @@ def _thd_if_applicable(
     """The THD comparison, or None and why not ("" for DC runs, where it does not apply)."""
     if experiment.frequency_hz <= 0:
         return None, ""
-    if outcome.status != FINISHED or recording is None or recording.trip_reason is not None:
+    if outcome.status not in (FINISHED, ANOMALOUS) or recording is None or recording.trip_reason:
         return None, f"no THD: the run {outcome.status} before the end of its timeline"
     simulated = experiment.timeline.end_sample * experiment.sample_time
     if simulated > THD_MAX_SIMULATED_S:
@@ -390,6 +409,18 @@ def add_note(directory: str | Path, note: str) -> None:
             page.write_text(page.read_text().rstrip("\n") + f"\n\nNote: {note}\n")
 
 
+def note_dead_process(directory: str | Path, death: str) -> None:
+    """Name a node process that died during the run (``dead_processes`` in metrics.json, a
+    line in summary.md and report.md)."""
+    metrics_path = Path(directory) / "metrics.json"
+    metrics = json.loads(metrics_path.read_text())
+    if death in metrics.get("dead_processes", []):
+        return
+    metrics.setdefault("dead_processes", []).append(death)
+    metrics_path.write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    add_note(directory, f"process died: {death}")
+
+
 def _number(value: Any, digits: int = 4) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "n/a"
@@ -407,8 +438,10 @@ def _summary(metrics: dict, experiment: Experiment | None) -> str:
         FINISHED: "**Finished**: the timeline ran to its end.",
         TRIPPED: f"**Tripped**: {metrics['trip_reason']}",
         FAILED: f"**Failed**: {metrics['failure_reason']}",
+        ANOMALOUS: f"**Finished with anomalies**: {metrics['anomaly_reason']}",
     }[status]
     lines += [headline, ""]
+    lines += _died_and_deadlines(metrics)
     sample_time = metrics["sample_time"]
     recorded = metrics["samples_recorded"]
     if experiment is not None:
@@ -460,6 +493,19 @@ def _summary(metrics: dict, experiment: Experiment | None) -> str:
     return "\n".join(lines)
 
 
+def _died_and_deadlines(metrics: dict) -> list[str]:
+    """The lines on dead processes and missed deadlines (none when there are none)."""
+    lines = [f"- process died: {entry}" for entry in metrics.get("dead_processes") or []]
+    deadlines = metrics.get("deadlines")
+    if deadlines:
+        lines.append(
+            f"- free-running deadlines (policy {deadlines['policy']}): "
+            f"{deadlines['missed']} control(s) missed their deadline, the worst by "
+            f"{1e3 * deadlines['worst_lateness_s']:.3g} ms"
+        )
+    return lines + [""] if lines else []
+
+
 def _percent(value: Any) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "n/a"
@@ -491,9 +537,11 @@ def _page(metrics: dict, experiment: Experiment | None, design: dict | None) -> 
             FINISHED: "**Finished**: the timeline ran to its end.",
             TRIPPED: f"**Tripped**: {metrics['trip_reason']}",
             FAILED: f"**Failed**: {metrics['failure_reason']}",
+            ANOMALOUS: f"**Finished with anomalies**: {metrics['anomaly_reason']}",
         }[status]
     )
     lines.append("")
+    lines += _died_and_deadlines(metrics)
     if experiment is not None:
         sample_time = metrics["sample_time"]
         lines.append(

@@ -6,7 +6,9 @@ Usage::
                    [--params-dir DIR]
 
 ``EXPERIMENT`` is a shipped experiment's name (default ``grid_forming_case_iv``) or a YAML
-file. The report goes to ``DIR`` (default ``reports/<experiment>-<timestamp>``).
+file. The report goes to ``DIR`` (default ``reports/<experiment>-<timestamp>``). The file is
+loaded and validated before any process starts: a bad one ends the command with one line
+naming the file, the field and the rule (exit code 2).
 
 The command picks a ROS domain for its children (``ROS_DOMAIN_ID``: a random free one in
 1..101 unless already set) and keeps discovery on this machine
@@ -15,7 +17,14 @@ The command picks a ROS domain for its children (``ROS_DOMAIN_ID``: a random fre
 --params-file <params-dir>/<node>.yaml`` (``plant.yaml``, ``controller.yaml``,
 ``scenario.yaml``; the directory is ``ros2_ws/params``, found by walking up from the current
 directory and from this file), waits for the scenario to end (bounded), then ends the other
-two by their process ids (SIGINT, then SIGTERM and SIGKILL after a bound).
+two by their process ids (SIGINT, then SIGTERM and SIGKILL after a bound). It prints each
+child's pid.
+
+When the plant or the controller process dies during the run, the scenario is left to end
+by itself for up to `NODE_DEATH_GRACE` seconds (a dead controller trips the plant after its
+``controller_timeout``, and the plant's record reaches the scenario before its final event),
+then stopped; the report names the dead process. When the scenario process dies, the report
+is written here from the record blocks the scenario spooled (``record.spool``).
 
 On a machine with two or more CPUs the plant and the controller share one CPU and the scenario
 gets the others (``--no-pin``: the scheduler places them). In lock-step the two never compute
@@ -25,7 +34,10 @@ for bit. A synthesis that runs during a run shares that CPU too. With ``--compos
 the same three node classes run in this one process under one executor, on the same topics,
 with the same results. The scenario node prints where the report is.
 
-Exit code: 0 when the run finished, 1 when it tripped or failed, 2 on a usage error.
+Exit codes (:mod:`scenario_runner.report`): 0 finished, 1 tripped, 2 usage error or invalid
+experiment file (nothing started), 3 finished with anomalies, 4 failed (the run could not be
+made or completed), 5 the scenario process died (report written from its spool), 130
+interrupted (SIGINT or SIGTERM to this command; the scenario writes its report first).
 """
 
 from __future__ import annotations
@@ -41,9 +53,19 @@ import sys
 import time
 from pathlib import Path
 
-from scenario_runner.experiment import DEFAULT_EXPERIMENT
-from scenario_runner.report import add_note
-from scenario_runner.scenario_node import default_report_dir
+from scenario_runner.experiment import (
+    DEFAULT_EXPERIMENT,
+    Experiment,
+    ExperimentError,
+    load_experiment,
+)
+from scenario_runner.report import (
+    EXIT_INTERRUPTED,
+    EXIT_SCENARIO_DIED,
+    EXIT_USAGE,
+    add_note,
+    note_dead_process,
+)
 
 #: The node processes: (name, module, params file).
 NODES = (
@@ -55,6 +77,23 @@ NODES = (
 STOP_GRACE = (5.0, 3.0)
 #: Wall seconds added to --timeout for start-up, parameters and synthesis.
 START_MARGIN = 180.0
+#: Wall seconds the scenario gets to end by itself once the plant or the controller died
+#: (the plant's controller_timeout, its final record block, the report).
+NODE_DEATH_GRACE = 60.0
+
+
+def describe_exit(name: str, pid: int, code: int, after: float | None = None) -> str:
+    """``"hinf_controller (pid 12) was killed by SIGKILL 3.1 s into the run"``."""
+    if code < 0:
+        try:
+            how = f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            how = f"was killed by signal {-code}"
+    else:
+        how = f"exited with code {code}"
+    when = "" if after is None else f" {after:.1f} s after it started"
+    return f"{name} (pid {pid}) {how}{when}"
+
 
 _domain_locks: dict[int, object] = {}  # lock files of the claimed domains, open for life
 
@@ -178,13 +217,18 @@ def run_processes(
     params_dir: Path,
     env: dict[str, str],
     placement: dict[str, set[int]] | None = None,
+    loaded: Experiment | None = None,
 ) -> int:
-    """The three nodes as separate processes; returns the scenario's exit code.
+    """The three nodes as separate processes; returns the exit code (see the module).
 
     `placement` (see `cpu_placement`) sets each process's CPUs before it starts, so that every
-    thread it creates inherits them.
+    thread it creates inherits them. `loaded` (the validated experiment) lets a report be
+    written from the scenario's spool if the scenario process dies.
     """
     processes: dict[str, subprocess.Popen] = {}
+    started: dict[str, float] = {}
+    dead: list[str] = []
+    reported: set[str] = set()
     try:
         for name, module, params in NODES:
             overrides = None
@@ -195,32 +239,74 @@ def run_processes(
             processes[name] = subprocess.Popen(
                 node_command(module, params_dir / params, overrides), env=env, preexec_fn=pin
             )
+            started[name] = time.monotonic()
+            print(f"run_experiment: {name} pid {processes[name].pid}", file=sys.stderr)
         scenario = processes["scenario_runner"]
         deadline = time.monotonic() + timeout + START_MARGIN
+        stop_at = None
         interrupted = None
         while scenario.poll() is None:
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline and interrupted is None:
                 interrupted = f"the scenario did not end within {timeout + START_MARGIN:g} s"
+                stop_at = now
             for name in ("inverter_plant", "hinf_controller"):
-                code = processes[name].poll()
-                if code is not None and interrupted is None:
-                    interrupted = f"{name} exited early with code {code}"
-            if interrupted:
-                print(f"run_experiment: {interrupted}; stopping the scenario", file=sys.stderr)
+                process = processes[name]
+                code = process.poll()
+                if code is not None and name not in reported:
+                    reported.add(name)
+                    death = describe_exit(name, process.pid, code, now - started[name])
+                    dead.append(death)
+                    print(
+                        f"run_experiment: {death}; the scenario gets up to "
+                        f"{NODE_DEATH_GRACE:g} s to end by itself",
+                        file=sys.stderr,
+                    )
+                    if stop_at is None:
+                        stop_at = now + NODE_DEATH_GRACE
+            if stop_at is not None and now >= stop_at:
+                reason = interrupted or f"{dead[0]}; the scenario did not end by itself"
+                print(f"run_experiment: {reason}; stopping the scenario", file=sys.stderr)
                 stop_process(scenario, (30.0, 5.0))
-                if Path(report_dir, "metrics.json").is_file():
-                    add_note(report_dir, f"run_experiment stopped the scenario: {interrupted}")
+                interrupted = interrupted or reason
                 break
             time.sleep(0.1)
         code = scenario.returncode
-        if placement and Path(report_dir, "metrics.json").is_file():
-            add_note(report_dir, _placement_note(placement))
-        return 1 if interrupted or code is None else code
+        report = Path(report_dir, "metrics.json").is_file()
+        if (code is not None and code < 0) or not Path(report_dir, "summary.md").is_file():
+            death = describe_exit("scenario_runner", scenario.pid, code)
+            dead.append(death)
+            print(f"run_experiment: {death}", file=sys.stderr)
+            report = _report_from_spool(report_dir, loaded, death)
+            code = EXIT_SCENARIO_DIED
+        if report:
+            for death in dead:
+                note_dead_process(report_dir, death)
+            if interrupted:
+                add_note(report_dir, f"run_experiment stopped the scenario: {interrupted}")
+            if placement:
+                add_note(report_dir, _placement_note(placement))
+        return 4 if interrupted and code in (0, 3) else code
     except KeyboardInterrupt:
-        return 1
+        scenario = processes.get("scenario_runner")
+        if scenario is not None:
+            stop_process(scenario, (30.0, 5.0))  # SIGINT: it writes its report
+        return EXIT_INTERRUPTED
     finally:
         for process in processes.values():
             stop_process(process)
+
+
+def _report_from_spool(report_dir: str, experiment: Experiment | None, death: str) -> bool:
+    """The report of a run whose scenario process died, from its spool; True if written."""
+    from scenario_runner.scenario_node import SPOOL_NAME, report_from_spool
+
+    spool = Path(report_dir, SPOOL_NAME)
+    if experiment is None:
+        return False
+    report_from_spool(report_dir, experiment, spool, f"{death} during the run")
+    print(f"report: {report_dir} (written by run_experiment)", file=sys.stderr)
+    return True
 
 
 def _placement_note(placement: dict[str, set[int]]) -> str:
@@ -303,17 +389,31 @@ def main(argv: list[str] | None = None) -> int:
         params_dir = find_params_dir(args.params_dir)
     except FileNotFoundError as exc:
         parser.error(str(exc))
+    try:  # before any process starts
+        loaded = load_experiment(args.experiment)
+    except ExperimentError as exc:
+        print(f"run_experiment: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    from scenario_runner.scenario_node import default_report_dir
+
     report_dir = str(Path(args.report_dir or default_report_dir(args.experiment)).resolve())
+    signal.signal(signal.SIGTERM, _interrupt)
     if args.composed:
         code = run_composed(args.experiment, report_dir, args.timeout, params_dir)
     else:
         env = ros_environment()
         placement = cpu_placement(not args.no_pin)
-        code = run_processes(args.experiment, report_dir, args.timeout, params_dir, env, placement)
+        code = run_processes(
+            args.experiment, report_dir, args.timeout, params_dir, env, placement, loaded
+        )
     if not Path(report_dir, "summary.md").is_file():
         print(f"run_experiment: no report was written (expected in {report_dir})", file=sys.stderr)
-        code = code or 1
+        code = code or 4
     return code
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM as SIGINT: the scenario is stopped, its report written
 
 
 if __name__ == "__main__":

@@ -7,7 +7,16 @@ reason); call ``/hinf_controller/synthesize`` (bounded by the experiment's
 record the plant's ``/inverter/record`` blocks (every signal of every sample) and every other
 topic of the run until the plant's ``finished`` or ``tripped`` event (or ``run_timeout``);
 write the report folder (:mod:`scenario_runner.report`) and the run's MCAP file. The process exits
-with 0 when the run finished, 1 when it tripped or failed, and prints the report's path.
+with the outcome's code (:data:`scenario_runner.report.EXIT_CODES`: 0 finished, 1 tripped, 3
+finished with anomalies, 4 failed) and prints the report's path.
+
+While the run goes, every record block is also appended, as it arrives, to ``record.spool``
+in the report folder (:class:`RecordSpool`): if this process dies, ``run_experiment`` writes
+the report from it. A report written normally removes it.
+
+A run is clean (``finished``) only if the plant, the controller and the recorder counted no
+anomaly: the controller's counters come from its ``run <id> ended`` diagnostic, waited for
+(bounded) after the plant's final event.
 
 Parameters: ``experiment`` (a shipped experiment's name or a YAML path), ``report_dir`` (""
 means ``reports/<experiment>-<timestamp>``), ``run_timeout`` (wall s for the run itself),
@@ -23,6 +32,7 @@ import functools
 import heapq
 import json
 import math
+import struct
 import sys
 import threading
 import time
@@ -79,7 +89,15 @@ from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment, ExperimentError, load_experiment
 from scenario_runner.mcap_log import McapLog
 from scenario_runner.progress import ProgressLine
-from scenario_runner.report import FAILED, FINISHED, TRIPPED, RunOutcome, add_note, write_report
+from scenario_runner.report import (
+    ANOMALOUS,
+    FAILED,
+    FINISHED,
+    TRIPPED,
+    RunOutcome,
+    add_note,
+    write_report,
+)
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
@@ -87,6 +105,10 @@ _MAX_DIAGNOSTICS = 200
 _REPLY_RETRY = 3.0
 #: Wall seconds to wait for the last record rows once the plant's final event has arrived.
 _ROWS_GRACE = 10.0
+#: Wall seconds to wait for the controller's counters once the plant's final event has arrived.
+_COUNTERS_GRACE = 3.0
+#: The file in the report folder the record blocks are spooled to while the run goes.
+SPOOL_NAME = "record.spool"
 #: The topics a run's MCAP file holds as received (topic, type, QoS); the sample-rate topics
 #: are written from the record (see `ScenarioNode._write_mcap`).
 TAPPED_TOPICS = (
@@ -150,6 +172,7 @@ class _StreamLayout:
     control_inputs: tuple[str, ...]
     record_names: tuple[str, ...]
     sample_time: float
+    run_id: str
 
 
 def _log_time(entry: tuple) -> int:
@@ -165,9 +188,9 @@ def sample_rate_messages(recorder: _Recorder, layout: _StreamLayout):
     bytes, log time ns)`` in sample order, at the wall time the plant applied the sample.
     """
     kind = "sensor_msgs/msg/JointState"
-    measurement = NamedArray(layout.measurements)
-    control = NamedArray(layout.control_inputs)
-    state = NamedArray(layout.record_names, include_sample=False)
+    measurement = NamedArray(layout.measurements, frame_id=layout.run_id)
+    control = NamedArray(layout.control_inputs, frame_id=layout.run_id)
+    state = NamedArray(layout.record_names, include_sample=False, frame_id=layout.run_id)
     columns = list(layout.measurement_columns)
     n_control = len(layout.control_inputs)
     for row, wall in zip(recorder.data[: recorder.rows], recorder.wall_time, strict=False):
@@ -179,6 +202,64 @@ def sample_rate_messages(recorder: _Recorder, layout: _StreamLayout):
         yield MEASUREMENT_TOPIC, kind, measurement.encode(k, row[columns], k, ts), wall_ns
         yield CONTROL_TOPIC, kind, control.encode(k, row[-n_control:], k, ts), wall_ns
         yield STATE_TOPIC, kind, state.encode_row(row, k, ts), wall_ns
+
+
+class RecordSpool:
+    """The record blocks of a run, appended to a file as they arrive.
+
+    The file is a JSON line (``run_id``, ``experiment``) and then each serialized block as a
+    4-byte little-endian length and the bytes, written unbuffered: what the process received
+    is in the file even if it is killed.
+
+    Parameters
+    ----------
+    path : str or Path
+    header : dict
+    """
+
+    def __init__(self, path: str | Path, header: dict):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb", buffering=0)  # noqa: SIM115 - closed by close()
+        self._file.write(json.dumps(header).encode() + b"\n")
+
+    def add(self, data: bytes) -> None:
+        self._file.write(struct.pack("<I", len(data)) + bytes(data))
+
+    def close(self) -> None:
+        self._file.close()
+
+    @staticmethod
+    def read(path: str | Path) -> tuple[dict, list[bytes]]:
+        """The header and the complete blocks of a spool (a block cut short is dropped)."""
+        content = Path(path).read_bytes()
+        line, _, rest = content.partition(b"\n")
+        header = json.loads(line)
+        blocks, at = [], 0
+        while at + 4 <= len(rest):
+            (size,) = struct.unpack_from("<I", rest, at)
+            if at + 4 + size > len(rest):
+                break
+            blocks.append(rest[at + 4 : at + 4 + size])
+            at += 4 + size
+        return header, blocks
+
+
+def stream_layout(experiment: Experiment, run_id: str) -> _StreamLayout:
+    """Where an experiment's sample-rate values are in its recorded rows."""
+    config = experiment.controller
+    model = config.plant_model()
+    loop = SampleLoop(
+        model, experiment.timeline, experiment.protection, config.computation_delay_samples
+    )
+    return _StreamLayout(
+        model.measurements,
+        loop.measurement_columns,
+        model.control_inputs,
+        loop.record_names,
+        experiment.sample_time,
+        run_id,
+    )
 
 
 class _Recorder:
@@ -278,6 +359,8 @@ class ScenarioNode(Node):
         self._collect_diagnostics = False
         self._abort_reason: str | None = None
         self._abort = threading.Event()
+        self._controller_final: dict | None = None
+        self._spool: RecordSpool | None = None
         self.report_path: Path | None = None
 
     # --- callbacks (executor thread) -------------------------------------------------------
@@ -286,6 +369,9 @@ class ScenarioNode(Node):
         recorder = self._recorder
         if recorder is not None:
             recorder.add(message)
+            spool = self._spool
+            if spool is not None:
+                spool.add(message)
 
     def _on_tap(self, topic: str, message_type: str, message: bytes) -> None:
         tap = self._tap
@@ -306,6 +392,10 @@ class ScenarioNode(Node):
         if not self._collect_diagnostics:
             return
         for status in message.status:
+            if status.name.startswith(CONTROLLER_NODE) and status.message.startswith(
+                f"run {self._run_id} ended"
+            ):
+                self._controller_final = {kv.key: kv.value for kv in status.values}
             if status.level in (DiagnosticStatus.WARN, DiagnosticStatus.ERROR):
                 if len(self._diagnostics) < _MAX_DIAGNOSTICS:
                     self._diagnostics.append(
@@ -382,7 +472,7 @@ class ScenarioNode(Node):
         except ExperimentError as exc:
             outcome = RunOutcome(FAILED, str(exc))
         else:
-            outcome, recorder = self._run(experiment, wall)
+            outcome, recorder = self._run(experiment, wall, report_dir)
         wall["total"] = time.monotonic() - started
         outcome.wall_time = wall
         outcome.diagnostics = list(self._diagnostics)
@@ -392,6 +482,10 @@ class ScenarioNode(Node):
         self.report_path = write_report(report_dir, experiment, recording, outcome, name)
         if self._tap is not None:
             self._write_mcap(self.report_path / "run.mcap", recorder)
+        if self._spool is not None:  # the report holds what it held
+            self._spool.close()
+            self._spool.path.unlink(missing_ok=True)
+            self._spool = None
         self.get_logger().info(
             f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''}; "
             f"report in {self.report_path}"
@@ -416,7 +510,9 @@ class ScenarioNode(Node):
             "and the controller published, at the wall time the plant applied each sample",
         )
 
-    def _run(self, experiment: Experiment, wall: dict) -> tuple[RunOutcome, _Recorder | None]:
+    def _run(
+        self, experiment: Experiment, wall: dict, report_dir: str
+    ) -> tuple[RunOutcome, _Recorder | None]:
         start_timeout = float(self._parameter("start_timeout"))
         t0 = time.monotonic()
         for node, values in (
@@ -447,23 +543,13 @@ class ScenarioNode(Node):
             return RunOutcome(FAILED, reason, design=answer), None
         design = answer
 
-        config = experiment.controller
-        model = config.plant_model()
-        layout = SampleLoop(
-            model,
-            experiment.timeline,
-            experiment.protection,
-            config.computation_delay_samples,
-        )
-        self._layout = _StreamLayout(
-            model.measurements,
-            layout.measurement_columns,
-            model.control_inputs,
-            layout.record_names,
-            experiment.sample_time,
-        )
-        recorder = _Recorder(layout.record_names, experiment.timeline.end_sample)
         run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
+        self._layout = stream_layout(experiment, run_id)
+        recorder = _Recorder(self._layout.record_names, experiment.timeline.end_sample)
+        self._spool = RecordSpool(
+            Path(report_dir) / SPOOL_NAME, {"run_id": run_id, "experiment": experiment.name}
+        )
+        self._controller_final = None
         self._events = {}
         self._event_arrived.clear()
         self._run_id = run_id
@@ -506,6 +592,9 @@ class ScenarioNode(Node):
             deadline = time.monotonic() + _ROWS_GRACE
             while recorder.count < rows and time.monotonic() < deadline:
                 time.sleep(0.01)
+            deadline = time.monotonic() + _COUNTERS_GRACE
+            while self._controller_final is None and time.monotonic() < deadline:
+                time.sleep(0.01)
         self._collect_diagnostics = False
         self._recorder = None
         recorder.decode()
@@ -520,6 +609,7 @@ class ScenarioNode(Node):
             outcome.anomalies.update(
                 {f"plant_{k}": v for k, v in (final.get("anomalies") or {}).items()}
             )
+            outcome.deadlines = final.get("deadlines")
         # The loop's own rate: rows per wall second between the first and the last row (the
         # plant's clock), without the start-up and the end of the run.
         applied = recorder.wall_time[np.isfinite(recorder.wall_time)]
@@ -527,6 +617,24 @@ class ScenarioNode(Node):
             wall["samples_per_second"] = (len(applied) - 1) / (applied[-1] - applied[0])
         outcome.anomalies.update({f"recorder_{k}": v for k, v in recorder.anomalies.items()})
         outcome.anomalies.update(self._controller_anomalies())
+        if final is not None and self._controller_final is None:
+            outcome.diagnostics.append(
+                {
+                    "name": SCENARIO_NODE,
+                    "level": "warn",
+                    "message": f"the controller's counters of run {run_id} did not arrive "
+                    f"within {_COUNTERS_GRACE:g} s (controller process gone?)",
+                    "values": {},
+                }
+            )
+        counted = {k: v for k, v in outcome.anomalies.items() if v}
+        if outcome.status == FINISHED and counted:
+            outcome.status = ANOMALOUS
+            outcome.reason = (
+                "the timeline ran to its end, but "
+                + ", ".join(f"{k} = {v}" for k, v in counted.items())
+                + " (each refused message changed nothing; the run is still not clean)"
+            )
         return outcome, recorder
 
     def _wait_event(
@@ -549,17 +657,50 @@ class ScenarioNode(Node):
         return None
 
     def _controller_anomalies(self) -> dict:
-        """The latest counters the controller published on /diagnostics during the run."""
+        """The controller's counters of this run: its ``run <id> ended`` diagnostic, else the
+        latest it published with an anomaly."""
         latest: dict[str, int] = {}
-        for entry in self._diagnostics:
-            if entry["name"].startswith(CONTROLLER_NODE):
-                for key, value in entry["values"].items():
-                    if key.endswith("measurements") or key == "measurements_without_controller":
-                        try:
-                            latest[f"controller_{key}"] = int(value)
-                        except ValueError:
-                            pass
+        sources = [
+            entry["values"]
+            for entry in self._diagnostics
+            if entry["name"].startswith(CONTROLLER_NODE)
+            and entry["values"].get("run_id") == self._run_id
+        ]
+        if self._controller_final is not None:
+            sources.append(self._controller_final)
+        for values in sources:
+            for key, value in values.items():
+                if key.endswith("measurements") or key == "measurements_without_controller":
+                    try:
+                        latest[f"controller_{key}"] = int(value)
+                    except ValueError:
+                        pass
         return latest
+
+
+def report_from_spool(
+    report_dir: str | Path, experiment: Experiment, spool: Path, reason: str
+) -> Path:
+    """The report of a run whose scenario process died: the rows it had spooled.
+
+    The outcome is ``failed`` with `reason`; the spool is removed once the report holds it.
+    """
+    header, blocks = RecordSpool.read(spool) if spool.is_file() else ({}, [])
+    recorder = _Recorder(stream_layout(experiment, "").record_names, experiment.timeline.end_sample)
+    for block in blocks:
+        recorder.add(block)
+    recorder.decode()
+    outcome = RunOutcome(FAILED, reason, run_id=str(header.get("run_id", "")))
+    outcome.anomalies.update({f"recorder_{k}": v for k, v in recorder.anomalies.items()})
+    recording = recorder.recording(None) if recorder.rows > 0 else None
+    path = write_report(report_dir, experiment, recording, outcome, experiment.name)
+    add_note(
+        path,
+        f"written by run_experiment from {len(blocks)} record block(s) ({recorder.valid} rows) "
+        f"the scenario had spooled to {SPOOL_NAME}; no run.mcap, no controller counters",
+    )
+    spool.unlink(missing_ok=True)
+    return path
 
 
 def default_report_dir(experiment: str) -> str:
