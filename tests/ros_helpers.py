@@ -243,3 +243,22 @@ def assert_same_run(ros: Recording, reference: Recording, rtol: float = 1e-9) ->
     error = float(np.max(np.abs(ros.data - reference.data) / scale)) if ros.data.size else 0.0
     assert error <= rtol, f"max relative error {error:.3g} > {rtol:g}"
     return error
+
+
+def read_with_rosbags(path: Path) -> dict[str, list]:
+    """Every message of an MCAP file, read and deserialized by rosbags (a strict reader: a
+    message whose CDR size does not match its content is refused), by topic."""
+    from rosbags.rosbag2.storage_mcap import McapReader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    reader = McapReader(Path(path))
+    reader.open()
+    try:
+        topics: dict[str, list] = {}
+        for connection, _, data in reader.messages(reader.connections):
+            message = typestore.deserialize_cdr(bytes(data), connection.msgtype)
+            topics.setdefault(connection.topic, []).append(message)
+    finally:
+        reader.close()
+    return topics

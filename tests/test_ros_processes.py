@@ -26,6 +26,7 @@ from ros_helpers import (  # noqa: F401 - fixtures
     assert_same_run,
     call,
     processes,
+    read_with_rosbags,
     report,
     ros_context,
     ros_env,
@@ -237,6 +238,27 @@ def assert_mcap_holds_the_run(path: Path, recording, experiment, tapped) -> None
                 message.header.stamp.nanosec,
             )
     assert "/scenario/timeline" in topics and "/inverter/event" in topics
+    assert_rosbags_reads_the_run(path, recording, experiment, sum(map(len, topics.values())))
+
+
+def assert_rosbags_reads_the_run(path: Path, recording, experiment, count=None) -> None:
+    """rosbags (a strict reader) reads every message of the file, with the recorded values
+    and the run id in every sample-rate message."""
+    topics = read_with_rosbags(path)
+    if count is not None:
+        assert sum(map(len, topics.values())) == count
+    model = experiment.controller.plant_model()
+    measured = [recording.names.index(name) for name in model.measurements]
+    (timeline,) = topics["/scenario/timeline"]
+    run_id = json.loads(timeline.data)["run_id"]
+    for topic, columns in (
+        ("/inverter/state", slice(None)),
+        (MEASUREMENT_TOPIC, [0, *measured]),
+        (CONTROL_TOPIC, [0, -1]),
+    ):
+        values = np.array([m.position for m in topics[topic]])
+        assert np.array_equal(values, recording.data[:, columns]), topic
+        assert {m.header.frame_id for m in topics[topic]} == {run_id}, topic
 
 
 def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):  # noqa: F811
