@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import signal
 import sys
 import threading
 from pathlib import Path
@@ -52,8 +53,9 @@ from scenario_runner.experiment import load_experiment
 pytestmark = pytest.mark.ros
 
 FULL = os.environ.get("INVERTER_FULL_RUNS") == "1"
-#: Wall seconds a whole run may take here (start-up, two syntheses, the run).
-RUN_LIMIT = 400.0 if FULL else 150.0
+#: Wall seconds a whole run may take here (start-up, two syntheses, the run, the report; a
+#: shared 2-core machine under load takes minutes).
+RUN_LIMIT = 600.0 if FULL else 400.0
 
 
 def experiment_file(tmp_path: Path, name: str, edit=None) -> Path:
@@ -415,20 +417,152 @@ def test_unstable_controller_trips_on_over_current(processes, tmp_path):  # noqa
     assert np.array_equal(ros.data, reference.data)
 
 
-def test_free_running_run_finishes(processes, tmp_path):  # noqa: F811
+def burn_cpus(processes, count=2):  # noqa: F811
+    """`count` CPU-burning processes beside the test (ended by pid at teardown)."""
+    for n in range(count):
+        processes.start_command(f"burner-{n}", [sys.executable, "-c", "while True: pass"])
+
+
+def test_free_running_run_waits_for_late_controls_and_equals_lockstep(processes, tmp_path):  # noqa: F811
+    """Deadline policy ``wait`` (the default): under load (two CPU burners beside the run) the
+    plant never outruns the controller; the run equals the lock-step run bit for bit, and the
+    report counts the missed deadlines."""
+
     # 0.05 s simulated at 5 % of real time: about 1 s of wall time.
     def short(source):
         source["timeline"]["end_time"] = 0.05
         source["timeline"]["events"] = source["timeline"]["events"][:1]
 
     path = experiment_file(tmp_path, "grid_forming_case_iv", short)
+    _, _, reference = reference_run(path)
+    burn_cpus(processes)
     report_dir = tmp_path / "report"
     processes.plant(mode="free_running", real_time_factor=0.05)
     processes.controller()
     scenario = processes.scenario(path, report_dir)
     assert wait_scenario(processes, scenario) == 0, processes.logs()
-    metrics, _, ros = report(report_dir)
+    metrics, summary, ros = report(report_dir)
     assert metrics["status"] == "finished", metrics["reason"]
-    assert len(ros.data) == 1001, (len(ros.data), metrics["anomalies"])
-    assert np.array_equal(ros.column("sample"), np.arange(1001.0)), metrics["anomalies"]
-    assert 0.5 < metrics["wall_time"]["run"] < 30, metrics["wall_time"]
+    assert np.array_equal(ros.data, reference.data), "not the lock-step run"
+    deadlines = metrics["deadlines"]
+    assert deadlines["policy"] == "wait" and deadlines["missed"] >= 0, deadlines
+    assert "free-running deadlines (policy wait)" in summary
+    assert 0.5 < metrics["wall_time"]["run"] < 60, metrics["wall_time"]
+    print(f"free-running under two CPU burners: {deadlines}")
+
+
+# --- faults: injected messages, killed processes --------------------------------------------
+
+
+def inject_measurement(node, sample: int, run_id: str) -> None:
+    from sensor_msgs.msg import JointState
+
+    publisher = node.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+    assert wait_until(lambda: publisher.get_subscription_count() > 0, 10)
+    message = JointState(name=["sample", "v_err", "i", "i_inv"], position=[float(sample), 0, 0, 0])
+    message.header.frame_id = run_id
+    publisher.publish(message)
+
+
+def test_a_reset_injected_mid_run_is_refused_and_the_run_is_not_clean(
+    processes,  # noqa: F811
+    watcher,
+    tmp_path,
+):
+    def longer(source):
+        source["timeline"]["end_time"] = 1.0
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
+    experiment, _, reference = reference_run(path)
+    report_dir = tmp_path / "report"
+    _, _, scenario = run_three_processes(processes, path, report_dir)
+    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 200), (
+        processes.logs()
+    )
+    (run_id,) = {e["run_id"] for e in watcher.events if e["event"] == "started"}
+    inject_measurement(watcher.node, 0, "")  # a reset from nowhere
+    inject_measurement(watcher.node, 0, run_id)  # a reset claiming to be the run
+    assert not watcher.seen("finished"), "the run ended before the injection"
+    assert wait_scenario(processes, scenario) == 3, processes.logs()
+    metrics, summary, ros = report(report_dir)
+    assert metrics["status"] == "finished_with_anomalies", metrics["status"]
+    anomalies = metrics["anomalies"]
+    assert anomalies["controller_foreign_measurements"] == 1, anomalies
+    assert anomalies["controller_out_of_order_measurements"] == 1, anomalies
+    assert "Finished with anomalies" in summary
+    assert np.array_equal(ros.data, reference.data), "a refused message changed the run"
+
+
+def child_pid(runner, name: str, timeout: float = 60.0) -> int:
+    """The pid run_experiment printed for one of its node processes."""
+    pattern = f"run_experiment: {name} pid "
+    assert wait_until(lambda: pattern in runner.log(), timeout, 0.1), runner.log()
+    line = next(x for x in runner.log().splitlines() if x.startswith(pattern))
+    return int(line[len(pattern) :])
+
+
+def start_run_experiment(processes, path: Path, report_dir: Path):  # noqa: F811
+    command = [sys.executable, "-m", "scenario_runner.run_experiment", str(path)]
+    command += ["--report-dir", str(report_dir), "--params-dir", str(REPO / "ros2_ws/params")]
+    return processes.start_command("run_experiment", command)
+
+
+def test_killed_controller_keeps_every_applied_row_and_names_the_dead_process(
+    processes,  # noqa: F811
+    watcher,
+    tmp_path,
+):
+    def longer(source):
+        source["timeline"]["end_time"] = 2.0
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
+    experiment, _, reference = reference_run(path)
+    report_dir = tmp_path / "report"
+    runner = start_run_experiment(processes, path, report_dir)
+    controller = child_pid(runner, "hinf_controller")
+    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.2, 300), (
+        runner.log()
+    )
+    os.kill(controller, signal.SIGKILL)  # a process run_experiment started, by its pid
+    assert wait_scenario(processes, runner) == 1, runner.log()
+    metrics, summary, ros = report(report_dir)
+    assert metrics["status"] == "tripped", (metrics["status"], metrics["failure_reason"])
+    reason = metrics["trip_reason"]
+    assert "no control for sample" in reason and "rows arrived" not in reason, reason
+    (death,) = metrics["dead_processes"]
+    assert death.startswith(f"hinf_controller (pid {controller}) was killed by SIGKILL"), death
+    assert "hinf_controller" in summary and "SIGKILL" in summary
+    # Every row the plant applied: as many as the tripping sample's index, all as simulated.
+    rows = len(ros.data)
+    assert rows == metrics["end_sample"] and 4000 <= rows < 40001, (rows, metrics["end_sample"])
+    assert np.array_equal(ros.data, reference.data[:rows])
+    topics = read_with_rosbags(report_dir / "run.mcap")
+    assert len(topics["/inverter/state"]) == rows
+    assert np.array_equal(np.array([m.position for m in topics["/inverter/state"]]), ros.data)
+
+
+def test_killed_scenario_still_gives_a_report_saying_what_died(
+    processes,  # noqa: F811
+    watcher,
+    tmp_path,
+):
+    def longer(source):
+        source["timeline"]["end_time"] = 2.0
+
+    path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
+    report_dir = tmp_path / "report"
+    runner = start_run_experiment(processes, path, report_dir)
+    scenario = child_pid(runner, "scenario_runner")
+    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.2, 300), (
+        runner.log()
+    )
+    os.kill(scenario, signal.SIGKILL)
+    assert wait_scenario(processes, runner) == 5, runner.log()
+    metrics, summary, ros = report(report_dir)
+    assert metrics["status"] == "failed"
+    death = f"scenario_runner (pid {scenario}) was killed by SIGKILL"
+    assert metrics["failure_reason"].startswith(death), metrics["failure_reason"]
+    assert metrics["dead_processes"] == [death]
+    assert ros is not None and len(ros.data) >= 1000, "the spooled rows are in the report"
+    assert np.array_equal(ros.column("sample"), np.arange(len(ros.data)))
+    assert not (report_dir / "record.spool").exists()

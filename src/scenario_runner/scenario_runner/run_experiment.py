@@ -75,11 +75,15 @@ NODES = (
 )
 #: Wall seconds a node gets to end after SIGINT, then after SIGTERM.
 STOP_GRACE = (5.0, 3.0)
+#: Wall seconds the scenario gets to write its report after SIGINT, then after SIGTERM.
+SCENARIO_STOP_GRACE = (120.0, 10.0)
 #: Wall seconds added to --timeout for start-up, parameters and synthesis.
 START_MARGIN = 180.0
-#: Wall seconds the scenario gets to end by itself once the plant or the controller died
-#: (the plant's controller_timeout, its final record block, the report).
-NODE_DEATH_GRACE = 60.0
+#: Wall seconds the scenario gets, once the plant or the controller died, to receive the
+#: plant's final event (a dead controller trips the plant after its controller_timeout, and
+#: the plant's last record block goes out before that event); once it has, it writes its
+#: report within the command's overall bound.
+NODE_DEATH_GRACE = 30.0
 
 
 def describe_exit(name: str, pid: int, code: int, after: float | None = None) -> str:
@@ -225,6 +229,8 @@ def run_processes(
     thread it creates inherits them. `loaded` (the validated experiment) lets a report be
     written from the scenario's spool if the scenario process dies.
     """
+    from scenario_runner.scenario_node import FINAL_EVENT_NAME
+
     processes: dict[str, subprocess.Popen] = {}
     started: dict[str, float] = {}
     dead: list[str] = []
@@ -264,10 +270,16 @@ def run_processes(
                     )
                     if stop_at is None:
                         stop_at = now + NODE_DEATH_GRACE
+            if (
+                stop_at is not None
+                and not interrupted
+                and Path(report_dir, FINAL_EVENT_NAME).exists()
+            ):
+                stop_at = None  # the final event is in: the report is being written
             if stop_at is not None and now >= stop_at:
                 reason = interrupted or f"{dead[0]}; the scenario did not end by itself"
                 print(f"run_experiment: {reason}; stopping the scenario", file=sys.stderr)
-                stop_process(scenario, (30.0, 5.0))
+                stop_process(scenario, SCENARIO_STOP_GRACE)  # SIGINT: it writes its report
                 interrupted = interrupted or reason
                 break
             time.sleep(0.1)
@@ -290,7 +302,7 @@ def run_processes(
     except KeyboardInterrupt:
         scenario = processes.get("scenario_runner")
         if scenario is not None:
-            stop_process(scenario, (30.0, 5.0))  # SIGINT: it writes its report
+            stop_process(scenario, SCENARIO_STOP_GRACE)  # SIGINT: it writes its report
         return EXIT_INTERRUPTED
     finally:
         for process in processes.values():

@@ -107,8 +107,10 @@ _REPLY_RETRY = 3.0
 _ROWS_GRACE = 10.0
 #: Wall seconds to wait for the controller's counters once the plant's final event has arrived.
 _COUNTERS_GRACE = 3.0
-#: The file in the report folder the record blocks are spooled to while the run goes.
+#: The file in the report folder the record blocks are spooled to while the run goes, and the
+#: one written when the plant's final event has arrived (the report is being made).
 SPOOL_NAME = "record.spool"
+FINAL_EVENT_NAME = "record.spool.end"
 #: The topics a run's MCAP file holds as received (topic, type, QoS); the sample-rate topics
 #: are written from the record (see `ScenarioNode._write_mcap`).
 TAPPED_TOPICS = (
@@ -485,6 +487,7 @@ class ScenarioNode(Node):
         if self._spool is not None:  # the report holds what it held
             self._spool.close()
             self._spool.path.unlink(missing_ok=True)
+            Path(report_dir, FINAL_EVENT_NAME).unlink(missing_ok=True)
             self._spool = None
         self.get_logger().info(
             f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''}; "
@@ -579,6 +582,8 @@ class ScenarioNode(Node):
             ("finished", "tripped"), "started", start_timeout, run_timeout, show_progress
         )
         progress.close()
+        if final is not None:  # run_experiment: the run is over, the report is being made
+            Path(report_dir, FINAL_EVENT_NAME).write_text(json.dumps(final))
         wall["run"] = time.monotonic() - t0
         outcome = RunOutcome(FAILED, "", run_id=run_id, design=design)
         if final is None:
