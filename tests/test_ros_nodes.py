@@ -5,6 +5,7 @@ running controller in place."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import threading
@@ -362,6 +363,49 @@ def test_free_running_plant_applies_each_answer_one_period_later(plant):
     assert [row[0] for row in rows] == [float(k) for k in range(16)]
     applied = [row[-1] for row in rows]  # command_v_inv of each sample
     assert applied == [float(k) for k in range(16)], applied
+
+
+@pytest.mark.parametrize("policy", ["wait", "hold"])
+def test_free_running_deadline_policies(plant, policy):
+    """A control that misses its deadline is counted; ``wait`` applies it when it comes (the
+    lock-step result), ``hold`` applies the last control received instead."""
+    from sensor_msgs.msg import JointState
+
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    assert set_parameter(node, "mode", "free_running").successful
+    assert set_parameter(node, "deadline_policy", policy).successful
+    assert not set_parameter(node, "deadline_policy", "skip").successful
+    # 2e-4 s samples at 0.5 % of real time: a sample every 40 ms of wall time.
+    assert set_parameter(node, "real_time_factor", 0.005).successful
+    codec = NamedArray(["i_err"], frame_id="run-late")
+    timers = []
+
+    def answer(data):  # the control for sample k is k volts; sample 3's comes 100 ms late
+        sample = int(codec.decode(data)[0])
+        reply = functools.partial(send_control, harness, sample, float(sample), run_id="run-late")
+        if sample == 3:
+            timers.append(threading.Timer(0.1, reply))
+            timers[-1].start()
+        else:
+            reply()
+
+    harness.node.create_subscription(JointState, MEASUREMENT_TOPIC, answer, STREAM_QOS, raw=True)
+    start_run(harness, "run-late", l_filter_timeline(end_sample=8))
+    assert wait_until(lambda: harness.events("finished", "run-late"), 10)
+    for timer in timers:
+        timer.join(5)
+    with harness.lock:
+        applied = [row[-1] for _, row in harness.received["state"]]
+    (event,) = harness.events("finished", "run-late")
+    deadlines = event["deadlines"]
+    assert deadlines["policy"] == policy and deadlines["missed"] >= 1, deadlines
+    assert deadlines["worst_lateness_s"] > 0.04, deadlines  # 100 ms after, 40 ms allowed
+    if policy == "wait":
+        assert applied == [float(k) for k in range(9)], applied
+    else:  # sample 3 got an earlier sample's control; none got a later one's
+        assert applied[3] < 3.0 and all(u <= k for k, u in enumerate(applied)), applied
+    assert event["anomalies"]["duplicate_controls"] == 0, event["anomalies"]
 
 
 def test_plant_refuses_a_timeline_that_does_not_fit(plant):

@@ -47,6 +47,7 @@ effect at the next timeline: a run in progress is never changed.
 
 from __future__ import annotations
 
+import collections
 import math
 import sys
 import time
@@ -295,6 +296,7 @@ class _Run:
         # the pending sample, the last control received (hold), the wall period of a sample.
         self.published = -1
         self.answered = -1
+        self.answered_recently: collections.deque[int] = collections.deque(maxlen=1000)
         self.answer = np.zeros(self.n_control)
         self.held = np.zeros(self.n_control)
         self.held_sample = -1
@@ -571,14 +573,17 @@ class PlantNode(Node):
         now = time.monotonic()
         pending = run.loop.sample
         late = now - run.due(sample + 1)
-        if sample == pending and run.published == pending and run.answered < pending:
-            run.answered = sample
-            run.answer = control.copy()
-        elif run.settings.deadline_policy == "hold" and run.held_sample < sample < pending:
-            pass  # an answer to a sample the held control was applied to: the new held one
-        else:
+        if sample in run.answered_recently or not (
+            sample < pending or (sample == pending and run.published == pending)
+        ):
             self._out_of_order(run, sample, pending)
             return
+        # The pending sample's answer, or (hold) a late answer to a sample that got the held
+        # control: the newest one is the control held from now on.
+        run.answered_recently.append(sample)
+        if sample == pending:
+            run.answered = sample
+            run.answer = control.copy()
         run.last_control_wall = now
         if sample > run.held_sample:
             run.held, run.held_sample = control.copy(), sample
