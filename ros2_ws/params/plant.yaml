@@ -1,6 +1,6 @@
 # Parameters of the inverter_plant node (standard --params-file format). The scenario node
 # overwrites the plant, implementation, protection and delay values from the experiment file before each run;
-# mode, real_time_factor, controller_timeout and clock_period are only set here.
+# mode, deadline_policy, real_time_factor, controller_timeout and clock_period are only set here.
 inverter_plant:
   ros__parameters:
     plant: grid_forming            # l_filter | lcl_grid_following | grid_forming
@@ -16,6 +16,7 @@ inverter_plant:
     modulation: bipolar            # switched: bipolar | unipolar
     switching_frequency_hz: 20000.0  # switched: carrier, an integer multiple of the rate
     mode: lockstep                 # lockstep (deterministic) | free_running (watch live)
+    deadline_policy: wait          # free_running, control late: wait (= lock-step) | hold (DSP-like)
     real_time_factor: 0.01         # free_running: simulated s per wall s
     controller_timeout: 2.0        # wall s without a control before the plant trips
     clock_period: 0.001            # simulated s between /clock messages

@@ -10,14 +10,19 @@ Nodes: ``inverter_plant`` (the simulated inverter), ``hinf_controller`` (the dig
 and ``scenario_runner`` (runs an experiment and writes its report).
 
 The sample-rate topics are JointStates with ``name = ["sample", *signals]`` and ``position =
-[k, *values]``, stamped ``k * Ts``; the nodes publish and take them serialized (see
-:class:`NamedArray`), so any JointState with the right names works too.
+[k, *values]``, stamped ``k * Ts``, with the run id in ``header.frame_id``; the nodes publish
+and take them serialized (see :class:`NamedArray`), so any JointState with the right names
+works too. Every sample-rate message is bound to its run by the run id and the index: a
+message of another run, out of order, mislabelled, non-finite (a measurement) or with an
+index that is not an integer in ``[0, 2**53]`` is refused before it changes any state, and
+counted (the plant's counters in its events, the controller's in its diagnostics); a run
+with any counted anomaly does not report a clean ``finished``.
 
 ``/inverter/measurement`` (JointState, plant -> controller; RELIABLE, KEEP_LAST 100, VOLATILE)
     ``name = ["sample", *model.measurements]``, ``position = [k, *y_k]``.
 ``/inverter/control`` (JointState, controller -> plant; same QoS)
     ``name = ["sample", *model.control_inputs]``, ``position = [k, *u_k]``: the control
-    computed from measurement ``k``, with the same sample index and stamp.
+    computed from measurement ``k``, with the same run id, sample index and stamp.
 ``/inverter/state`` (JointState, plant -> anyone; RELIABLE, KEEP_LAST 100, VOLATILE)
     ``name = SampleLoop.record_names`` (``sample``, ``time``, the exogenous inputs, every plant
     output, ``command_<u>``), ``position`` = the row ``SampleLoop.apply`` returned for sample
@@ -45,15 +50,18 @@ The sample-rate topics are JointStates with ``name = ["sample", *signals]`` and 
     "run_id": str, "rows": n, "anomalies": {...}}``. ``sample`` is the sample the event
     happened at (the last applied sample for ``finished``, the tripping or pending sample for
     ``tripped``); ``rows`` is how many state rows the run published (``rows`` and
-    ``anomalies``, the plant's sample-anomaly counters, are additions to the minimal event).
+    ``anomalies``, the plant's sample-anomaly counters, are additions to the minimal event);
+    free-running runs add ``deadlines`` (``policy``, ``missed``, ``worst_lateness_s``). The
+    controller takes the run ids of ``started`` and of the final events from here.
 ``/clock`` (rosgraph_msgs/Clock, plant; RELIABLE, KEEP_LAST 1)
     Simulation time, every ``clock_period`` of simulation time, so other nodes may set
     ``use_sim_time``.
 ``/diagnostics`` (diagnostic_msgs/DiagnosticArray; RELIABLE, KEEP_LAST 100)
-    The plant reports trips, refused timelines, duplicate, late, stray and future control
-    indices, and a 1 Hz status; the controller reports synthesis results, refused (non-finite
-    or mislabelled) measurements, lost and duplicate measurement indices, and measurements
-    that arrived before any controller existed.
+    The plant reports trips, refused timelines, refused controls (another run's, duplicate or
+    late, future, mislabelled), stray controls, and a 1 Hz status; the controller reports
+    synthesis results, refused measurements (non-finite, mislabelled, another run's, out of
+    order), measurements that arrived before any controller existed, and each run's counters
+    when the run ends (``run <id> ended``). Reasons are cut to 300 characters.
 ``/hinf_controller/synthesize`` (std_srvs/Trigger)
     Designs a controller from the controller node's current parameters. ``success`` says
     whether the design was made; ``message`` is the JSON of the design summary (gamma, orders,
@@ -65,9 +73,9 @@ The sample-rate topics are JointStates with ``name = ["sample", *signals]`` and 
 Lock-step (the plant's default mode): the plant publishes measurement ``k`` and waits for
 control ``k``; then it applies it (``SampleLoop.apply``), publishes the state row, and either
 ends the run (event ``finished`` or ``tripped``, after the last record block) or publishes
-measurement ``k + 1``. The
-controller resets its state on measurement 0 (a new run starts from rest, as the in-process
-simulation does). Parameters are set through the nodes' ``set_parameters`` and
+measurement ``k + 1``. The controller resets its state on measurement 0 of a new run (a new
+run starts from rest, as the in-process simulation does), and only then: a new run id is
+taken when no run is in progress, the current one ended, or the plant announced it. Parameters are set through the nodes' ``set_parameters`` and
 ``set_parameters_atomically`` services; the scenario uses the atomic one, because the
 controller's settings are checked together (a law that only exists for one plant kind must be
 changed together with the plant kind).
