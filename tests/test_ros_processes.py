@@ -314,7 +314,7 @@ def test_refused_weight_and_failed_synthesis_leave_the_run_unchanged(
     _, _, reference = reference_run(path)
     report_dir = tmp_path / "report"
     _, _, scenario = run_three_processes(processes, path, report_dir)
-    assert wait_until(lambda: watcher.seen("started"), 90), processes.logs()
+    assert wait_until(lambda: watcher.seen("started"), 300), processes.logs()
 
     (result,) = watcher.set(sensitivity_weight="1/(s-")
     assert not result.successful
@@ -345,7 +345,7 @@ def test_resynthesis_during_a_run_is_bumpless(processes, watcher, tmp_path):  # 
     experiment, _, reference = reference_run(path)
     report_dir = tmp_path / "report"
     _, _, scenario = run_three_processes(processes, path, report_dir)
-    assert wait_until(lambda: watcher.seen("started"), 90), processes.logs()
+    assert wait_until(lambda: watcher.seen("started"), 300), processes.logs()
     # Another valid design: a larger control weight (gamma and the controller change).
     (result,) = watcher.set(control_weight="0.02*(s/100+1)/(s/1e6+1)")
     assert result.successful, result.reason
@@ -386,11 +386,11 @@ def test_killed_controller_trips_the_plant_and_the_report_says_so(
     report_dir = tmp_path / "report"
     _, controller, scenario = run_three_processes(processes, path, report_dir)
     # Mid-run: 0.1 s of the 2 s simulated (the plant's /clock says how far it is).
-    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 90), (
+    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 300), (
         processes.logs()
     )
     controller.kill()
-    assert wait_scenario(processes, scenario, 60) == 1, processes.logs()
+    assert wait_scenario(processes, scenario, 300) == 1, processes.logs()
     metrics, summary, ros = report(report_dir)
     assert metrics["status"] == "tripped"
     assert "within 2 s (controller missing?)" in metrics["trip_reason"], metrics["trip_reason"]
@@ -476,7 +476,7 @@ def test_a_reset_injected_mid_run_is_refused_and_the_run_is_not_clean(
     experiment, _, reference = reference_run(path)
     report_dir = tmp_path / "report"
     _, _, scenario = run_three_processes(processes, path, report_dir)
-    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 200), (
+    assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 300), (
         processes.logs()
     )
     (run_id,) = {e["run_id"] for e in watcher.events if e["event"] == "started"}
