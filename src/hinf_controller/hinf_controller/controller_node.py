@@ -190,7 +190,8 @@ class ControllerNode(Node):
         self._run: _Run | None = None
         self._started_runs: list[str] = []  # announced by the plant (event "started")
         self._ended_runs: list[str] = []  # ended (event "finished" or "tripped")
-        self._waiting_start: bytes | None = None  # a measurement 0 before its announcement
+        # A measurement 0 that came before the plant announced its run: (run id, message).
+        self._waiting_start: tuple[str, bytes] | None = None
         self.anomalies = dict.fromkeys(ANOMALY_KINDS, 0)
         self.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
         self._reported = 0
@@ -283,7 +284,7 @@ class ControllerNode(Node):
                 )
                 return
             if not self._may_start(frame):
-                self._waiting_start = data  # served if the plant announces this run
+                self._waiting_start = (frame, data)  # served if the plant announces this run
                 self._anomaly(
                     "foreign_measurements",
                     f"refused measurement 0 of run {short_text(frame, 80)!r}: run "
@@ -349,9 +350,9 @@ class ControllerNode(Node):
             known.append(run_id)
             del known[:-_KNOWN_RUNS]
             waiting = self._waiting_start
-            if name == "started" and waiting is not None:
+            if name == "started" and waiting is not None and waiting[0] == run_id:
                 self._waiting_start = None
-                self._serve(waiting)
+                self._serve(waiting[1])
             run = self._run
             if name != "started" and run is not None and run.run_id == run_id:
                 self._diagnose(

@@ -75,10 +75,11 @@ control ``k``; then it applies it (``SampleLoop.apply``), publishes the state ro
 ends the run (event ``finished`` or ``tripped``, after the last record block) or publishes
 measurement ``k + 1``. The controller resets its state on measurement 0 of a new run (a new
 run starts from rest, as the in-process simulation does), and only then: a new run id is
-taken when no run is in progress, the current one ended, or the plant announced it. Parameters are set through the nodes' ``set_parameters`` and
-``set_parameters_atomically`` services; the scenario uses the atomic one, because the
-controller's settings are checked together (a law that only exists for one plant kind must be
-changed together with the plant kind).
+taken when no run is in progress, the current one ended, or the plant announced it.
+Parameters are set through the nodes' ``set_parameters`` and ``set_parameters_atomically``
+services; the scenario uses the atomic one, because the controller's settings are checked
+together (a law that only exists for one plant kind must be changed together with the plant
+kind).
 """
 
 from __future__ import annotations
