@@ -1,0 +1,79 @@
+"""Pieces of the run protocol without ROS processes: the record spool a dead scenario leaves,
+the report written from it, exit codes, short reasons, deadline counts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from rclpy.serialization import serialize_message
+
+from inverter_plant.plant_node import DeadlineMisses
+from inverter_plant.ros_interface import RecordBlock, short_text
+from scenario_runner.experiment import experiment_from_mapping, load_experiment
+from scenario_runner.report import ANOMALOUS, EXIT_CODES, FAILED, FINISHED, TRIPPED, RunOutcome
+from scenario_runner.scenario_node import RecordSpool, report_from_spool, stream_layout
+
+
+def short_experiment():
+    source = load_experiment("grid_forming_case_iv").source
+    source = json.loads(json.dumps(source))
+    source["timeline"]["end_time"] = 0.01  # 201 samples
+    source["timeline"]["events"] = source["timeline"]["events"][:1]
+    return experiment_from_mapping(source, "short")
+
+
+def test_a_dead_scenario_s_spool_gives_a_report_of_its_complete_blocks(tmp_path):
+    experiment = short_experiment()
+    names = stream_layout(experiment, "run-x").record_names
+    spool = RecordSpool(tmp_path / "record.spool", {"run_id": "run-x", "experiment": "short"})
+    block = RecordBlock(names, capacity=50)
+    rows = np.arange(120 * len(names), dtype=float).reshape(120, len(names))
+    rows[:, 0] = np.arange(120)
+    for k, row in enumerate(rows):
+        if block.add(row, 1000.0 + k):
+            spool.add(serialize_message(block.message()))
+    spool.add(serialize_message(block.message()))  # the last 20 rows
+    spool.close()
+    # A kill in the middle of writing a block: the block cut short is dropped.
+    data = (tmp_path / "record.spool").read_bytes()
+    (tmp_path / "record.spool").write_bytes(data[:-100])
+    header, blocks = RecordSpool.read(tmp_path / "record.spool")
+    assert header == {"run_id": "run-x", "experiment": "short"} and len(blocks) == 2
+
+    report_dir = tmp_path / "report"
+    report_dir.mkdir()
+    (report_dir / "record.spool").write_bytes(data[:-100])
+    reason = "scenario_runner (pid 7) was killed by SIGKILL during the run"
+    report_from_spool(report_dir, experiment, report_dir / "record.spool", reason)
+    metrics = json.loads((report_dir / "metrics.json").read_text())
+    assert metrics["status"] == FAILED and metrics["failure_reason"] == reason
+    assert metrics["run_id"] == "run-x" and metrics["samples_recorded"] == 100
+    assert "SIGKILL" in (report_dir / "summary.md").read_text()
+    assert not (report_dir / "record.spool").exists()
+    samples = np.loadtxt(report_dir / "samples.csv", delimiter=",", skiprows=1)
+    assert np.array_equal(samples, rows[:100])
+
+
+def test_exit_codes_by_outcome():
+    assert {s: RunOutcome(s).exit_code for s in (FINISHED, TRIPPED, ANOMALOUS, FAILED)} == {
+        FINISHED: 0,
+        TRIPPED: 1,
+        ANOMALOUS: 3,
+        FAILED: 4,
+    }
+    assert set(EXIT_CODES.values()) == {0, 1, 3, 4}
+
+
+def test_reasons_stay_short():
+    assert short_text("x" * 1000) == "x" * 299 + "…"
+    assert short_text("short") == "short"
+
+
+def test_deadline_misses_count_each_sample_once():
+    misses = DeadlineMisses("hold")
+    misses.late(4, 0.001)
+    misses.late(4, 0.003)  # the same sample, seen again later
+    misses.late(5, 0.002)
+    misses.late(4, 0.010)  # sample 4's control arrived at last
+    assert misses.as_dict() == {"policy": "hold", "missed": 2, "worst_lateness_s": 0.010}
