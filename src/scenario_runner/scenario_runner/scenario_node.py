@@ -746,7 +746,7 @@ def run_with_executor(
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run one experiment (see the module docstring); exit code 0 if it finished, else 1."""
+    """Run one experiment (see the module docstring); the exit code of its outcome."""
     stop = init_ros(args)
     node = ScenarioNode()
     freeze_startup_objects()
