@@ -50,6 +50,7 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -409,15 +410,20 @@ def main(argv: list[str] | None = None) -> int:
     from scenario_runner.scenario_node import default_report_dir
 
     report_dir = str(Path(args.report_dir or default_report_dir(args.experiment)).resolve())
-    signal.signal(signal.SIGTERM, _interrupt)
-    if args.composed:
-        code = run_composed(args.experiment, report_dir, args.timeout, params_dir)
-    else:
-        env = ros_environment()
-        placement = cpu_placement(not args.no_pin)
-        code = run_processes(
-            args.experiment, report_dir, args.timeout, params_dir, env, placement, loaded
-        )
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
+    try:
+        if args.composed:
+            code = run_composed(args.experiment, report_dir, args.timeout, params_dir)
+        else:
+            env = ros_environment()
+            placement = cpu_placement(not args.no_pin)
+            code = run_processes(
+                args.experiment, report_dir, args.timeout, params_dir, env, placement, loaded
+            )
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     if not Path(report_dir, "summary.md").is_file():
         print(f"run_experiment: no report was written (expected in {report_dir})", file=sys.stderr)
         code = code or 4
