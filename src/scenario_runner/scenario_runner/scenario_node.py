@@ -331,7 +331,7 @@ class ScenarioNode(Node):
         self.declare_parameter("experiment", "grid_forming_case_iv")
         self.declare_parameter("report_dir", "")
         self.declare_parameter("run_timeout", 600.0)
-        self.declare_parameter("start_timeout", 30.0)
+        self.declare_parameter("start_timeout", 120.0)
         self.declare_parameter("synthesis_margin", 15.0)
         self.declare_parameter("record_mcap", True)
         self._timeline_pub = self.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
