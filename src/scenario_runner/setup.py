@@ -29,6 +29,7 @@ setup(
             "bandwidth_study = scenario_runner.study:main",
             "thd_study = scenario_runner.power_quality:main",
             "compare_dc = scenario_runner.comparison:main",
+            "robust_analysis = scenario_runner.robust_analysis:main",
         ],
     },
 )

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from hinf_controller.generalized_plant import ProblemWeights
+from hinf_controller.operating_set import OperatingSet, OperatingSetError
 from hinf_controller.weights import Weight, WeightError, parse_weight
 from inverter_plant.models import PLANT_KINDS, make_plant
 from inverter_plant.parameters import LclParameters, LFilterParameters
@@ -78,6 +79,9 @@ class ControllerConfig:
     computation_delay_samples : int
         Samples between measuring and applying the control (1 for a DSP that updates the PWM at
         the next period); used by the discrete stability check and the plant.
+    operating_set : OperatingSet
+        Tolerances, load and delay ranges the robustness analysis covers (a mapping of its
+        fields is accepted and validated by :class:`hinf_controller.operating_set.OperatingSet`).
     pi_bandwidth : float
         Target bandwidth of the PI design, rad/s.
     icov_omega_i, icov_omega_v : float
@@ -101,6 +105,7 @@ class ControllerConfig:
     reduction_order: int = 0
     fast_mode_limit: float = 0.0
     computation_delay_samples: int = 1
+    operating_set: OperatingSet = field(default_factory=OperatingSet)
     pi_bandwidth: float = 2 * math.pi * 100
     icov_omega_i: float = 2 * math.pi * 2000
     icov_omega_v: float = 2 * math.pi * 200
@@ -145,6 +150,11 @@ class ControllerConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
                 fail(name, f"must be an integer >= 0, got {value!r}")
+        try:
+            # Frozen: store the validated object (experiment files and as_dict give a mapping).
+            object.__setattr__(self, "operating_set", OperatingSet.from_mapping(self.operating_set))
+        except (OperatingSetError, TypeError) as exc:
+            raise ConfigError(str(exc)) from None
         try:
             parameters = plant_parameters(self.plant, self.plant_parameters)
         except ValueError as exc:

@@ -49,6 +49,7 @@ from std_srvs.srv import Trigger
 
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import ControllerDesign, DesignError, design_controller_guarded
+from hinf_controller.operating_set import OperatingSet
 from inverter_plant.ros_interface import (
     CONTROL_TOPIC,
     CONTROLLER_NODE,
@@ -71,8 +72,14 @@ from inverter_plant.ros_interface import (
 
 #: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
 CONFIG_FIELDS = tuple(
-    f.name for f in dataclasses.fields(ControllerConfig) if f.name != "plant_parameters"
+    f.name
+    for f in dataclasses.fields(ControllerConfig)
+    if f.name not in ("plant_parameters", "operating_set")
 )
+
+#: The operating set's fields are the scalar ROS parameters ``operating_set.<field>``.
+OPERATING_SET_PREFIX = "operating_set."
+OPERATING_SET_FIELDS = tuple(f.name for f in dataclasses.fields(OperatingSet))
 
 #: What the service callback returns: "the answer comes later" (see the module docstring).
 _DEFERRED = Trigger.Response(success=False, message="deferred")
@@ -91,6 +98,9 @@ def controller_config(values: dict[str, Any]) -> ControllerConfig:
     """
     mapping = {name: values[name] for name in CONFIG_FIELDS}
     mapping["plant_parameters"] = plant_parameter_overrides(values)
+    mapping["operating_set"] = {
+        name: values[OPERATING_SET_PREFIX + name] for name in OPERATING_SET_FIELDS
+    }
     try:
         return ControllerConfig.from_mapping(mapping)
     except (TypeError, ValueError) as exc:
@@ -122,6 +132,9 @@ class ControllerNode(Node):
             self._declare(name, getattr(defaults, name), f"ControllerConfig.{name}")
         for field in PLANT_PARAMETER_FIELDS:
             self._declare(PLANT_PARAMETER_PREFIX + field, math.nan, "plant value; NaN: default")
+        for name in OPERATING_SET_FIELDS:
+            value = getattr(defaults.operating_set, name)
+            self._declare(OPERATING_SET_PREFIX + name, value, f"OperatingSet.{name}")
         self.declare_parameter(
             "synthesize_on_start",
             True,

@@ -1,0 +1,1024 @@
+"""Robust stability and worst-case performance of the implemented loop over an operating set.
+
+The loop analysed is the one the stack runs and checks (:func:`hinf_controller.design.
+implement_controller`): the plant model sampled with a zero-order hold, the discrete
+controller, and the computation delay in samples, in positive feedback ``u = K y``. Over an
+:class:`hinf_controller.operating_set.OperatingSet`, normalized to ``|delta_i| <= 1``, the
+robust-stability margin (MATLAB robstab's sense) is the largest factor ``k`` such that the loop
+is stable for every ``|delta_i| <= k``. It is bracketed:
+
+* **Lower bound**: ``1 / mu_ub`` with ``mu_ub`` the largest, over the unit circle, D-scaled
+  upper bound of the structured singular value of the loop's LFT (:mod:`hinf_controller.lft`),
+  with the parameters as repeated scalar blocks. It is the **complex**-mu bound (diagonal
+  D-scalings, no G-scalings): valid for real parameters, and conservative. It bounds the margin
+  of the Radau-sampled LFT model; the report gives that model's measured distance to the ZOH
+  model. The unit-circle grid is refined around its peaks: the bound holds at the grid points
+  and the refined peaks; between grid points it is not certified.
+* **Upper bound**: a destabilizing parameter combination actually found on the stack's own
+  ZOH loop (spectral radius >= 1), by a worst-case search: the vertices, a Monte Carlo sample,
+  rays through the worst points, then bisection on the scale with a local maximization of the
+  spectral radius at each scale.
+
+The load conductance ``G = 0`` (open circuit) is the stack's model with a 1e9 ohm load
+(:data:`OPEN_CIRCUIT_RESISTANCE`; the spectral radius of case IV moves by 1e-9 from 1e6 to
+1e12 ohm).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import control as ct
+import numpy as np
+import scipy.optimize
+
+from hinf_controller.config import ControllerConfig
+from hinf_controller.discretization import discrete_stability
+from hinf_controller.lft import LinearFractional, sampled_plant_lft
+from hinf_controller.operating_set import OperatingSet, UncertainParameter
+from inverter_plant.discrete import zoh_discretize
+from inverter_plant.models import make_plant
+from inverter_plant.parameters import LclParameters, LFilterParameters
+
+__all__ = [
+    "OPEN_CIRCUIT_RESISTANCE",
+    "ImplementedLoop",
+    "MuSweep",
+    "WorstCase",
+    "continuous_loop_matrices",
+    "mu_upper_bound",
+    "real_mu_upper_bound",
+    "mu_sweep",
+    "worst_case_search",
+    "monte_carlo",
+    "disk_margins_at_input",
+    "worst_case_performance",
+]
+
+#: Load resistance (ohm) standing for an open circuit (conductance 0) in the stack's model.
+OPEN_CIRCUIT_RESISTANCE = 1e9
+
+
+def _plant_parameters(kind: str, values: Mapping[str, float]):
+    """The stack's parameter object at physical values (``load_conductance`` -> resistance)."""
+    if kind == "l_filter":
+        return LFilterParameters.from_mapping(
+            {k: v for k, v in values.items() if k in LFilterParameters.parameter_names()}
+        )
+    mapping = {k: v for k, v in values.items() if k in LclParameters.parameter_names()}
+    if "load_conductance" in values:
+        conductance = values["load_conductance"]
+        if conductance < 0:
+            raise ValueError(f"load_conductance must be >= 0, got {conductance}")
+        mapping["load_resistance"] = (
+            OPEN_CIRCUIT_RESISTANCE
+            if conductance <= 1.0 / OPEN_CIRCUIT_RESISTANCE
+            else 1.0 / conductance
+        )
+    return LclParameters.from_mapping(mapping)
+
+
+def continuous_loop_matrices(
+    kind: str, values: Mapping[str, float], formulation: str = "physical"
+) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` and the control column of ``B`` of the stack's plant model at physical values."""
+    model = make_plant(kind, _plant_parameters(kind, values), formulation)
+    n_controls = model.n_control
+    return np.asarray(model.system.A), np.asarray(model.system.B)[:, :n_controls]
+
+
+@dataclass
+class ImplementedLoop:
+    """The discrete loop of a design over an operating set, as a function of ``delta``.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        The design's configuration (plant kind, formulation, nominal values, operating set).
+    controller : control.StateSpace
+        The implemented discrete controller, ``u = K y``.
+
+    Attributes
+    ----------
+    uncertain : tuple of UncertainParameter
+        The normalized parameters, in ``delta`` order.
+    """
+
+    config: ControllerConfig
+    controller: ct.StateSpace
+    uncertain: tuple[UncertainParameter, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        config = self.config
+        self.kind, self.formulation = config.plant, config.formulation
+        self.operating_set: OperatingSet = config.operating_set
+        self.sample_time = config.sample_time
+        nominal = config.parameters.as_dict()
+        self.uncertain = self.operating_set.uncertain_parameters(self.kind, config.parameters)
+        if self.kind == "grid_forming":
+            fixed = self.operating_set.fixed_load_conductance(self.kind)
+            nominal["load_conductance"] = fixed if fixed is not None else self.uncertain[-1].nominal
+        self.nominal_values = nominal
+        model = config.plant_model()
+        n_meas, n_u = model.n_measurements, model.n_control
+        if n_u != 1:
+            raise ValueError("the analysis handles plants with one control input")
+        D = np.asarray(model.system.D)[:n_meas, :n_u]
+        if np.any(D):
+            raise ValueError("the measurements must not feed through from the control input")
+        self.measurement_matrix = np.asarray(model.system.C)[:n_meas]
+        K = self.controller
+        self._Ak, self._Bk, self._Ck, self._Dk = (
+            np.atleast_2d(np.asarray(M, dtype=float)) for M in (K.A, K.B, K.C, K.D)
+        )
+        if K.nstates == 0:
+            self._Ak = np.zeros((0, 0))
+            self._Bk = np.zeros((0, n_meas))
+            self._Ck = np.zeros((n_u, 0))
+        self.n_plant = model.n_states
+        self._lft: LinearFractional | None = None
+
+    @property
+    def n_parameters(self) -> int:
+        """Number of normalized parameters."""
+        return len(self.uncertain)
+
+    def values(self, delta: Sequence[float]) -> dict[str, float]:
+        """Physical values at a normalized point (the rest at their nominal values)."""
+        values = dict(self.nominal_values)
+        for parameter, d in zip(self.uncertain, np.asarray(delta, dtype=float), strict=True):
+            values[parameter.name] = parameter.value(float(d))
+        return values
+
+    def physical_limit(self) -> float:
+        """Largest scale at which every value stays physical (inductances, C > 0, G >= 0)."""
+        limits = [math.inf]
+        for parameter in self.uncertain:
+            if parameter.quadratic == 0 and parameter.linear > 0:
+                limits.append(parameter.nominal / parameter.linear)
+        return min(limits)
+
+    # --- the loop --------------------------------------------------------------------------
+
+    def _closed_loop_parts(self, delay: int):
+        """``A_cl = rest + P [Phi, Gamma] Q`` on the state (plant, controller, delay line)."""
+        n, nk = self.n_plant, self._Ak.shape[0]
+        Cm, Ak, Bk, Ck, Dk = self.measurement_matrix, self._Ak, self._Bk, self._Ck, self._Dk
+        size = n + nk + delay
+        rest = np.zeros((size, size))
+        rest[n : n + nk, :n] = Bk @ Cm
+        rest[n : n + nk, n : n + nk] = Ak
+        controller_output = np.zeros((1, size))
+        controller_output[:, :n] = Dk @ Cm
+        controller_output[:, n : n + nk] = Ck
+        Q = np.zeros((n + 1, size))
+        Q[:n, :n] = np.eye(n)
+        if delay:
+            rest[n + nk] = controller_output
+            for j in range(1, delay):
+                rest[n + nk + j, n + nk + j - 1] = 1.0
+            Q[n, size - 1] = 1.0
+        else:
+            Q[n] = controller_output
+        P = np.zeros((size, n))
+        P[:n] = np.eye(n)
+        return rest, P, Q
+
+    def sampled_plant(self, delta: Sequence[float]) -> np.ndarray:
+        """``[Phi, Gamma]`` of the stack's plant model, ZOH-sampled, at ``delta``."""
+        A, B = continuous_loop_matrices(self.kind, self.values(delta), self.formulation)
+        return np.hstack(zoh_discretize(A, B, self.sample_time))
+
+    def closed_loop_matrix(self, delta: Sequence[float], delay: int) -> np.ndarray:
+        """State matrix of the discrete loop at ``delta`` (ZOH plant)."""
+        rest, P, Q = self._closed_loop_parts(delay)
+        return rest + P @ self.sampled_plant(delta) @ Q
+
+    def spectral_radius(self, delta: Sequence[float], delay: int) -> float:
+        """Largest closed-loop pole magnitude at ``delta`` (ZOH plant, ``delay`` samples)."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.closed_loop_matrix(delta, delay)))))
+
+    def stack_spectral_radius(self, delta: Sequence[float], delay: int) -> float:
+        """The same through the stack's own check (``control.c2d`` + ``discrete_stability``)."""
+        config = self.config.replace(
+            plant_parameters=_plant_parameters(self.kind, self.values(delta)).as_dict()
+        )
+        model = config.plant_model()
+        n_u, n_meas = model.n_control, model.n_measurements
+        sys = model.system
+        plant = ct.ss(sys.A, sys.B[:, :n_u], sys.C[:n_meas], sys.D[:n_meas, :n_u])
+        plant_d = ct.c2d(plant, self.sample_time, "zoh")
+        return float(discrete_stability(plant_d, self.controller, delay)[1])
+
+    # --- the LFT ---------------------------------------------------------------------------
+
+    @property
+    def plant_lft(self) -> LinearFractional:
+        """``[Phi, Gamma]`` of the Radau-sampled plant as an LFT of ``delta``."""
+        if self._lft is None:
+            self._lft = sampled_plant_lft(
+                self.kind, self.nominal_values, self.uncertain, self.sample_time, self.formulation
+            )
+        return self._lft
+
+    def lft_closed_loop_matrix(self, delta: Sequence[float], delay: int) -> np.ndarray:
+        """State matrix of the loop with the LFT (Radau) plant at ``delta``."""
+        rest, P, Q = self._closed_loop_parts(delay)
+        return rest + P @ self.plant_lft.evaluate(delta) @ Q
+
+    def mu_interconnection(self, delay: int):
+        """``(A0, Bw, Cq, Dqw, index)``: ``xi+ = A0 xi + Bw w, q = Cq xi + Dqw w, w = Delta q``."""
+        rest, P, Q = self._closed_loop_parts(delay)
+        lft = self.plant_lft
+        return rest + P @ lft.D @ Q, P @ lft.C, lft.B @ Q, lft.A, lft.index
+
+
+# --- structured singular value --------------------------------------------------------------
+
+
+def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Complex-mu upper bound with diagonal D-scaling, every row its own scalar.
+
+    ``min_d sigma_max(exp(d) M exp(-d))`` over real diagonal ``d``: valid for any structure
+    whose blocks are scalars (repeated or not, real or complex), and the most conservative of
+    the bounds here; used as the starting point of :func:`real_mu_upper_bound`.
+
+    Parameters
+    ----------
+    M : numpy.ndarray
+        Square complex matrix.
+    start : numpy.ndarray, optional
+        Initial ``d``.
+
+    Returns
+    -------
+    bound : float
+    d : numpy.ndarray
+        The scaling reached.
+
+    Examples
+    --------
+    >>> M = np.array([[0.0, 100.0], [0.01, 0.0]])
+    >>> round(mu_upper_bound(M)[0], 6)  # sigma_max(M) = 100, mu = 1
+    1.0
+    """
+    n = M.shape[0]
+    if n == 0:
+        return 0.0, np.zeros(0)
+
+    def value_and_gradient(d):
+        scale = np.exp(d)
+        u, s, vh = np.linalg.svd(M * scale[:, None] / scale[None, :])
+        return s[0], s[0] * (np.abs(u[:, 0]) ** 2 - np.abs(vh[0]) ** 2)
+
+    d = np.zeros(n) if start is None or start.size != n else start.copy()
+    unscaled = float(np.linalg.norm(M, 2))
+    result = scipy.optimize.minimize(
+        value_and_gradient, d, jac=True, method="BFGS", options={"maxiter": 100}
+    )
+    if result.fun < unscaled:
+        return float(result.fun), np.clip(result.x - np.median(result.x), -15.0, 15.0)
+    return unscaled, np.zeros(n)
+
+
+def _blocks(index: np.ndarray) -> list[np.ndarray]:
+    return [np.flatnonzero(index == i) for i in np.unique(index)]
+
+
+def _unpack(p: np.ndarray, blocks, n: int):
+    S = np.zeros((n, n), complex)
+    P = np.zeros((n, n), complex)
+    k = 0
+    for b in blocks:
+        r2 = b.size * b.size
+        where = np.ix_(b, b)
+        S[where] = (p[k : k + r2] + 1j * p[k + r2 : k + 2 * r2]).reshape(b.size, b.size)
+        P[where] = (p[k + 2 * r2 : k + 3 * r2] + 1j * p[k + 3 * r2 : k + 4 * r2]).reshape(
+            b.size, b.size
+        )
+        k += 4 * r2
+    return S, P
+
+
+def _pack(S: np.ndarray, P: np.ndarray, blocks) -> np.ndarray:
+    parts = []
+    for b in blocks:
+        where = np.ix_(b, b)
+        parts += [S[where].real.ravel(), S[where].imag.ravel()]
+        parts += [P[where].real.ravel(), P[where].imag.ravel()]
+    return np.concatenate(parts)
+
+
+def _scaled_eigenvalues(M, MH, p, blocks, n, temperature):
+    """Smoothed ``lambda_max(S^-H (M^H D M + j(G M - M^H G)) S^-1)``, its gradient, and the
+    exact ``lambda_max``; ``D = S^H S``, ``G = (P + P^H)/2``, both block-diagonal."""
+    S, P = _unpack(p, blocks, n)
+    G = 0.5 * (P + P.conj().T)
+    X = MH @ (S.conj().T @ S) @ M + 1j * (G @ M - MH @ G)
+    S_inv = np.linalg.inv(S)
+    Y = S_inv.conj().T @ X @ S_inv
+    eigenvalues, vectors = np.linalg.eigh(0.5 * (Y + Y.conj().T))
+    top = eigenvalues[-1]
+    if temperature > 0:
+        weights = np.exp((eigenvalues - top) / temperature)
+        total = weights.sum()
+        value, weights = top + temperature * math.log(total), weights / total
+    else:
+        value, weights = top, np.eye(n)[-1]
+    grad_S = np.zeros((n, n), complex)
+    grad_P = np.zeros((n, n), complex)
+    for k in np.flatnonzero(weights > 1e-9):
+        w = S_inv @ vectors[:, k]
+        a = M @ w
+        # d lambda = 2 Re sum(C_ij dS_ij) and Re tr(H dP) (see the module notes).
+        C = np.outer(np.conj(S @ a), a) - eigenvalues[k] * np.outer(np.conj(S @ w), w)
+        Z = np.outer(a, np.conj(w))
+        H = 1j * (Z - Z.conj().T)
+        grad_S += weights[k] * 2.0 * np.conj(C)
+        grad_P += weights[k] * np.conj(H.T)
+    return value, _pack(grad_S, grad_P, blocks), top
+
+
+def real_mu_upper_bound(
+    M: np.ndarray, index: np.ndarray, start: np.ndarray | None = None, iterations: int = 40
+) -> tuple[float, np.ndarray]:
+    """Upper bound of mu for repeated REAL scalar blocks, with D- and G-scalings.
+
+    The bound of Fan, Tits and Doyle (1991): if ``M^H D M + j (G M - M^H G) <= beta^2 D`` for
+    some ``D > 0`` and Hermitian ``G``, both commuting with ``Delta`` (here: full blocks over
+    each parameter's repeated rows), then ``mu(M) <= beta``. ``beta^2`` is minimized as the
+    largest eigenvalue of ``S^-H (M^H D M + j(G M - M^H G)) S^-1`` with ``D = S^H S``, by BFGS
+    on a log-sum-exp smoothing of the eigenvalues (L-BFGS-B, at most ``2 iterations``
+    evaluations: the time budget of one design's analysis, not convergence, sets the effort).
+    Any ``(D, G)`` reached gives a valid bound; the optimization only tightens it.
+
+    Parameters
+    ----------
+    M : numpy.ndarray
+        Square complex matrix seen by ``Delta = diag(delta[index])``.
+    index : numpy.ndarray of int
+        Parameter of each row.
+    start : numpy.ndarray, optional
+        Packed ``(S, P)`` from a previous call (a neighbouring frequency).
+    iterations : int
+        L-BFGS-B iterations.
+
+    Returns
+    -------
+    bound : float
+    scalings : numpy.ndarray
+        Packed ``(S, P)`` reached, for warm starts.
+
+    Examples
+    --------
+    >>> M = np.array([[1j]])  # 1 - j delta has no real root: mu = 0 for a real delta
+    >>> real_mu_upper_bound(M, np.array([0]))[0] < 1e-3
+    True
+    """
+    n = M.shape[0]
+    if n == 0:
+        return 0.0, np.zeros(0)
+    blocks = _blocks(index)
+    M = np.asarray(M, dtype=complex)
+    MH = M.conj().T
+    if start is None or start.size != sum(4 * b.size**2 for b in blocks):
+        _, d = mu_upper_bound(M)
+        start = _pack(np.diag(np.exp(d)).astype(complex), np.zeros((n, n), complex), blocks)
+    p = start
+    best = _scaled_eigenvalues(M, MH, p, blocks, n, 0.0)[2]
+    best_p = p
+    for relative in (0.01,):
+        temperature = relative * max(abs(best), 1e-12)
+        result = scipy.optimize.minimize(
+            lambda q, t=temperature: _scaled_eigenvalues(M, MH, q, blocks, n, t)[:2],
+            p,
+            jac=True,
+            method="L-BFGS-B",
+            options={"maxiter": iterations, "maxfun": 2 * iterations},
+        )
+        p = result.x
+        exact = _scaled_eigenvalues(M, MH, p, blocks, n, 0.0)[2]
+        if exact < best:
+            best, best_p = exact, p
+    return math.sqrt(max(best, 0.0)), best_p
+
+
+@dataclass(frozen=True)
+class MuSweep:
+    """The mu upper bound over the unit circle.
+
+    Attributes
+    ----------
+    theta : numpy.ndarray
+        Angles ``omega T`` in [0, pi], sorted (grid and refined points).
+    mu : numpy.ndarray
+        Upper bound at each angle.
+    peak, peak_theta : float
+        Largest bound and where.
+    at_infinity : float
+        Bound on ``Dqw`` (well-posedness; ``z -> infinity``).
+    nominal_radius : float
+        Spectral radius of the nominal (``delta = 0``) LFT loop.
+    lft_size : int
+        Rows of ``Delta``.
+    """
+
+    theta: np.ndarray
+    mu: np.ndarray
+    peak: float
+    peak_theta: float
+    at_infinity: float
+    nominal_radius: float
+    lft_size: int
+
+    @property
+    def margin_lower(self) -> float:
+        """``1 / max(peak, at_infinity)``; 0 if the nominal loop is unstable."""
+        if not self.nominal_radius < 1.0:
+            return 0.0
+        worst = max(self.peak, self.at_infinity)
+        return math.inf if worst == 0 else 1.0 / worst
+
+
+def mu_sweep(loop: ImplementedLoop, delay: int, n_grid: int = 40, n_refine: int = 2) -> MuSweep:
+    """The real-mu upper bound of the loop's LFT over ``z = exp(j theta)``, theta in [0, pi].
+
+    The grid is logarithmic in theta from 1e-3 to pi (``n_grid`` points), with points added
+    around the angles of the lightly damped nominal closed-loop poles (``|p| > 0.9``), where
+    the sharpest peaks are; the ``n_refine`` largest local maxima are then refined by a bounded
+    scalar search. Real systems give the same bound at ``-theta``. The bound is certified at
+    the points evaluated only.
+    """
+    A0, Bw, Cq, Dqw, index = loop.mu_interconnection(delay)
+    size = index.size
+    poles = np.linalg.eigvals(A0)
+    nominal_radius = float(np.max(np.abs(poles))) if poles.size else 0.0
+    at_infinity = real_mu_upper_bound(Dqw, index)[0] if size else 0.0
+    pieces = [np.geomspace(1e-3, math.pi, n_grid), [math.pi]]
+    for pole in poles:
+        if abs(pole) > 0.9 and pole.imag >= 0:
+            distance = max(1.0 - abs(pole), 1e-4)
+            pieces.append(np.clip(np.angle(pole) + distance * np.linspace(-2, 2, 5), 1e-3, math.pi))
+    theta = np.unique(np.concatenate(pieces))
+    identity = np.eye(A0.shape[0])
+    starts: dict[float, np.ndarray] = {}
+
+    def bound(angle: float, start=None) -> float:
+        M = Cq @ np.linalg.solve(np.exp(1j * angle) * identity - A0, Bw) + Dqw
+        value, scalings = real_mu_upper_bound(M, index, start)
+        starts[angle] = scalings
+        return value
+
+    values = np.empty(theta.size)
+    previous = None
+    for k, angle in enumerate(theta):
+        values[k] = bound(angle, previous)
+        previous = starts[angle]
+    extra_theta, extra_values = [], []
+    local_maxima = [
+        k
+        for k in range(theta.size)
+        if values[k] >= values[max(k - 1, 0)] and values[k] >= values[min(k + 1, theta.size - 1)]
+    ]
+    for k in sorted(local_maxima, key=lambda k: -values[k])[:n_refine]:
+        low, high = theta[max(k - 1, 0)], theta[min(k + 1, theta.size - 1)]
+        if high <= low:
+            continue
+        warm = starts[theta[k]]
+        found = scipy.optimize.minimize_scalar(
+            lambda a, warm=warm: -bound(a, warm),
+            bounds=(low, high),
+            method="bounded",
+            options={"xatol": 1e-4 * (high - low), "maxiter": 12},
+        )
+        extra_theta.append(float(found.x))
+        extra_values.append(-float(found.fun))
+    theta = np.concatenate([theta, extra_theta])
+    values = np.concatenate([values, extra_values])
+    order = np.argsort(theta)
+    theta, values = theta[order], values[order]
+    peak_at = int(np.argmax(values))
+    return MuSweep(
+        theta=theta,
+        mu=values,
+        peak=float(values[peak_at]),
+        peak_theta=float(theta[peak_at]),
+        at_infinity=float(at_infinity),
+        nominal_radius=nominal_radius,
+        lft_size=int(size),
+    )
+
+
+# --- worst-case search (upper bound) --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WorstCase:
+    """A destabilizing point found, or the worst point when none was found.
+
+    Attributes
+    ----------
+    scale : float
+        ``max |delta_i|`` of the point: the margin upper bound when `unstable`.
+    delta : numpy.ndarray
+    spectral_radius : float
+        On the stack's ZOH loop (checked by ``discrete_stability``).
+    frequency : float
+        Angle of the largest closed-loop pole times ``1/T``, rad/s.
+    unstable : bool
+    searched_to : float
+        Largest scale searched.
+    evaluations : int
+        Spectral radii computed.
+    """
+
+    scale: float
+    delta: np.ndarray
+    spectral_radius: float
+    frequency: float
+    unstable: bool
+    searched_to: float
+    evaluations: int
+
+
+def _box_points(n: int, scale: float) -> np.ndarray:
+    if n == 0:
+        return np.zeros((1, 0))
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+    axes = np.vstack([np.eye(n), -np.eye(n)])
+    return scale * np.vstack([np.zeros((1, n)), corners, axes])
+
+
+def worst_case_search(
+    loop: ImplementedLoop,
+    delay: int,
+    samples: np.ndarray | None = None,
+    max_scale: float | None = None,
+    n_rays: int = 4,
+    tolerance: float = 1e-3,
+) -> WorstCase:
+    """Smallest scale at which a destabilizing point is found, with the point.
+
+    Parameters
+    ----------
+    loop : ImplementedLoop
+    delay : int
+        Computation delay, samples.
+    samples : numpy.ndarray, optional
+        Extra starting points in the unit box (e.g. a Monte Carlo sample), ``(N, n)``.
+    max_scale : float, optional
+        Largest scale searched; default the physical limit (a value reaching 0) and at most 10.
+    n_rays : int
+        Worst points whose rays are followed.
+    tolerance : float
+        Relative accuracy of the bisection on the scale.
+
+    Returns
+    -------
+    WorstCase
+    """
+    n = loop.n_parameters
+    limit = min(loop.physical_limit() * 0.999, 10.0) if max_scale is None else max_scale
+    count = 0
+
+    def radius(delta) -> float:
+        nonlocal count
+        count += 1
+        try:
+            return loop.spectral_radius(delta, delay)
+        except (ValueError, np.linalg.LinAlgError):
+            return math.inf
+
+    if n == 0:
+        value = radius(np.zeros(0))
+        return _finish(loop, delay, np.zeros(0), value >= 1.0, 0.0, count)
+    starts = _box_points(n, 1.0)
+    if samples is not None and len(samples):
+        starts = np.vstack([starts, samples])
+    starts = starts[np.max(np.abs(starts), axis=1) > 0]
+    scores = np.array([radius(point) for point in starts])
+    best_found: np.ndarray | None = None
+    best_scale = math.inf
+    # Rays from the origin through the worst points: scan, then bisect the crossing.
+    for k in np.argsort(-scores)[:n_rays]:
+        direction = starts[k] / np.max(np.abs(starts[k]))
+        ladder = np.linspace(0.0, min(limit, best_scale), 41)[1:]
+        previous = 0.0
+        for t in ladder:
+            if radius(t * direction) >= 1.0:
+                low, high = previous, t
+                while high - low > tolerance * high:
+                    middle = 0.5 * (low + high)
+                    if radius(middle * direction) >= 1.0:
+                        high = middle
+                    else:
+                        low = middle
+                if high < best_scale:
+                    best_scale, best_found = high, high * direction
+                break
+            previous = t
+
+    def box_maximum(scale: float, start: np.ndarray) -> tuple[float, np.ndarray]:
+        result = scipy.optimize.minimize(
+            lambda d: -radius(d),
+            np.clip(start, -scale, scale),
+            method="L-BFGS-B",
+            bounds=[(-scale, scale)] * n,
+            options={"maxiter": 30, "eps": 1e-7},
+        )
+        return -float(result.fun), np.asarray(result.x)
+
+    if best_found is None:
+        # No ray crosses: maximize at the largest scale from the worst start.
+        start = (
+            starts[int(np.argmax(scores))] * limit / np.max(np.abs(starts[int(np.argmax(scores))]))
+        )
+        value, point = box_maximum(limit, start)
+        if value >= 1.0:
+            best_found, best_scale = point, float(np.max(np.abs(point)))
+        else:
+            return _finish(loop, delay, point, False, limit, count)
+    # Bisection on the scale: a local maximum of the radius in the smaller box.
+    low = 0.0
+    for _ in range(8):
+        middle = 0.5 * (low + best_scale)
+        value, point = box_maximum(middle, best_found * middle / best_scale)
+        if value >= 1.0:
+            best_found, best_scale = point, float(np.max(np.abs(point)))
+        else:
+            low = middle
+        if best_scale - low <= tolerance * best_scale:
+            break
+    return _finish(loop, delay, best_found, True, limit, count)
+
+
+def _finish(loop, delay, delta, unstable, searched_to, count) -> WorstCase:
+    A = loop.closed_loop_matrix(delta, delay)
+    poles = np.linalg.eigvals(A)
+    largest = poles[int(np.argmax(np.abs(poles)))]
+    radius = loop.stack_spectral_radius(delta, delay)
+    return WorstCase(
+        scale=float(np.max(np.abs(delta))) if np.size(delta) else 0.0,
+        delta=np.asarray(delta, dtype=float),
+        spectral_radius=radius,
+        frequency=float(abs(np.angle(largest)) / loop.sample_time),
+        unstable=bool(unstable and radius >= 1.0),
+        searched_to=float(searched_to),
+        evaluations=int(count),
+    )
+
+
+def monte_carlo(
+    loop: ImplementedLoop, delay: int, n_samples: int, seed: int, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spectral radii at uniform random points of the box ``|delta_i| <= scale``.
+
+    Returns
+    -------
+    points : numpy.ndarray
+        ``(n_samples, n)``.
+    radii : numpy.ndarray
+    """
+    generator = np.random.default_rng(seed)
+    points = scale * generator.uniform(-1.0, 1.0, size=(n_samples, loop.n_parameters))
+    radii = np.array([loop.spectral_radius(p, delay) for p in points])
+    return points, radii
+
+
+# --- disk margins and worst-case performance ------------------------------------------------
+
+
+def _loop_systems(loop: ImplementedLoop, delta, delay: int):
+    """Discrete plant (control + exogenous inputs) and the controller, at ``delta``."""
+    parameters = _plant_parameters(loop.kind, loop.values(delta))
+    model = make_plant(loop.kind, parameters, loop.formulation)
+    plant_d = ct.c2d(model.system, loop.sample_time, "zoh")
+    return model, plant_d
+
+
+def disk_margins_at_input(loop: ImplementedLoop, delta, delay: int) -> dict:
+    """Balanced disk margins (skew 0) with the loop broken at the modulator input.
+
+    The loop gain there is ``L = -z^-delay K P`` (``control.disk_margins`` takes negative
+    feedback; the controller acts in positive feedback).
+
+    Returns
+    -------
+    dict
+        ``disk_margin``, ``gain_margin`` (factor), ``gain_margin_db``, ``phase_margin_deg`` and
+        the frequency (rad/s) where the disk margin is smallest.
+    """
+    model, plant_d = _loop_systems(loop, delta, delay)
+    n_u, n_meas = model.n_control, model.n_measurements
+    plant = ct.ss(
+        plant_d.A,
+        plant_d.B[:, :n_u],
+        plant_d.C[:n_meas],
+        plant_d.D[:n_meas, :n_u],
+        loop.sample_time,
+    )
+    K = ct.ss(loop._Ak, loop._Bk, loop._Ck, loop._Dk, loop.sample_time)
+    delay_tf = ct.tf([1.0], [1.0] + [0.0] * delay, loop.sample_time) if delay else 1.0
+    L = -(delay_tf * K * plant)
+    omega = np.geomspace(1.0, math.pi / loop.sample_time * (1 - 1e-9), 3000)
+    dm, dgm, dpm = ct.disk_margins(L, omega, skew=0.0, returnall=True)
+    k = int(np.argmin(dm))
+    gain = float(dgm[k])
+    return {
+        "disk_margin": float(dm[k]),
+        "gain_margin": gain,
+        "gain_margin_db": float(20 * math.log10(gain))
+        if gain > 0 and math.isfinite(gain)
+        else None,
+        "phase_margin_deg": float(dpm[k]),
+        "frequency": float(omega[k]),
+    }
+
+
+def _weighted_channel_norms(loop: ImplementedLoop, delta, delay: int, weights) -> dict:
+    """H-inf norms of ``Ws e`` from the reference and from ``Wd d``, on the discrete loop."""
+    from hinf_controller.discretization import discrete_closed_loop
+    from hinf_controller.norms import verified_hinf_norm
+
+    model, plant_d = _loop_systems(loop, delta, delay)
+    T = loop.sample_time
+    n_u = model.n_control
+    # Exogenous inputs enter as disturbances at their own plant inputs: close the loop on the
+    # control input, keep the exogenous columns.
+    K = ct.ss(loop._Ak, loop._Bk, loop._Ck, loop._Dk, T)
+    n_meas = model.n_measurements
+    full = ct.ss(plant_d.A, plant_d.B, plant_d.C[:n_meas], plant_d.D[:n_meas], T)
+    padded = ct.ss(
+        K.A,
+        K.B,
+        np.vstack([K.C, np.zeros((full.ninputs - n_u, K.nstates))]),
+        np.vstack([K.D, np.zeros((full.ninputs - n_u, n_meas))]),
+        T,
+    )
+    closed = discrete_closed_loop(full, padded, delay)
+    # The loop's input j is an additive disturbance at plant input j; with the padded
+    # controller, inputs n_u.. are the exogenous signals themselves.
+    error = ct.ss(closed.A, closed.B, closed.C[:1], closed.D[:1], T)
+    Ws = ct.c2d(ct.ss(weights.sensitivity.tf), T, "tustin")
+    Wd = ct.c2d(ct.ss(weights.disturbance.tf), T, "tustin")
+    tracking = Ws * ct.ss(error.A, error.B[:, n_u], error.C, error.D[:, n_u], T)
+    disturbance = Ws * ct.ss(error.A, error.B[:, n_u + 1], error.C, error.D[:, n_u + 1], T) * Wd
+    result = {}
+    for name, sys in (("tracking", tracking), ("disturbance", disturbance)):
+        try:
+            check = verified_hinf_norm(sys, rtol=0.02)
+            value, frequency = check.value, check.sweep_frequency
+        except Exception as exc:  # a mismatch: keep the larger (conservative) figure
+            check = getattr(exc, "check", None)
+            if check is None:
+                raise
+            value, frequency = check.value, check.sweep_frequency
+        result[name] = (float(value), float(frequency))
+    return result
+
+
+def worst_case_performance(
+    loop: ImplementedLoop, delay: int, points: np.ndarray, radii: np.ndarray
+) -> dict:
+    """Worst weighted tracking and disturbance norms over points of the set.
+
+    Evaluated at the centre, the vertices and the given points (e.g. the Monte Carlo sample);
+    unstable points count as infinite and are reported apart.
+
+    Returns
+    -------
+    dict
+        Per channel: ``nominal``, ``worst`` (over the stable points evaluated), ``worst_delta``
+        and ``worst_values`` (physical), ``worst_frequency`` (rad/s); and
+        ``unstable_points`` (how many of the evaluated points are unstable), ``points``.
+    """
+    n = loop.n_parameters
+    candidates = [np.zeros(n)] + list(_box_points(n, 1.0)[1 : 1 + 2**n])
+    candidates += list(points)
+    weights = loop.config.weights()
+    stable, unstable = [], 0
+    for delta in candidates:
+        if loop.spectral_radius(delta, delay) >= 1.0:
+            unstable += 1
+        else:
+            stable.append(np.asarray(delta))
+    result: dict = {"points": len(candidates), "unstable_points": unstable}
+    evaluated = [(delta, _weighted_channel_norms(loop, delta, delay, weights)) for delta in stable]
+    nominal = _weighted_channel_norms(loop, np.zeros(n), delay, weights)
+    for channel in ("tracking", "disturbance"):
+        entry = {"nominal": nominal[channel][0]}
+        if evaluated:
+            delta, norms = max(evaluated, key=lambda item: item[1][channel][0])
+            entry.update(
+                worst=norms[channel][0],
+                worst_frequency=norms[channel][1],
+                worst_delta=delta.tolist(),
+                worst_values=_named_values(loop, delta),
+            )
+        result[channel] = entry
+    return result
+
+
+def _named_values(loop: ImplementedLoop, delta) -> dict[str, float]:
+    values = loop.values(delta)
+    return {p.name: values[p.name] for p in loop.uncertain}
+
+
+# --- the whole analysis ---------------------------------------------------------------------
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def analyze_robustness(
+    config: ControllerConfig,
+    controller: ct.StateSpace,
+    n_samples: int = 300,
+    seed: int = 0,
+    mu_grid: int = 40,
+    performance_samples: int = 24,
+) -> dict:
+    """Robust stability margin bracket, worst case, Monte Carlo and disk margins of a design.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        The design's configuration; its ``operating_set`` is the set analysed.
+    controller : control.StateSpace
+        The implemented discrete controller (``ControllerDesign.discrete``).
+    n_samples : int
+        Monte Carlo points (uniform in the normalized box), seeded by `seed`.
+    mu_grid : int
+        Logarithmic unit-circle points of the mu sweep (pole-angle points are added).
+    performance_samples : int
+        Monte Carlo points (the first ones) at which the weighted norms are computed.
+
+    Returns
+    -------
+    dict
+        Strict-JSON-safe: ``margin_lower``, ``margin_upper``, ``worst_case``,
+        ``worst_frequency``, ``disk_margins``, ``monte_carlo``, ``mu``, ``performance``,
+        ``lft_model``, ``parameters``, ``operating_set`` and per-delay details, plus the arrays
+        the figures need under ``curves``.
+    """
+    import time
+
+    from hinf_controller.lft import radau_zoh_residual
+
+    if not (isinstance(n_samples, int) and n_samples >= 1):
+        raise ValueError(f"n_samples must be a positive integer, got {n_samples!r}")
+    loop = ImplementedLoop(config, controller)
+    n = loop.n_parameters
+    per_delay = []
+    started = time.perf_counter()
+    for delay in config.operating_set.delays:
+        clock = time.perf_counter()
+        sweep = mu_sweep(loop, delay, n_grid=mu_grid) if n else None
+        mu_seconds = time.perf_counter() - clock
+        clock = time.perf_counter()
+        points, radii = monte_carlo(loop, delay, n_samples, seed)
+        worst = worst_case_search(loop, delay, samples=points)
+        search_seconds = time.perf_counter() - clock
+        lower = sweep.margin_lower if sweep is not None else math.inf
+        # Cross-check of the lower bound: no unstable point inside the box it certifies.
+        check_scale = min(lower, worst.searched_to) if math.isfinite(lower) else worst.searched_to
+        inside_points, inside_radii = monte_carlo(loop, delay, n_samples, seed + 1, check_scale)
+        per_delay.append(
+            {
+                "delay": delay,
+                "sweep": sweep,
+                "lower": lower,
+                "worst": worst,
+                "points": points,
+                "radii": radii,
+                "check_scale": check_scale,
+                "inside_radii": inside_radii,
+                "seconds": {"mu": mu_seconds, "search_and_monte_carlo": search_seconds},
+            }
+        )
+    governing = min(per_delay, key=lambda d: d["worst"].scale if d["worst"].unstable else math.inf)
+    worst: WorstCase = governing["worst"]
+    delay = governing["delay"]
+    margin_lower = min(d["lower"] for d in per_delay)
+    unstable_found = [d["worst"] for d in per_delay if d["worst"].unstable]
+    margin_upper = min(w.scale for w in unstable_found) if unstable_found else None
+    nominal = np.zeros(n)
+    radii, points = governing["radii"], governing["points"]
+    k_max = int(np.argmax(radii))
+    direction = worst.delta / max(worst.scale, 1e-300) if n else np.zeros(0)
+    ray_end = min(loop.physical_limit() * 0.999, 2.0 * max(worst.scale, 1e-3), 10.0)
+    ray_scales = np.linspace(0.0, ray_end, 81)
+    ray = [loop.spectral_radius(t * direction, delay) for t in ray_scales] if n else []
+    sample_points = list(points[: min(len(points), 64)])
+    residual_points = [loop.values(p) for p in [nominal, *_box_points(n, 1.0), *sample_points]]
+    residual = radau_zoh_residual(loop.kind, residual_points, loop.sample_time, loop.formulation)
+    clock = time.perf_counter()
+    performance = worst_case_performance(
+        loop, delay, points[:performance_samples], radii[:performance_samples]
+    )
+    performance_seconds = time.perf_counter() - clock
+    try:
+        disk = disk_margins_at_input(loop, nominal, delay)
+        disk["at"] = _named_values(loop, nominal)
+    except Exception as exc:  # e.g. an unstable nominal loop
+        disk = {"error": f"{type(exc).__name__}: {exc}"}
+    result = {
+        "margin_lower": margin_lower,
+        "margin_upper": margin_upper,
+        "margin_upper_searched_to": worst.searched_to,
+        "robustly_stable_over_set": bool(margin_lower > 1.0),
+        "unstable_in_set": bool(margin_upper is not None and margin_upper <= 1.0),
+        "worst_case": {
+            "delay_samples": delay,
+            "scale": worst.scale,
+            "delta": worst.delta.tolist(),
+            "values": _named_values(loop, worst.delta),
+            "spectral_radius": worst.spectral_radius,
+            "unstable": worst.unstable,
+            "evaluations": worst.evaluations,
+        },
+        "worst_frequency": worst.frequency,
+        "worst_frequency_hz": worst.frequency / (2 * math.pi),
+        "disk_margins": disk,
+        "monte_carlo": {
+            "n_samples": n_samples,
+            "seed": seed,
+            "delay_samples": delay,
+            "scale": 1.0,
+            "unstable_fraction": float(np.mean(radii >= 1.0)),
+            "max_spectral_radius": float(radii[k_max]),
+            "max_at": _named_values(loop, points[k_max]),
+            "median_spectral_radius": float(np.median(radii)),
+            "inside_lower_bound": {
+                "scale": governing["check_scale"],
+                "n_samples": n_samples,
+                "seed": seed + 1,
+                "max_spectral_radius": float(np.max(governing["inside_radii"])),
+                "unstable": int(np.sum(governing["inside_radii"] >= 1.0)),
+            },
+        },
+        "mu": None
+        if governing["sweep"] is None
+        else {
+            "bound": "real mu upper bound, full-block D and G scalings over each parameter's "
+            "repeated rows (Fan-Tits-Doyle)",
+            "peak": governing["sweep"].peak,
+            "peak_frequency": governing["sweep"].peak_theta / loop.sample_time,
+            "at_infinity": governing["sweep"].at_infinity,
+            "lft_size": governing["sweep"].lft_size,
+            "frequency_points": int(governing["sweep"].theta.size),
+            "nominal_spectral_radius": governing["sweep"].nominal_radius,
+        },
+        "lft_model": {
+            "model": "3-stage Radau IIA step of the descriptor plant, input held",
+            "max_relative_difference_to_zoh": residual,
+            "points_compared": len(residual_points),
+        },
+        "performance": performance,
+        "parameters": [
+            {
+                "name": p.name,
+                "nominal": p.nominal,
+                "at_minus_1": p.value(-1.0),
+                "at_plus_1": p.value(1.0),
+            }
+            for p in loop.uncertain
+        ],
+        "operating_set": config.operating_set.as_dict(),
+        "per_delay": [
+            {
+                "delay_samples": d["delay"],
+                "margin_lower": d["lower"],
+                "margin_upper": d["worst"].scale if d["worst"].unstable else None,
+                "seconds": d["seconds"],
+            }
+            for d in per_delay
+        ],
+        "seconds": {
+            "total": time.perf_counter() - started,
+            "performance": performance_seconds,
+        },
+        "curves": {
+            "mu_frequency": []
+            if governing["sweep"] is None
+            else (governing["sweep"].theta / loop.sample_time).tolist(),
+            "mu": [] if governing["sweep"] is None else governing["sweep"].mu.tolist(),
+            "monte_carlo_radii": radii.tolist(),
+            "ray_scales": ray_scales.tolist(),
+            "ray_spectral_radius": ray,
+        },
+    }
+    return _jsonable(result)
