@@ -9,8 +9,11 @@ is stable for every ``|delta_i| <= k``. It is bracketed:
 
 * **Lower bound**: ``1 / mu_ub`` with ``mu_ub`` the largest, over the unit circle, D-scaled
   upper bound of the structured singular value of the loop's LFT (:mod:`hinf_controller.lft`),
-  with the parameters as repeated scalar blocks. It is the **complex**-mu bound (diagonal
-  D-scalings, no G-scalings): valid for real parameters, and conservative. It bounds the margin
+  with the parameters as repeated scalar blocks. It is the **complex**-mu bound (full-block
+  D-scalings over each parameter's repeated rows, no G-scalings): valid for real parameters,
+  and conservative. Real mu (G-scalings) is zero but at the isolated frequencies where a pole
+  crosses the unit circle, so a grid would miss its peaks; the complex bound is continuous in
+  frequency. It bounds the margin
   of the Radau-sampled LFT model; the report gives that model's measured distance to the ZOH
   model. The unit-circle grid is refined around its peaks: the bound holds at the grid points
   and the refined peaks; between grid points it is not certified.
@@ -49,7 +52,7 @@ __all__ = [
     "WorstCase",
     "continuous_loop_matrices",
     "mu_upper_bound",
-    "real_mu_upper_bound",
+    "structured_mu_upper_bound",
     "mu_sweep",
     "worst_case_search",
     "monte_carlo",
@@ -243,7 +246,7 @@ def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[floa
 
     ``min_d sigma_max(exp(d) M exp(-d))`` over real diagonal ``d``: valid for any structure
     whose blocks are scalars (repeated or not, real or complex), and the most conservative of
-    the bounds here; used as the starting point of :func:`real_mu_upper_bound`.
+    the bounds here (diagonal D only); the starting point of :func:`structured_mu_upper_bound`.
 
     Parameters
     ----------
@@ -311,15 +314,26 @@ def _pack(S: np.ndarray, P: np.ndarray, blocks) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _masked(result, mask):
+    value, gradient, _ = result
+    return value, gradient * mask
+
+
 def _scaled_eigenvalues(M, MH, p, blocks, n, temperature):
     """Smoothed ``lambda_max(S^-H (M^H D M + j(G M - M^H G)) S^-1)``, its gradient, and the
     exact ``lambda_max``; ``D = S^H S``, ``G = (P + P^H)/2``, both block-diagonal."""
     S, P = _unpack(p, blocks, n)
     G = 0.5 * (P + P.conj().T)
     X = MH @ (S.conj().T @ S) @ M + 1j * (G @ M - MH @ G)
-    S_inv = np.linalg.inv(S)
-    Y = S_inv.conj().T @ X @ S_inv
-    eigenvalues, vectors = np.linalg.eigh(0.5 * (Y + Y.conj().T))
+    try:
+        S_inv = np.linalg.inv(S)
+        Y = S_inv.conj().T @ X @ S_inv
+        eigenvalues, vectors = np.linalg.eigh(0.5 * (Y + Y.conj().T))
+    except np.linalg.LinAlgError:
+        # A singular scaling is not a bound: a large value sends the line search back.
+        return 1e30, np.zeros_like(p), math.inf
+    if not np.all(np.isfinite(eigenvalues)):
+        return 1e30, np.zeros_like(p), math.inf
     top = eigenvalues[-1]
     if temperature > 0:
         weights = np.exp((eigenvalues - top) / temperature)
@@ -341,12 +355,24 @@ def _scaled_eigenvalues(M, MH, p, blocks, n, temperature):
     return value, _pack(grad_S, grad_P, blocks), top
 
 
-def real_mu_upper_bound(
-    M: np.ndarray, index: np.ndarray, start: np.ndarray | None = None, iterations: int = 40
+def structured_mu_upper_bound(
+    M: np.ndarray,
+    index: np.ndarray,
+    start: np.ndarray | None = None,
+    iterations: int = 40,
+    real: bool = False,
 ) -> tuple[float, np.ndarray]:
-    """Upper bound of mu for repeated REAL scalar blocks, with D- and G-scalings.
+    """Upper bound of mu for repeated scalar blocks: full-block D-scalings, and G-scalings
+    for real scalars when `real`.
 
-    The bound of Fan, Tits and Doyle (1991): if ``M^H D M + j (G M - M^H G) <= beta^2 D`` for
+    With ``real=False`` (G = 0) it is the complex-mu bound ``min_D sigma_max(D^1/2 M
+    D^-1/2)``, valid for real scalars too; it is continuous in frequency, so a refined grid
+    finds its peaks. With ``real=True`` it is the real-mu bound of Fan, Tits and Doyle
+    (1991), tighter at each frequency, but real mu is discontinuous: with one real parameter it
+    is zero but at the isolated frequency where a pole crosses the unit circle, and a grid
+    misses it (the second-order test shows it). The analysis uses ``real=False``.
+
+    The bound: if ``M^H D M + j (G M - M^H G) <= beta^2 D`` for
     some ``D > 0`` and Hermitian ``G``, both commuting with ``Delta`` (here: full blocks over
     each parameter's repeated rows), then ``mu(M) <= beta``. ``beta^2`` is minimized as the
     largest eigenvalue of ``S^-H (M^H D M + j(G M - M^H G)) S^-1`` with ``D = S^H S``, by BFGS
@@ -364,6 +390,8 @@ def real_mu_upper_bound(
         Packed ``(S, P)`` from a previous call (a neighbouring frequency).
     iterations : int
         L-BFGS-B iterations.
+    real : bool
+        Also use G-scalings (the parameters are real).
 
     Returns
     -------
@@ -374,8 +402,10 @@ def real_mu_upper_bound(
     Examples
     --------
     >>> M = np.array([[1j]])  # 1 - j delta has no real root: mu = 0 for a real delta
-    >>> real_mu_upper_bound(M, np.array([0]))[0] < 1e-3
+    >>> structured_mu_upper_bound(M, np.array([0]), real=True)[0] < 1e-3
     True
+    >>> round(structured_mu_upper_bound(M, np.array([0]))[0], 6)  # but 1 for a complex one
+    1.0
     """
     n = M.shape[0]
     if n == 0:
@@ -383,16 +413,21 @@ def real_mu_upper_bound(
     blocks = _blocks(index)
     M = np.asarray(M, dtype=complex)
     MH = M.conj().T
-    if start is None or start.size != sum(4 * b.size**2 for b in blocks):
-        _, d = mu_upper_bound(M)
-        start = _pack(np.diag(np.exp(d)).astype(complex), np.zeros((n, n), complex), blocks)
-    p = start
+    # The diagonal complex-mu scaling, and the warm start when given: the better one first.
+    _, d = mu_upper_bound(M)
+    p = _pack(np.diag(np.exp(d)).astype(complex), np.zeros((n, n), complex), blocks)
     best = _scaled_eigenvalues(M, MH, p, blocks, n, 0.0)[2]
+    if start is not None and start.size == p.size:
+        warm = _scaled_eigenvalues(M, MH, start, blocks, n, 0.0)[2]
+        if warm < best:
+            p, best = start, warm
     best_p = p
+    # Without G-scalings their gradient is held at zero, so P stays 0.
+    mask = np.ones(p.size) if real else _pack(np.ones((n, n)), np.zeros((n, n)), blocks).real
     for relative in (0.01,):
         temperature = relative * max(abs(best), 1e-12)
         result = scipy.optimize.minimize(
-            lambda q, t=temperature: _scaled_eigenvalues(M, MH, q, blocks, n, t)[:2],
+            lambda q, t=temperature: _masked(_scaled_eigenvalues(M, MH, q, blocks, n, t), mask),
             p,
             jac=True,
             method="L-BFGS-B",
@@ -442,8 +477,14 @@ class MuSweep:
         return math.inf if worst == 0 else 1.0 / worst
 
 
-def mu_sweep(loop: ImplementedLoop, delay: int, n_grid: int = 40, n_refine: int = 2) -> MuSweep:
-    """The real-mu upper bound of the loop's LFT over ``z = exp(j theta)``, theta in [0, pi].
+def mu_sweep(
+    loop: ImplementedLoop, delay: int, n_grid: int = 40, n_refine: int = 2, real: bool = False
+) -> MuSweep:
+    """The mu upper bound of the loop's LFT over ``z = exp(j theta)``, theta in [0, pi].
+
+    By default the complex-mu bound with full-block D-scalings (see
+    :func:`structured_mu_upper_bound`; ``real=True`` adds G-scalings, which a grid cannot
+    certify).
 
     The grid is logarithmic in theta from 1e-3 to pi (``n_grid`` points), with points added
     around the angles of the lightly damped nominal closed-loop poles (``|p| > 0.9``), where
@@ -455,7 +496,7 @@ def mu_sweep(loop: ImplementedLoop, delay: int, n_grid: int = 40, n_refine: int 
     size = index.size
     poles = np.linalg.eigvals(A0)
     nominal_radius = float(np.max(np.abs(poles))) if poles.size else 0.0
-    at_infinity = real_mu_upper_bound(Dqw, index)[0] if size else 0.0
+    at_infinity = structured_mu_upper_bound(Dqw, index, real=real)[0] if size else 0.0
     pieces = [np.geomspace(1e-3, math.pi, n_grid), [math.pi]]
     for pole in poles:
         if abs(pole) > 0.9 and pole.imag >= 0:
@@ -467,7 +508,7 @@ def mu_sweep(loop: ImplementedLoop, delay: int, n_grid: int = 40, n_refine: int 
 
     def bound(angle: float, start=None) -> float:
         M = Cq @ np.linalg.solve(np.exp(1j * angle) * identity - A0, Bw) + Dqw
-        value, scalings = real_mu_upper_bound(M, index, start)
+        value, scalings = structured_mu_upper_bound(M, index, start, real=real)
         starts[angle] = scalings
         return value
 
@@ -973,8 +1014,8 @@ def analyze_robustness(
         "mu": None
         if governing["sweep"] is None
         else {
-            "bound": "real mu upper bound, full-block D and G scalings over each parameter's "
-            "repeated rows (Fan-Tits-Doyle)",
+            "bound": "complex-mu upper bound (valid for the real parameters, conservative), "
+            "full-block D-scalings over each parameter's repeated rows, no G-scalings",
             "peak": governing["sweep"].peak,
             "peak_frequency": governing["sweep"].peak_theta / loop.sample_time,
             "at_infinity": governing["sweep"].at_infinity,

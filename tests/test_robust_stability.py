@@ -1,0 +1,199 @@
+"""Robust stability of the implemented loop: the bracket on problems with a known answer, the
+LFT against the direct computations, and the paper's designs over the default operating set."""
+
+import math
+
+import control as ct
+import numpy as np
+import pytest
+import scipy.optimize
+
+from hinf_controller.config import ControllerConfig
+from hinf_controller.design import design_controller
+from hinf_controller.lft import (
+    LinearFractional,
+    descriptor_plant,
+    radau_sampled_plant,
+    radau_zoh_residual,
+)
+from hinf_controller.robust_stability import (
+    ImplementedLoop,
+    disk_margins_at_input,
+    monte_carlo,
+    mu_sweep,
+    mu_upper_bound,
+    structured_mu_upper_bound,
+    worst_case_search,
+)
+from scenario_runner.experiment import load_experiment
+
+L0, R0, TS = 2e-3, 0.2, 2e-4  # the L filter's defaults, 5 kHz
+
+
+def _l_filter_loop(gain: float, delay: int, **tolerances) -> ImplementedLoop:
+    config = ControllerConfig(
+        law="pi",
+        plant="l_filter",
+        operating_set={
+            "inverter_inductance_tolerance": 0.0,
+            "resistance_tolerance": 0.0,
+            "delay_samples_min": delay,
+            "delay_samples_max": delay,
+            **tolerances,
+        },
+    )
+    return ImplementedLoop(config, ct.ss([], [], [], [[gain]], TS))
+
+
+def _bracket(loop: ImplementedLoop, delay: int):
+    sweep = mu_sweep(loop, delay)
+    worst = worst_case_search(loop, delay)
+    return sweep.margin_lower, worst
+
+
+def test_lft_algebra_matches_the_matrices_it_represents():
+    rng = np.random.default_rng(3)
+    X = LinearFractional.affine(
+        rng.normal(size=(3, 3)) + 4 * np.eye(3), {0: rng.normal(size=(3, 3))}
+    )
+    Y = LinearFractional.affine(rng.normal(size=(3, 3)), {1: np.outer([1.0, 2, 0], [0, 1, 1])})
+    F = (X @ Y - 2.0 * Y).inverse() @ X
+    for _ in range(5):
+        delta = rng.uniform(-0.3, 0.3, 2)
+        x, y = X.evaluate(delta), Y.evaluate(delta)
+        expected = np.linalg.solve(x @ y - 2 * y, x)
+        np.testing.assert_allclose(F.evaluate(delta), expected, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["grid_forming", "lcl_grid_following", "l_filter"])
+def test_plant_lft_is_the_radau_step_and_close_to_the_zoh_plant(kind):
+    config = ControllerConfig(
+        law="pi" if kind == "l_filter" else "hinf",
+        plant=kind,
+        operating_set={"resistance_tolerance": 0.5},
+    )
+    loop = ImplementedLoop(
+        config,
+        ct.ss(
+            [], [], [], np.zeros((1, len(config.plant_model().measurements))), config.sample_time
+        ),
+    )
+    rng = np.random.default_rng(0)
+    lft = loop.plant_lft
+    points = []
+    for _ in range(6):
+        delta = rng.uniform(-1, 1, loop.n_parameters)
+        values = loop.values(delta)
+        E, A, B, n_states = descriptor_plant(kind, values)
+        direct = radau_sampled_plant(E, A, B, n_states, loop.sample_time)
+        np.testing.assert_allclose(lft.evaluate(delta), direct, rtol=1e-9, atol=1e-12)
+        points.append(values)
+    # Away from the stiff open-circuit load branch the Radau step (order 5) is close to the
+    # ZOH plant: measured 3.3e-5 for the LCL (its resonance at up to 0.9 rad per sample).
+    if kind != "grid_forming":
+        assert radau_zoh_residual(kind, points, loop.sample_time) < 1e-4
+
+
+def test_mu_bounds_on_matrices_with_known_mu():
+    # Diagonal M: mu = max |m_ii| for real and complex scalars alike.
+    M = np.diag([0.5, -2.0, 1j])
+    assert mu_upper_bound(M)[0] == pytest.approx(2.0, rel=1e-6)
+    assert structured_mu_upper_bound(M, np.arange(3))[0] == pytest.approx(2.0, rel=1e-3)
+    assert structured_mu_upper_bound(M, np.arange(3), real=True)[0] == pytest.approx(2.0, rel=1e-3)
+    # A purely imaginary scalar is never reached by a real delta: 1 - j m delta != 0; a
+    # complex delta reaches it.
+    assert structured_mu_upper_bound(np.array([[3j]]), np.array([0]), real=True)[0] < 0.05
+    assert structured_mu_upper_bound(np.array([[3j]]), np.array([0]))[0] == pytest.approx(3.0)
+
+
+def test_first_order_loop_with_one_uncertain_gain():
+    # x+ = (Phi - k Gamma) x with Phi = exp(-R T/L), Gamma = (1 - Phi)/R: unstable when the
+    # pole passes -1, i.e. when L (the plant's gain 1/L) drops below L*.
+    gain, tolerance = 15.0, 0.1
+
+    def pole(inductance):
+        phi = math.exp(-R0 * TS / inductance)
+        return phi - gain * (1 - phi) / R0
+
+    critical = scipy.optimize.brentq(lambda x: pole(x) + 1.0, 1e-4, L0)
+    exact = (1 - critical / L0) / tolerance
+    loop = _l_filter_loop(gain, 0, inverter_inductance_tolerance=tolerance)
+    lower, worst = _bracket(loop, 0)
+    assert worst.unstable
+    assert lower <= exact <= worst.scale * (1 + 1e-9)
+    assert worst.scale == pytest.approx(exact, rel=2e-3)
+    assert lower >= 0.9 * exact  # the pole crosses at z = -1, where the bound is tight
+    assert loop.values(worst.delta)["inductance"] == pytest.approx(critical, rel=1e-3)
+
+
+def test_second_order_loop_with_uncertain_damping():
+    # One sample of delay: z^2 - Phi z + k Gamma = 0, unstable when k Gamma(R) >= 1; Gamma
+    # grows as the resistance (the damping of the RL branch) falls.
+    tolerance, critical = 0.5, 0.05
+    gain = critical / (1 - math.exp(-critical * TS / L0))  # k Gamma(R*) = 1
+    exact = (1 - critical / R0) / tolerance
+    loop = _l_filter_loop(gain, 1, resistance_tolerance=tolerance)
+    lower, worst = _bracket(loop, 1)
+    assert worst.unstable
+    assert lower <= exact <= worst.scale * (1 + 1e-9)
+    assert worst.scale == pytest.approx(exact, rel=2e-3)
+    assert lower >= 0.5 * exact
+    assert loop.values(worst.delta)["resistance"] == pytest.approx(critical, rel=5e-3)
+
+
+@pytest.fixture(scope="module")
+def case_iv():
+    design = design_controller(load_experiment("grid_forming_case_iv").controller)
+    return design, ImplementedLoop(design.config, design.discrete)
+
+
+@pytest.fixture(scope="module")
+def classical_icov():
+    design = design_controller(load_experiment("grid_forming_classical_icov").controller)
+    return design, ImplementedLoop(design.config, design.discrete)
+
+
+@pytest.mark.parametrize("which", ["case_iv", "classical_icov"])
+def test_spectral_radius_is_the_stack_s_own_loop(which, request):
+    design, loop = request.getfixturevalue(which)
+    # delta = 0 is the plant's nominal point (20 ohm = 0.05 S): the design's own figure.
+    assert loop.spectral_radius(np.zeros(loop.n_parameters), 1) == pytest.approx(
+        design.discrete_spectral_radius, rel=1e-12
+    )
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        delta = rng.uniform(-1, 1, loop.n_parameters)
+        assert loop.spectral_radius(delta, 1) == pytest.approx(
+            loop.stack_spectral_radius(delta, 1), rel=1e-12
+        )
+
+
+def test_case_iv_is_unstable_at_open_circuit_inside_the_default_set(case_iv):
+    _, loop = case_iv
+    names = [p.name for p in loop.uncertain]
+    open_circuit = np.zeros(loop.n_parameters)
+    open_circuit[names.index("load_conductance")] = -1.0
+    assert loop.values(open_circuit)["load_conductance"] == pytest.approx(0.0, abs=1e-15)
+    assert loop.spectral_radius(open_circuit, 1) == pytest.approx(1.0155, abs=1e-4)
+    worst = worst_case_search(loop, 1)
+    assert worst.unstable and worst.scale < 1.0
+    assert loop.stack_spectral_radius(worst.delta, 1) >= 1.0
+    _, radii = monte_carlo(loop, 1, 100, seed=0)
+    assert np.mean(radii >= 1.0) > 0.05
+
+
+def test_classical_icov_is_stable_over_the_default_set(classical_icov):
+    _, loop = classical_icov
+    worst = worst_case_search(loop, 1)
+    _, radii = monte_carlo(loop, 1, 100, seed=0)
+    assert np.all(radii < 1.0)
+    assert not (worst.unstable and worst.scale <= 1.0)
+    sweep = mu_sweep(loop, 1)
+    assert sweep.nominal_radius < 1.0
+    assert 0.0 < sweep.margin_lower <= (worst.scale if worst.unstable else math.inf)
+    # The certified box holds no unstable point.
+    _, inside = monte_carlo(loop, 1, 100, seed=1, scale=sweep.margin_lower)
+    assert np.all(inside < 1.0)
+    margins = disk_margins_at_input(loop, np.zeros(loop.n_parameters), 1)
+    assert 0.0 < margins["disk_margin"] < 2.0
+    assert margins["gain_margin"] > 1.0 and 0.0 < margins["phase_margin_deg"] < 90.0
