@@ -38,8 +38,9 @@ import numpy as np
 import scipy.optimize
 
 from hinf_controller.config import ControllerConfig
-from hinf_controller.discretization import discrete_stability
+from hinf_controller.discretization import discrete_closed_loop, discrete_stability
 from hinf_controller.lft import LinearFractional, sampled_plant_lft
+from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
 from inverter_plant.discrete import zoh_discretize
 from inverter_plant.models import make_plant
@@ -778,10 +779,11 @@ def disk_margins_at_input(loop: ImplementedLoop, delta, delay: int) -> dict:
     }
 
 
-def _weighted_channel_norms(loop: ImplementedLoop, delta, delay: int, weights) -> dict:
-    """H-inf norms of ``Ws e`` from the reference and from ``Wd d``, on the discrete loop."""
-    from hinf_controller.discretization import discrete_closed_loop
-    from hinf_controller.norms import verified_hinf_norm
+def _weighted_channel_norms(
+    loop: ImplementedLoop, delta, delay: int, weights, verify: bool = False
+) -> dict:
+    """H-inf norms of ``Ws e`` from the reference and from ``Wd d``, on the discrete loop
+    (AB13DD; with `verify`, also a frequency sweep, the larger kept)."""
 
     model, plant_d = _loop_systems(loop, delta, delay)
     T = loop.sample_time
@@ -807,16 +809,16 @@ def _weighted_channel_norms(loop: ImplementedLoop, delta, delay: int, weights) -
     tracking = Ws * ct.ss(error.A, error.B[:, n_u], error.C, error.D[:, n_u], T)
     disturbance = Ws * ct.ss(error.A, error.B[:, n_u + 1], error.C, error.D[:, n_u + 1], T) * Wd
     result = {}
+    result = {}
     for name, sys in (("tracking", tracking), ("disturbance", disturbance)):
+        if not verify:
+            result[name] = hinf_norm_ab13dd(sys)
+            continue
         try:
             check = verified_hinf_norm(sys, rtol=0.02)
-            value, frequency = check.value, check.sweep_frequency
-        except Exception as exc:  # a mismatch: keep the larger (conservative) figure
-            check = getattr(exc, "check", None)
-            if check is None:
-                raise
-            value, frequency = check.value, check.sweep_frequency
-        result[name] = (float(value), float(frequency))
+        except NormMismatchError as exc:  # keep the larger (conservative) figure
+            check = exc.check
+        result[name] = (float(check.value), float(check.sweep_frequency))
     return result
 
 
@@ -825,8 +827,10 @@ def worst_case_performance(
 ) -> dict:
     """Worst weighted tracking and disturbance norms over points of the set.
 
-    Evaluated at the centre, the vertices and the given points (e.g. the Monte Carlo sample);
-    unstable points count as infinite and are reported apart.
+    Evaluated (AB13DD) at the centre, the vertices and the given points (e.g. the Monte Carlo
+    sample); unstable points count as infinite and are reported apart. The nominal and the
+    worst point's norms are computed by AB13DD and a frequency sweep, the larger reported. The
+    weights are discretized by Tustin.
 
     Returns
     -------
@@ -847,11 +851,13 @@ def worst_case_performance(
             stable.append(np.asarray(delta))
     result: dict = {"points": len(candidates), "unstable_points": unstable}
     evaluated = [(delta, _weighted_channel_norms(loop, delta, delay, weights)) for delta in stable]
-    nominal = _weighted_channel_norms(loop, np.zeros(n), delay, weights)
+    nominal = _weighted_channel_norms(loop, np.zeros(n), delay, weights, verify=True)
     for channel in ("tracking", "disturbance"):
         entry = {"nominal": nominal[channel][0]}
         if evaluated:
-            delta, norms = max(evaluated, key=lambda item: item[1][channel][0])
+            # The worst point's norms by the two methods (AB13DD alone picked it).
+            delta, _ = max(evaluated, key=lambda item: item[1][channel][0])
+            norms = _weighted_channel_norms(loop, delta, delay, weights, verify=True)
             entry.update(
                 worst=norms[channel][0],
                 worst_frequency=norms[channel][1],

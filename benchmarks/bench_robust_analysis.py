@@ -1,0 +1,46 @@
+"""Seconds of one design's robustness analysis (``robust_analysis``'s core), per stage.
+
+Designs the experiment's controller once (not counted in the analysis), then runs
+:func:`hinf_controller.robust_stability.analyze_robustness` ``--repeat`` times and prints the
+total and the stages (mu sweep, worst-case search with the Monte Carlo, worst-case
+performance) of each run, with the margin bracket found. The target is 30 s per analysis on
+this machine. Run: ``.venv/bin/python benchmarks/bench_robust_analysis.py [NAME] [--repeat N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from hinf_controller.design import design_controller  # noqa: E402
+from hinf_controller.robust_stability import analyze_robustness  # noqa: E402
+from scenario_runner.experiment import DEFAULT_EXPERIMENT, load_experiment  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("experiment", nargs="?", default=DEFAULT_EXPERIMENT)
+    parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--samples", type=int, default=300)
+    args = parser.parse_args()
+    experiment = load_experiment(args.experiment)
+    clock = time.perf_counter()
+    design = design_controller(experiment.controller)
+    print(f"{experiment.name}: design {time.perf_counter() - clock:.1f} s (not counted)")
+    for run in range(args.repeat):
+        result = analyze_robustness(experiment.controller, design.discrete, n_samples=args.samples)
+        stages = result["per_delay"][0]["seconds"]
+        print(
+            f"run {run + 1}: analysis {result['seconds']['total']:.1f} s "
+            f"(mu {stages['mu']:.1f} s, worst-case search + Monte Carlo N={args.samples} "
+            f"{stages['search_and_monte_carlo']:.1f} s, performance "
+            f"{result['seconds']['performance']:.1f} s); margin "
+            f"[{result['margin_lower']:.4g}, {result['margin_upper']}]"
+        )
+
+
+if __name__ == "__main__":
+    main()
