@@ -124,6 +124,15 @@ def test_first_order_loop_with_one_uncertain_gain():
     assert worst.scale == pytest.approx(exact, rel=2e-3)
     assert lower >= 0.9 * exact  # the pole crosses at z = -1, where the bound is tight
     assert loop.values(worst.delta)["inductance"] == pytest.approx(critical, rel=1e-3)
+    # Disk margin at the plant input: 1 / max |(S - T)/2| with L = k Gamma / (z - Phi).
+    margins = disk_margins_at_input(loop, np.zeros(1), 0)
+    phi = math.exp(-R0 * TS / L0)
+    z = np.exp(1j * np.geomspace(1.0, math.pi / TS, 20001) * TS)
+    loop_gain = gain * (1 - phi) / R0 / (z - phi)
+    expected = 1 / np.max(np.abs((1 - loop_gain) / (2 * (1 + loop_gain))))
+    assert margins["disk_margin"] == pytest.approx(expected, rel=1e-3)
+    alpha = margins["disk_margin"]
+    assert margins["gain_margin"] == pytest.approx((1 + alpha / 2) / (1 - alpha / 2), rel=1e-9)
 
 
 def test_second_order_loop_with_uncertain_damping():
@@ -195,5 +204,7 @@ def test_classical_icov_is_stable_over_the_default_set(classical_icov):
     _, inside = monte_carlo(loop, 1, 100, seed=1, scale=sweep.margin_lower)
     assert np.all(inside < 1.0)
     margins = disk_margins_at_input(loop, np.zeros(loop.n_parameters), 1)
-    assert 0.0 < margins["disk_margin"] < 2.0
-    assert margins["gain_margin"] > 1.0 and 0.0 < margins["phase_margin_deg"] < 90.0
+    alpha = margins["disk_margin"]
+    assert 0.0 < alpha < 2.0
+    assert margins["gain_margin"] == pytest.approx((1 + alpha / 2) / (1 - alpha / 2), rel=1e-9)
+    assert 0.0 < margins["phase_margin_deg"] < 90.0

@@ -765,15 +765,14 @@ def disk_margins_at_input(loop: ImplementedLoop, delta, delay: int) -> dict:
     delay_tf = ct.tf([1.0], [1.0] + [0.0] * delay, loop.sample_time) if delay else 1.0
     L = -(delay_tf * K * plant)
     omega = np.geomspace(1.0, math.pi / loop.sample_time * (1 - 1e-9), 3000)
-    dm, dgm, dpm = ct.disk_margins(L, omega, skew=0.0, returnall=True)
+    dm, dgm_db, dpm = ct.disk_margins(L, omega, skew=0.0, returnall=True)
     k = int(np.argmin(dm))
-    gain = float(dgm[k])
+    # control returns the disk-based gain margin in dB.
+    gain_db = float(dgm_db[k])
     return {
         "disk_margin": float(dm[k]),
-        "gain_margin": gain,
-        "gain_margin_db": float(20 * math.log10(gain))
-        if gain > 0 and math.isfinite(gain)
-        else None,
+        "gain_margin": float(10 ** (gain_db / 20)) if math.isfinite(gain_db) else math.inf,
+        "gain_margin_db": gain_db,
         "phase_margin_deg": float(dpm[k]),
         "frequency": float(omega[k]),
     }
