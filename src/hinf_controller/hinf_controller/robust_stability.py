@@ -30,6 +30,7 @@ The load conductance ``G = 0`` (open circuit) is the stack's model with a 1e9 oh
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -39,7 +40,7 @@ import scipy.optimize
 
 from hinf_controller.config import ControllerConfig
 from hinf_controller.discretization import discrete_closed_loop, discrete_stability
-from hinf_controller.lft import LinearFractional, sampled_plant_lft
+from hinf_controller.lft import LinearFractional, radau_zoh_residual, sampled_plant_lft
 from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
 from inverter_plant.discrete import zoh_discretize
@@ -277,14 +278,27 @@ def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[floa
         u, s, vh = np.linalg.svd(M * scale[:, None] / scale[None, :])
         return s[0], s[0] * (np.abs(u[:, 0]) ** 2 - np.abs(vh[0]) ** 2)
 
-    d = np.zeros(n) if start is None or start.size != n else start.copy()
+    if start is None or start.size != n:
+        # Osborne balancing of |M| as the starting point.
+        absolute = np.abs(M)
+        d = np.zeros(n)
+        for _ in range(30):
+            scale = np.exp(d)
+            scaled = absolute * scale[:, None] / scale[None, :]
+            rows = np.linalg.norm(scaled, axis=1) + 1e-300
+            cols = np.linalg.norm(scaled, axis=0) + 1e-300
+            # Half of the Osborne step for all rows at once (the full step oscillates).
+            d = np.clip(d + 0.25 * np.log(cols / rows), -30.0, 30.0)
+    else:
+        d = start.copy()
     unscaled = float(np.linalg.norm(M, 2))
     result = scipy.optimize.minimize(
         value_and_gradient, d, jac=True, method="BFGS", options={"maxiter": 100}
     )
-    if result.fun < unscaled:
-        return float(result.fun), np.clip(result.x - np.median(result.x), -15.0, 15.0)
-    return unscaled, np.zeros(n)
+    # Keep the best of: no scaling, the start, the optimizer's last point.
+    candidates = [(unscaled, np.zeros(n)), (value_and_gradient(d)[0], d), (result.fun, result.x)]
+    best, best_d = min(candidates, key=lambda item: item[0])
+    return float(best), np.clip(best_d - np.median(best_d), -15.0, 15.0)
 
 
 def _blocks(index: np.ndarray) -> list[np.ndarray]:
@@ -920,10 +934,6 @@ def analyze_robustness(
         ``lft_model``, ``parameters``, ``operating_set`` and per-delay details, plus the arrays
         the figures need under ``curves``.
     """
-    import time
-
-    from hinf_controller.lft import radau_zoh_residual
-
     if not (isinstance(n_samples, int) and n_samples >= 1):
         raise ValueError(f"n_samples must be a positive integer, got {n_samples!r}")
     loop = ImplementedLoop(config, controller)
