@@ -30,6 +30,7 @@ setup(
             "thd_study = scenario_runner.power_quality:main",
             "compare_dc = scenario_runner.comparison:main",
             "structured_icov = scenario_runner.structured_icov:main",
+            "robust_analysis = scenario_runner.robust_analysis:main",
         ],
     },
 )
