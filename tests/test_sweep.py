@@ -28,6 +28,8 @@ TESTS = Path(__file__).resolve().parent
 DASK = str(Path(sys.executable).with_name("dask"))
 #: Bounds of the waits; generous because the 2 cores are shared with other work.
 START_TIMEOUT = 240.0
+#: The time limit of the hanging-evaluation test, s.
+LIMIT = 20.0
 
 
 def without_timing(record):
@@ -184,14 +186,16 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         [{"x": 10.0}, {"x": 20.0}],
     ]
     start = time.monotonic()
-    with Sweep(scheduler=scheduler_address, timeout=5.0) as sweep:
+    # The limit leaves room for a loaded machine: the other points take milliseconds.
+    with Sweep(scheduler=scheduler_address, timeout=LIMIT) as sweep:
         records = sweep.map_chains(ev.doubled, chains, ev.carry_doubled)
         elapsed = time.monotonic() - start
+        reasons = [r.get("reason") for rs in records for r in rs]
         hung = records[0][1]
-        assert hung["status"] == "failed"
-        assert hung["reason"] == "doubled did not finish within 5 s and was stopped"
+        assert hung["status"] == "failed", reasons
+        assert hung["reason"] == f"doubled did not finish within {LIMIT:g} s and was stopped"
         # The chain goes on after the failure, seeded from the last record that had a seed.
-        assert [r["status"] for r in records[0]] == ["ok", "failed", "ok"]
+        assert [r["status"] for r in records[0]] == ["ok", "failed", "ok"], reasons
         assert records[0][2]["doubled"] == 6.0 and records[0][2]["seed"] == 2.0
         assert [r["seed"] for r in records[1]] == [None, 20.0]
         # The hanging child was killed (it had started: it wrote its pid) and a new child
@@ -199,7 +203,7 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         pid = int(pid_file.read_text())
         assert wait_until(lambda: gone(pid), 10, 0.1)
         assert records[0][2]["pid"] != pid
-        assert elapsed < 5.0 + 120  # the limit, plus the other points on a loaded machine
+        assert elapsed < LIMIT + 120  # the limit, plus the other points on a loaded machine
         # An evaluation that raises is a failed record too, with the exception's type.
         failed = sweep.map(ev.raises, [{"x": 1.0}])[0]
         assert failed["status"] == "failed"
