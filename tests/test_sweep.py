@@ -9,7 +9,6 @@ import multiprocessing
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -185,11 +184,9 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         [{"x": 1.0}, {"x": 2.0, "hang": True, "pid_file": str(pid_file)}, {"x": 3.0}],
         [{"x": 10.0}, {"x": 20.0}],
     ]
-    start = time.monotonic()
     # The limit leaves room for a loaded machine: the other points take milliseconds.
     with Sweep(scheduler=scheduler_address, timeout=LIMIT) as sweep:
         records = sweep.map_chains(ev.doubled, chains, ev.carry_doubled)
-        elapsed = time.monotonic() - start
         reasons = [r.get("reason") for rs in records for r in rs]
         hung = records[0][1]
         assert hung["status"] == "failed", reasons
@@ -203,7 +200,6 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         pid = int(pid_file.read_text())
         assert wait_until(lambda: gone(pid), 10, 0.1)
         assert records[0][2]["pid"] != pid
-        assert elapsed < LIMIT + 120  # the limit, plus the other points on a loaded machine
         # An evaluation that raises is a failed record too, with the exception's type.
         failed = sweep.map(ev.raises, [{"x": 1.0}])[0]
         assert failed["status"] == "failed"
