@@ -259,6 +259,20 @@ def test_a_point_in_two_chains_gets_the_record_of_its_first_occurrence_as_in_ser
     assert run(scheduler=scheduler_address) == serial
 
 
+def test_a_study_point_over_its_time_limit_is_recorded_as_failed_and_not_cached(
+    scheduler_address, tmp_path
+):
+    points = study_lines()["wu"][:2]
+    with study.StudyRunner(PointCache(tmp_path), timeout=1e-3, scheduler=scheduler_address) as r:
+        records = r.run_lines({"wu": points})["wu"]
+        single = r.evaluate_many([(points[0], 3.5)])[0]
+    for record in (*records, single):
+        assert record["status"] == "failed" and "did not finish within 0.001 s" in record["reason"]
+        assert record["simulated"] is False and not record["cached"]
+    assert single["seed_gamma"] == 3.5
+    assert len(PointCache(tmp_path)) == 0  # a rerun tries them again
+
+
 def test_the_study_cache_survives_a_distributed_run(scheduler_address, tmp_path):
     lines = {"wd": study_lines()["wd"][:3]}
     with study.StudyRunner(PointCache(tmp_path), scheduler=scheduler_address) as runner:

@@ -861,7 +861,7 @@ def evaluate_point(point: dict, seed: float | None = None) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
-def _failure(point: dict, seed: float | None, reason: str) -> dict:
+def _unfinished_record(point: dict, seed: float | None, reason: str) -> dict:
     """The record of a point whose evaluation hung past its time limit or died."""
     return json_safe({"status": "failed", "reason": reason, "seed_gamma": seed, "simulated": False})
 
@@ -953,7 +953,7 @@ class StudyRunner:
             chains,
             _seed_of,
             key=cache_identity,
-            failure=_failure,
+            failure=_unfinished_record,
             label=label,
         )
         results: dict[str, list[dict]] = {name: [] for name in lines}
@@ -969,7 +969,7 @@ class StudyRunner:
             points,
             [seed for _, seed in items],
             key=cache_identity,
-            failure=_failure,
+            failure=_unfinished_record,
             label=label,
         )
         return self._records(points, records)
