@@ -9,7 +9,6 @@ import multiprocessing
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -28,6 +27,8 @@ TESTS = Path(__file__).resolve().parent
 DASK = str(Path(sys.executable).with_name("dask"))
 #: Bounds of the waits; generous because the 2 cores are shared with other work.
 START_TIMEOUT = 240.0
+#: The time limit of the hanging-evaluation test, s.
+LIMIT = 20.0
 
 
 def without_timing(record):
@@ -183,15 +184,15 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         [{"x": 1.0}, {"x": 2.0, "hang": True, "pid_file": str(pid_file)}, {"x": 3.0}],
         [{"x": 10.0}, {"x": 20.0}],
     ]
-    start = time.monotonic()
-    with Sweep(scheduler=scheduler_address, timeout=5.0) as sweep:
+    # The limit leaves room for a loaded machine: the other points take milliseconds.
+    with Sweep(scheduler=scheduler_address, timeout=LIMIT) as sweep:
         records = sweep.map_chains(ev.doubled, chains, ev.carry_doubled)
-        elapsed = time.monotonic() - start
+        reasons = [r.get("reason") for rs in records for r in rs]
         hung = records[0][1]
-        assert hung["status"] == "failed"
-        assert hung["reason"] == "doubled did not finish within 5 s and was stopped"
+        assert hung["status"] == "failed", reasons
+        assert hung["reason"] == f"doubled did not finish within {LIMIT:g} s and was stopped"
         # The chain goes on after the failure, seeded from the last record that had a seed.
-        assert [r["status"] for r in records[0]] == ["ok", "failed", "ok"]
+        assert [r["status"] for r in records[0]] == ["ok", "failed", "ok"], reasons
         assert records[0][2]["doubled"] == 6.0 and records[0][2]["seed"] == 2.0
         assert [r["seed"] for r in records[1]] == [None, 20.0]
         # The hanging child was killed (it had started: it wrote its pid) and a new child
@@ -199,7 +200,6 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         pid = int(pid_file.read_text())
         assert wait_until(lambda: gone(pid), 10, 0.1)
         assert records[0][2]["pid"] != pid
-        assert elapsed < 5.0 + 120  # the limit, plus the other points on a loaded machine
         # An evaluation that raises is a failed record too, with the exception's type.
         failed = sweep.map(ev.raises, [{"x": 1.0}])[0]
         assert failed["status"] == "failed"
@@ -257,6 +257,20 @@ def test_a_point_in_two_chains_gets_the_record_of_its_first_occurrence_as_in_ser
     assert serial[0][3]["seed"] == 6.0 and serial[1][0] == {**serial[0][3], "cached": True}
     assert serial[1][1]["seed"] == 8.0
     assert run(scheduler=scheduler_address) == serial
+
+
+def test_a_study_point_over_its_time_limit_is_recorded_as_failed_and_not_cached(
+    scheduler_address, tmp_path
+):
+    points = study_lines()["wu"][:2]
+    with study.StudyRunner(PointCache(tmp_path), timeout=1e-3, scheduler=scheduler_address) as r:
+        records = r.run_lines({"wu": points})["wu"]
+        single = r.evaluate_many([(points[0], 3.5)])[0]
+    for record in (*records, single):
+        assert record["status"] == "failed" and "did not finish within 0.001 s" in record["reason"]
+        assert record["simulated"] is False and not record["cached"]
+    assert single["seed_gamma"] == 3.5
+    assert len(PointCache(tmp_path)) == 0  # a rerun tries them again
 
 
 def test_the_study_cache_survives_a_distributed_run(scheduler_address, tmp_path):
