@@ -30,6 +30,8 @@ PIP_NAMES = {
     "slycot": "slycot",
     "mcap": "mcap",
     "mcap_ros2": "mcap-ros2-support",
+    "dask": "dask",
+    "distributed": "distributed",
 }
 
 

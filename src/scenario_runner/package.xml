@@ -22,7 +22,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
-  <!-- pip-only (no rosdep key): control, slycot, mcap, mcap-ros2-support; tools/setup.sh or `pip install -r requirements.txt` brings them in. -->
+  <!-- pip-only (no rosdep key): control, slycot, mcap, mcap-ros2-support, dask, distributed; tools/setup.sh or `pip install -r requirements.txt` brings them in. -->
 
   <test_depend>python3-pytest</test_depend>
 
