@@ -183,7 +183,12 @@ def test_case_iv_is_unstable_at_open_circuit_inside_the_default_set(case_iv):
     open_circuit = np.zeros(loop.n_parameters)
     open_circuit[names.index("load_conductance")] = -1.0
     assert loop.values(open_circuit)["load_conductance"] == pytest.approx(0.0, abs=1e-15)
-    assert loop.spectral_radius(open_circuit, 1) == pytest.approx(1.0155, abs=1e-4)
+    # Unstable with the load unplugged (1.0155 with the controller of the earlier gamma
+    # search, 1.0151 with the current one), on the stack's own discrete loop too.
+    assert loop.spectral_radius(open_circuit, 1) > 1.01
+    assert loop.stack_spectral_radius(open_circuit, 1) == pytest.approx(
+        loop.spectral_radius(open_circuit, 1), rel=1e-12
+    )
     worst = worst_case_search(loop, 1)
     assert worst.unstable and worst.scale < 1.0
     assert loop.stack_spectral_radius(worst.delta, 1) >= 1.0

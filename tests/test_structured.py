@@ -30,7 +30,7 @@ from hinf_controller.structured import (
     tune,
     tune_icov,
 )
-from hinf_controller.synthesis import closed_loop, synthesize
+from hinf_controller.synthesis import SynthesisOptions, closed_loop, synthesize
 from scenario_runner.experiment import load_experiment
 
 L_I, R_I, CAP = 1.5e-3, 0.1, 20e-6
@@ -167,7 +167,7 @@ def case_iv():
 
 @pytest.fixture(scope="module")
 def full_order(case_iv):
-    return synthesize(case_iv[1])
+    return synthesize(case_iv[1], SynthesisOptions(sb10ad_estimate=True))
 
 
 def test_structure_and_plant_formulation_must_match(case_iv):

@@ -43,7 +43,7 @@ from hinf_controller.structured import (  # noqa: E402
     TuningOptions,
     tune_icov,
 )
-from hinf_controller.synthesis import synthesize  # noqa: E402
+from hinf_controller.synthesis import SynthesisOptions, synthesize  # noqa: E402
 from inverter_plant.serialization import json_safe  # noqa: E402
 from scenario_runner.closed_loop import simulate  # noqa: E402
 from scenario_runner.experiment import load_experiment  # noqa: E402
@@ -119,7 +119,7 @@ def full_order_reference(gp: GeneralizedPlant) -> dict:
     """The full-order optimum on the same generalized plant: verified gamma and its bounds."""
     start = time.perf_counter()
     if gp.system.isctime():
-        result = synthesize(gp)
+        result = synthesize(gp, SynthesisOptions(sb10ad_estimate=True))
         return {
             "gamma": result.gamma,
             "norm": result.norm.value,
