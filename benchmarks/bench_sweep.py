@@ -17,6 +17,7 @@ too. Run: ``.venv/bin/python benchmarks/bench_sweep.py [--subset sweeps] [--repe
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -30,7 +31,7 @@ def quick_lines(subset: str) -> dict[str, list[dict]]:
     plan = study.StudyPlan.quick()
     lines = study.weight_lines(plan, "continuous")
     if subset == "sweeps":
-        paper = study.replace(plan, parameters=("wd_pole",))
+        paper = dataclasses.replace(plan, parameters=("wd_pole",))
         lines.update(study.weight_lines(paper, "continuous", "paper", False))
         lines.update(study.weight_lines(plan, "discrete"))
         lines.update(study.classical_lines())

@@ -30,6 +30,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import control as ct  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hinf_controller.config import ControllerConfig  # noqa: E402
 from hinf_controller.generalized_plant import build_generalized_plant  # noqa: E402
 from hinf_controller.synthesis import SynthesisOptions, synthesize  # noqa: E402
 from scenario_runner import study  # noqa: E402
@@ -41,7 +42,7 @@ def problems(values):
     """Generalized plants of the case IV weights with the Wd pole at each value."""
     out = []
     for value in values:
-        config = study.ControllerConfig.from_mapping(study.make_point("wd_pole", value)["config"])
+        config = ControllerConfig.from_mapping(study.make_point("wd_pole", value)["config"])
         out.append(build_generalized_plant(config.plant_model(), config.weights(), 1e-5))
     return out
 

@@ -9,7 +9,8 @@ from hinf_controller import design
 from hinf_controller.config import ControllerConfig
 from scenario_runner import study
 from scenario_runner.progress import SweepProgress
-from scenario_runner.study_cache import PointCache, point_key
+from scenario_runner.study import evaluation
+from scenario_runner.study.cache import PointCache, point_key
 
 # The 10-state problem synthesizes in ~0.1 s; no Table I runs in these tests (0.6 s each).
 WD_POLES = (100.0, 1000.0, 3147.0)
@@ -31,7 +32,7 @@ def without_timing(record):
 def synthesis_calls(monkeypatch):
     """Counts the continuous and discrete syntheses the study runs in this process."""
     calls = []
-    original, original_discrete = study.synthesize, design.discrete_synthesis
+    original, original_discrete = evaluation.synthesize, design.discrete_synthesis
 
     def counting(*args, **kwargs):
         calls.append("continuous")
@@ -41,7 +42,7 @@ def synthesis_calls(monkeypatch):
         calls.append("discrete")
         return original_discrete(*args, **kwargs)
 
-    monkeypatch.setattr(study, "synthesize", counting)
+    monkeypatch.setattr(evaluation, "synthesize", counting)
     monkeypatch.setattr(design, "discrete_synthesis", counting_discrete)
     return calls
 

@@ -16,11 +16,11 @@ import pytest
 
 from hinf_controller.config import ControllerConfig
 from scenario_runner import study
-from scenario_runner import study_rules as rules
 from scenario_runner.closed_loop import Recording
-from scenario_runner.study_data import read_result
-from scenario_runner.study_markdown import study_markdown
-from scenario_runner.study_text import _ws_crossover
+from scenario_runner.study import rules as rules
+from scenario_runner.study.data import read_result
+from scenario_runner.study.markdown import study_markdown
+from scenario_runner.study.text import _ws_crossover
 
 PARAMETERS = ControllerConfig().parameters
 OMEGA_LC = PARAMETERS.omega_lc

@@ -1,7 +1,7 @@
 """The findings of ``study.md`` past the three questions: the smallest working ratio, the
 classical ICOV loop, the direct discrete-time synthesis, the differences from the paper.
 
-Every qualitative statement is picked by a rule of :mod:`scenario_runner.study_rules` from the
+Every qualitative statement is picked by a rule of :mod:`scenario_runner.study.rules` from the
 numbers it rests on; the sentences for each outcome are here.
 """
 
@@ -11,19 +11,19 @@ import math
 from typing import TYPE_CHECKING
 
 from hinf_controller.config import ControllerConfig
-from scenario_runner import study_rules as rules
-from scenario_runner.study_data import _fmt
-from scenario_runner.study_text import (
+from scenario_runner.study import rules
+from scenario_runner.study.data import _fmt
+from scenario_runner.study.text import (
     _failure,
     _ok,
     _span,
     _table,
     _works_ranges,
 )
-from scenario_runner.study_verdicts import Spec, _number, icov_like, stable_as_implemented, works
+from scenario_runner.study.verdicts import Spec, _number, icov_like, stable_as_implemented, works
 
 if TYPE_CHECKING:
-    from scenario_runner.study import StudyResult
+    from scenario_runner.study.run import StudyResult
 
 
 #: The weight parameters as the text names them.
@@ -291,7 +291,7 @@ def _classical_text(result: StudyResult, spec: Spec) -> list[str]:
 
 
 def _discrete_text(result: StudyResult, spec: Spec) -> list[str]:
-    from scenario_runner.study import PARAMETERS  # lazy: study imports us
+    from scenario_runner.study.points import PARAMETERS
 
     rows = []
     above = total = 0

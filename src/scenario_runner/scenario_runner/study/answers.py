@@ -1,7 +1,7 @@
 """The answers of ``study.md`` to the paper's three questions (how the bandwidths follow the
 weights, how they follow gamma, what forces the ICOV structure).
 
-Every qualitative statement is picked by a rule of :mod:`scenario_runner.study_rules` from the
+Every qualitative statement is picked by a rule of :mod:`scenario_runner.study.rules` from the
 numbers it rests on; the sentences for each outcome are here.
 """
 
@@ -15,9 +15,9 @@ import numpy as np
 
 from hinf_controller.config import ControllerConfig
 from hinf_controller.generalized_plant import build_generalized_plant
-from scenario_runner import study_rules as rules
-from scenario_runner.study_data import _fmt
-from scenario_runner.study_text import (
+from scenario_runner.study import rules
+from scenario_runner.study.data import _fmt
+from scenario_runner.study.text import (
     _decades,
     _log_rank,
     _ok,
@@ -25,14 +25,14 @@ from scenario_runner.study_text import (
     _trend,
     _works_ranges,
 )
-from scenario_runner.study_verdicts import Spec, _number, icov_like
+from scenario_runner.study.verdicts import Spec, _number, icov_like
 
 if TYPE_CHECKING:
-    from scenario_runner.study import StudyResult
+    from scenario_runner.study.run import StudyResult
 
 
 def _q1_text(lines_, spec, wd, wd_like, ws_rows) -> list[str]:
-    from scenario_runner.study import PARAMETERS  # lazy: study imports us
+    from scenario_runner.study.points import PARAMETERS
 
     omega_lc = ControllerConfig().parameters.omega_lc
     text = []

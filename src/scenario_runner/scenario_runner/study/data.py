@@ -1,10 +1,11 @@
 """The study's data files: every record as CSV and JSON, the refined boundaries, the summary;
 and the :class:`StudyResult` read back from them, to render ``study.md`` again without
-computing anything (``python -m scenario_runner.study_data DIR``)."""
+computing anything (``python -m scenario_runner.study.data DIR``)."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import re
@@ -12,11 +13,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from scenario_runner.study_cache import json_safe
-from scenario_runner.study_verdicts import Spec, icov_like, works
+from scenario_runner.study.cache import json_safe
+from scenario_runner.study.verdicts import Spec, icov_like, works
 
 if TYPE_CHECKING:
-    from scenario_runner.study import StudyResult
+    from scenario_runner.study.run import StudyResult
 
 RECORD_COLUMNS = (
     "line",
@@ -148,7 +149,7 @@ def read_result(directory: Path) -> StudyResult:
     ValueError
         When ``points.csv`` does not hold the plan's points.
     """
-    from scenario_runner import study  # lazy: study imports this module
+    from scenario_runner import study
 
     directory = Path(directory)
     summary = json.loads((directory / "summary.json").read_text())
@@ -179,7 +180,7 @@ def read_result(directory: Path) -> StudyResult:
 
     planned = dict(study.weight_lines(plan, "continuous"))
     if plan.paper_formulation:
-        paper = study.replace(plan, parameters=("wd_pole",))
+        paper = dataclasses.replace(plan, parameters=("wd_pole",))
         planned.update(study.weight_lines(paper, "continuous", "paper", False))
     if plan.discrete:
         planned.update(study.weight_lines(plan, "discrete"))
@@ -208,8 +209,8 @@ def read_result(directory: Path) -> StudyResult:
 def rerender(directory: Path, output: Path | None = None) -> list[Path]:
     """Write ``study.md``, the data files and the figures again from a study's stored data
     (into ``output``, default ``directory``); nothing is synthesized or simulated."""
-    from scenario_runner.study_figures import write_figures
-    from scenario_runner.study_markdown import study_markdown
+    from scenario_runner.study.figures import write_figures
+    from scenario_runner.study.markdown import study_markdown
 
     result = read_result(directory)
     output = Path(output or directory)
@@ -223,7 +224,7 @@ if __name__ == "__main__":
     import argparse
 
     parser = argparse.ArgumentParser(
-        prog="python -m scenario_runner.study_data",
+        prog="python -m scenario_runner.study.data",
         description="Re-render a bandwidth study's study.md, data files and figures from its "
         "stored data (points.csv, boundaries.json, summary.json) without computing any point.",
     )

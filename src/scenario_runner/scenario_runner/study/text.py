@@ -12,12 +12,12 @@ import numpy as np
 
 from hinf_controller.config import ControllerConfig
 from hinf_controller.norms import frequency_response_lu
-from scenario_runner import study_rules as rules
-from scenario_runner.study_data import _fmt
-from scenario_runner.study_verdicts import Spec, _number, icov_like, works
+from scenario_runner.study import rules
+from scenario_runner.study.data import _fmt
+from scenario_runner.study.verdicts import Spec, _number, icov_like, works
 
 if TYPE_CHECKING:
-    from scenario_runner.study import StudyResult
+    from scenario_runner.study.run import StudyResult
 
 
 def _spearman(xs, ys) -> float:
@@ -98,7 +98,7 @@ def _failure(record: dict, spec: Spec) -> str:
 @functools.cache
 def _ws_crossover(ws_gain: float) -> float:
     """Highest frequency where |Ws| = 1 for a ``ws_gain`` (rad/s)."""
-    from scenario_runner.study import WeightParameters  # lazy: study imports us
+    from scenario_runner.study.points import WeightParameters
 
     config = ControllerConfig().replace(**WeightParameters(ws_gain=ws_gain).texts())
     tf = config.weights().sensitivity.tf
@@ -109,7 +109,7 @@ def _ws_crossover(ws_gain: float) -> float:
 
 
 def _elapsed_summary(result: StudyResult) -> str:
-    from scenario_runner.study import METHODS  # lazy: study imports us
+    from scenario_runner.study.points import METHODS
 
     records = [r for rs in result.lines.values() for r in rs]
     parts = []

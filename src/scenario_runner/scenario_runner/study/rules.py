@@ -1,7 +1,7 @@
 """The rules that choose each qualitative statement of ``study.md`` from the numbers.
 
 Every function here takes measured numbers and returns the key of the statement that applies
-(the text for each key is in :mod:`scenario_runner.study_text`); the thresholds are the named
+(the text for each key is in :mod:`scenario_runner.study.text`); the thresholds are the named
 constants below. A rule sees only numbers, so a test can move them across a threshold and watch
 the statement change.
 

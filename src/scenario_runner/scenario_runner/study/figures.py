@@ -7,11 +7,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from scenario_runner.study_data import _fmt
-from scenario_runner.study_verdicts import _number, icov_like, works
+from scenario_runner.study.data import _fmt
+from scenario_runner.study.verdicts import _number, icov_like, works
 
 if TYPE_CHECKING:
-    from scenario_runner.study import StudyResult
+    from scenario_runner.study.run import StudyResult
 
 
 def _series(records, x="value", y="bandwidth_ratio"):
@@ -22,10 +22,10 @@ def _series(records, x="value", y="bandwidth_ratio"):
 
 def write_figures(result: StudyResult, directory: Path) -> list[Path]:
     """The study's figures (PNG, matplotlib Agg)."""
-    # lazy: study imports this module
+
     import matplotlib
 
-    from scenario_runner.study import PARAMETERS, WeightParameters
+    from scenario_runner.study.points import PARAMETERS, WeightParameters
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -1,5 +1,5 @@
 """``study.md``: the study's tables and, around them, the text of
-:mod:`scenario_runner.study_answers` and :mod:`scenario_runner.study_findings`."""
+:mod:`scenario_runner.study.answers` and :mod:`scenario_runner.study.findings`."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ from typing import TYPE_CHECKING
 
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
-from scenario_runner.study_answers import _q1_text, _q2_text, _q3_text
-from scenario_runner.study_findings import (
+from scenario_runner.study.answers import _q1_text, _q2_text, _q3_text
+from scenario_runner.study.findings import (
     _choice_text,
     _classical_text,
     _differences_text,
     _discrete_text,
 )
-from scenario_runner.study_text import (
+from scenario_runner.study.text import (
     _elapsed_summary,
     _failure,
     _ok,
@@ -26,15 +26,15 @@ from scenario_runner.study_text import (
     _works_ranges,
     _ws_crossover,
 )
-from scenario_runner.study_verdicts import _number, icov_like, works
+from scenario_runner.study.verdicts import _number, icov_like, works
 
 if TYPE_CHECKING:
-    from scenario_runner.study import StudyResult
+    from scenario_runner.study.run import StudyResult
 
 
 def study_markdown(result: StudyResult) -> str:
     """``study.md``: what was measured and the answers to the paper's three questions."""
-    from scenario_runner.study import PARAMETERS  # lazy: study imports us
+    from scenario_runner.study.points import PARAMETERS
 
     spec = result.spec
     lines_ = result.lines
