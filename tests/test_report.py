@@ -13,7 +13,8 @@ from scenario_runner import figures
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.comparison import compare_dc
 from scenario_runner.experiment import experiment_from_mapping, resolve_experiment_path
-from scenario_runner.report import FINISHED, TRIPPED, RunOutcome, write_report
+from scenario_runner.outcome import FINISHED, TRIPPED, RunOutcome
+from scenario_runner.report import write_report
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

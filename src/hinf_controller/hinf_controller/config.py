@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hinf_controller.generalized_plant import ProblemWeights
 from hinf_controller.operating_set import OperatingSet, OperatingSetError
 from hinf_controller.weights import Weight, WeightError, parse_weight
 from inverter_plant.models import PLANT_KINDS, make_plant
 from inverter_plant.parameters import LclParameters, LFilterParameters
+
+if TYPE_CHECKING:
+    from hinf_controller.generalized_plant import ProblemWeights
 
 LAWS = ("hinf", "icov", "pi")
 FORMULATIONS = ("physical", "paper")
@@ -240,6 +242,8 @@ class ControllerConfig:
             return parse_weight(label, text, constants)
 
         label = "Ws" if self.plant == "grid_forming" else "Ws1"
+        from hinf_controller.generalized_plant import ProblemWeights  # imports control
+
         return ProblemWeights(
             sensitivity=parsed(label, self.sensitivity_weight),
             control=parsed("Wu", self.control_weight),

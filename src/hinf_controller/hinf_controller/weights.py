@@ -29,13 +29,13 @@ requires stable, proper weights.  The module does not import ``rclpy``.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import control as ct
 import numpy as np
 
 __all__ = ["MAX_ORDER", "POLE_RTOL", "Weight", "WeightError", "parse_weight"]
@@ -82,9 +82,11 @@ class Weight:
         Name of the weight (for example ``'Ws'``), used in messages and reports.
     text : str
         Human-readable form of the specification the weight was built from.
+    numerator, denominator : tuple of float
+        Coefficients, highest power first, the denominator monic. The ratio is
+        proper and all its poles lie strictly in the left half-plane.
     tf : control.TransferFunction
-        SISO, continuous-time transfer function with a monic denominator.  It
-        is proper and all its poles lie strictly in the left half-plane.
+        The same as a SISO, continuous-time transfer function (built on first use).
 
     Examples
     --------
@@ -97,17 +99,26 @@ class Weight:
 
     name: str
     text: str
-    tf: ct.TransferFunction
+    numerator: tuple[float, ...]
+    denominator: tuple[float, ...]
+
+    @functools.cached_property
+    def tf(self):
+        """The weight as a :class:`control.TransferFunction`."""
+        # python-control takes seconds to import: parsing and checking a weight does not need it.
+        import control
+
+        return control.tf(self.num, self.den)
 
     @property
     def num(self) -> np.ndarray:
         """Numerator coefficients, highest power first."""
-        return np.array(self.tf.num[0][0], dtype=float)
+        return np.array(self.numerator, dtype=float)
 
     @property
     def den(self) -> np.ndarray:
         """Denominator coefficients, highest power first (monic)."""
-        return np.array(self.tf.den[0][0], dtype=float)
+        return np.array(self.denominator, dtype=float)
 
     @property
     def order(self) -> int:
@@ -232,7 +243,8 @@ def parse_weight(name: str, spec, constants: Mapping[str, float] | None = None) 
             f"weight '{name}': unsupported specification {spec!r} (expected an expression "
             "string, a real number, {'num': [...], 'den': [...]} or (num, den))"
         )
-    return Weight(name=name, text=text, tf=_validated_tf(name, num, den))
+    num, den = _validated_coefficients(name, num, den)
+    return Weight(name=name, text=text, numerator=tuple(num), denominator=tuple(den))
 
 
 # ----------------------------------------------------------------------------
@@ -240,8 +252,10 @@ def parse_weight(name: str, spec, constants: Mapping[str, float] | None = None) 
 # ----------------------------------------------------------------------------
 
 
-def _validated_tf(name: str, num: np.ndarray, den: np.ndarray) -> ct.TransferFunction:
-    """Check a polynomial ratio and return it as a transfer function with monic denominator."""
+def _validated_coefficients(
+    name: str, num: np.ndarray, den: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check a polynomial ratio and return it with a monic denominator."""
     for label, poly in (("numerator", num), ("denominator", den)):
         bad = poly[~np.isfinite(poly)]
         if bad.size:
@@ -264,7 +278,7 @@ def _validated_tf(name: str, num: np.ndarray, den: np.ndarray) -> ct.TransferFun
     if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
         raise WeightError(f"weight '{name}': coefficients overflow when the denominator is scaled")
     _check_stable(name, den)
-    return ct.tf(num, den)
+    return num, den
 
 
 def _check_stable(name: str, den: np.ndarray) -> None:

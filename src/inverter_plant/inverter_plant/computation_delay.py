@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numbers
 
-import control
 import numpy as np
 
 
@@ -89,11 +88,13 @@ class ComputationDelay:
         self._line[:] = 0.0
         self._head = 0
 
-    def statespace(self, dt: float) -> control.StateSpace:
+    def statespace(self, dt: float):
         """The delay as a discrete-time system: ``z^-samples`` on each channel.
 
         States: ``samples`` blocks of ``n_channels``, the newest first, the oldest last.
         """
+        import control
+
         n_channels = self.n_channels
         n = n_channels * self.samples
         if n == 0:

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
-from inverter_plant.discrete_plant import DiscretePlant
-from inverter_plant.models import PlantModel
 from inverter_plant.pwm import MODULATIONS
-from inverter_plant.switched import SwitchedPlant
+
+if TYPE_CHECKING:
+    from inverter_plant.discrete_plant import DiscretePlant
+    from inverter_plant.models import PlantModel
+    from inverter_plant.switched import SwitchedPlant
 
 IMPLEMENTATIONS = ("averaged", "switched")
 
@@ -79,6 +82,10 @@ class PlantImplementation:
         computation_delay_samples: int = 1,
     ) -> DiscretePlant | SwitchedPlant:
         """The plant object for :class:`inverter_plant.sample_loop.SampleLoop`."""
+        # Here, not at import: validating an experiment file builds no plant.
+        from inverter_plant.discrete_plant import DiscretePlant
+        from inverter_plant.switched import SwitchedPlant
+
         if self.implementation == "averaged":
             return DiscretePlant(model, sample_time, computation_delay_samples)
         return SwitchedPlant(

@@ -21,11 +21,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from .parameters import LclParameters, LFilterParameters
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "PLANT_KINDS",
@@ -96,6 +99,8 @@ class PlantModel:
     formulation: str = "physical"
 
     def __post_init__(self) -> None:
+        import control  # here, not at import: validating an experiment file needs no model
+
         if not isinstance(self.system, control.StateSpace) or not self.system.isctime(strict=True):
             raise ValueError(f"{self.name}: system must be a continuous-time control.StateSpace")
         for role in (
@@ -279,6 +284,8 @@ def l_filter_plant(params: LFilterParameters) -> PlantModel:
     # Outputs: i_err = i_ref - i, i, v_inv.
     c = np.array([[-1.0], [1.0], [0.0]])
     d = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    import control
+
     system = control.ss(
         a,
         b,
@@ -366,6 +373,8 @@ def lcl_grid_following_plant(params: LclParameters) -> PlantModel:
     d = np.zeros((5, 3))
     d[0, 1] = 1.0  # i_err includes i_ref
     d[4, 0] = 1.0  # v_inv passes straight through
+    import control
+
     system = control.ss(
         a,
         b,
@@ -478,6 +487,8 @@ def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> 
     d[0, 1] = 1.0  # v_err includes v_ref
     d[4, 0] = 1.0  # v_inv contains the control input in both formulations
     control_input = "u" if paper else "v_inv"
+    import control
+
     system = control.ss(
         a,
         b,

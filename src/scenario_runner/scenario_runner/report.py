@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,73 +27,18 @@ from inverter_plant.ros_interface import json_safe
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment
 from scenario_runner.metrics import segment_metrics
+from scenario_runner.outcome import (
+    ANOMALOUS,
+    FAILED,
+    FINISHED,
+    TRIPPED,
+    RunOutcome,
+)
 
 #: THD needs extra in-process runs; runs longer than this (simulated seconds) are not repeated.
 THD_MAX_SIMULATED_S = 2.0
 #: The plant's main current, measured for THD beside the experiment's output.
 MAIN_CURRENT = {"grid_forming": "i", "lcl_grid_following": "i_g"}
-
-#: Outcomes of a run.
-FINISHED, TRIPPED, FAILED = "finished", "tripped", "failed"
-#: The timeline ran to its end, but sample anomalies were counted (refused messages, rows
-#: missing): not a clean run.
-ANOMALOUS = "finished_with_anomalies"
-#: Exit codes of ``run_experiment`` and ``scenario_node`` by outcome (README, "What a run
-#: guarantees"); 2 is a usage error or an invalid experiment file, 5 a scenario process that
-#: died (the report written by run_experiment from its spool), 130 an interrupted command.
-EXIT_CODES = {FINISHED: 0, TRIPPED: 1, ANOMALOUS: 3, FAILED: 4}
-EXIT_USAGE, EXIT_SCENARIO_DIED, EXIT_INTERRUPTED = 2, 5, 130
-
-
-@dataclass
-class RunOutcome:
-    """How a run ended, and what is known about it.
-
-    Attributes
-    ----------
-    status : str
-        ``finished`` (the timeline ran to its end, no anomaly), ``finished_with_anomalies``
-        (it ran to its end, but messages were refused or rows are missing), ``tripped`` (the
-        plant's protection or a missing controller stopped it) or ``failed`` (the run could
-        not be made: a refused parameter, a failed synthesis, a timeout, a dead process).
-    reason : str
-        Why it tripped or failed ("" when finished).
-    run_id : str
-    design : dict or None
-        The controller's design summary (the synthesize service's answer).
-    anomalies : dict
-        Sample anomalies: the plant's counters (duplicate, future, mislabelled controls), the
-        recorder's (missing, duplicate, mislabelled rows), and the diagnostics' warnings.
-    diagnostics : list of dict
-        Warnings and errors published on /diagnostics during the run.
-    wall_time : dict
-        Seconds spent on each phase (``parameters``, ``synthesis``, ``run``, ``total``), and
-        ``samples_per_second`` (rows per wall second between the first and the last row,
-        on the plant's clock).
-    end_sample : int or None
-        The last sample the plant reported (event ``sample``).
-    deadlines : dict or None
-        Free-running runs: the deadline policy, the controls that missed their deadline and
-        the worst lateness (wall s).
-    dead_processes : list of str
-        Node processes that died during the run (filled by run_experiment).
-    """
-
-    status: str
-    reason: str = ""
-    run_id: str = ""
-    design: dict | None = None
-    anomalies: dict = field(default_factory=dict)
-    diagnostics: list = field(default_factory=list)
-    wall_time: dict = field(default_factory=dict)
-    end_sample: int | None = None
-    deadlines: dict | None = None
-    dead_processes: list = field(default_factory=list)
-
-    @property
-    def exit_code(self) -> int:
-        """The process exit code for this outcome (`EXIT_CODES`)."""
-        return EXIT_CODES[self.status]
 
 
 def run_metrics(experiment: Experiment, recording: Recording) -> list[dict]:

@@ -60,13 +60,7 @@ from scenario_runner.experiment import (
     ExperimentError,
     load_experiment,
 )
-from scenario_runner.report import (
-    EXIT_INTERRUPTED,
-    EXIT_SCENARIO_DIED,
-    EXIT_USAGE,
-    add_note,
-    note_dead_process,
-)
+from scenario_runner.outcome import EXIT_INTERRUPTED, EXIT_SCENARIO_DIED, EXIT_USAGE
 
 #: The node processes: (name, module, params file).
 NODES = (
@@ -293,6 +287,8 @@ def run_processes(
             report = _report_from_spool(report_dir, loaded, death)
             code = EXIT_SCENARIO_DIED
         if report:
+            from scenario_runner.report import add_note, note_dead_process
+
             for death in dead:
                 note_dead_process(report_dir, death)
             if interrupted:

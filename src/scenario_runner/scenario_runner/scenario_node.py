@@ -7,7 +7,7 @@ reason); call ``/hinf_controller/synthesize`` (bounded by the experiment's
 record the plant's ``/inverter/record`` blocks (every signal of every sample) and every other
 topic of the run until the plant's ``finished`` or ``tripped`` event (or ``run_timeout``);
 write the report folder (:mod:`scenario_runner.report`) and the run's MCAP file. The process exits
-with the outcome's code (:data:`scenario_runner.report.EXIT_CODES`: 0 finished, 1 tripped, 3
+with the outcome's code (:data:`scenario_runner.outcome.EXIT_CODES`: 0 finished, 1 tripped, 3
 finished with anomalies, 4 failed) and prints the report's path.
 
 While the run goes, every record block is also appended, as it arrives, to ``record.spool``
@@ -88,16 +88,9 @@ from inverter_plant.sample_loop import SampleLoop
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment, ExperimentError, load_experiment
 from scenario_runner.mcap_log import McapLog
+from scenario_runner.outcome import ANOMALOUS, FAILED, FINISHED, TRIPPED, RunOutcome
 from scenario_runner.progress import ProgressLine
-from scenario_runner.report import (
-    ANOMALOUS,
-    FAILED,
-    FINISHED,
-    TRIPPED,
-    RunOutcome,
-    add_note,
-    write_report,
-)
+from scenario_runner.report import add_note, write_report
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
