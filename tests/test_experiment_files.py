@@ -148,3 +148,22 @@ def test_run_experiment_refuses_a_bad_file_before_any_process_starts(tmp_path):
     assert "Traceback" not in result.stderr and " pid " not in result.stderr
     assert not (tmp_path / "reports").exists()
     print(f"refused in {elapsed:.2f} s (the command, with its imports)")
+
+
+def test_refusing_a_file_loads_nothing_heavy(tmp_path):
+    """What keeps the refusal well under a second: no python-control, scipy, matplotlib or
+    rclpy is imported before the file is checked (importing control alone takes seconds)."""
+    path = variant(tmp_path, drop("controller"))
+    code = (
+        "import sys\n"
+        "from scenario_runner import run_experiment\n"
+        f"assert run_experiment.main([{str(path)!r}]) == 2\n"
+        "heavy = sorted({m.split('.')[0] for m in sys.modules}\n"
+        "               & {'control', 'scipy', 'matplotlib', 'rclpy', 'slycot'})\n"
+        "print(heavy)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]", result.stdout
