@@ -1,7 +1,51 @@
-"""Test-wide settings: this file is imported before any test module imports numpy."""
+"""Fixtures shared by the tests (the helpers they use are in ros_helpers.py)."""
+
+from __future__ import annotations
 
 import os
 
-# Small matrices: a multi-threaded BLAS only adds contention (measured: SB10AD 10-50x slower
-# on 2 busy cores). Must be set before numpy loads OpenBLAS.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import pytest
+from ros_helpers import Processes, close_context, new_context
+
+from scenario_runner.run_experiment import claim_domain_id
+
+
+@pytest.fixture(scope="session")
+def ros_env():
+    """The session's ROS environment (domain id, localhost discovery), also in os.environ."""
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ["ROS_DOMAIN_ID"] = str(claim_domain_id(keep=True))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    yield env
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+@pytest.fixture
+def processes(ros_env, tmp_path):
+    """A :class:`Processes` whose processes are all ended at teardown."""
+    started = Processes(ros_env, tmp_path)
+    yield started
+    started.stop_all()
+
+
+@pytest.fixture
+def ros_context(ros_env):
+    """An rclpy context in the session's domain (with the node processes); closed at teardown."""
+    context = new_context(None)
+    yield context
+    close_context(context)
+
+
+@pytest.fixture
+def isolated_context(ros_env):
+    """An rclpy context in a ROS domain of its own, so that nothing of another test (a latched
+    timeline, a run event) reaches it; closed at teardown."""
+    context = new_context(claim_domain_id(keep=True))
+    yield context
+    close_context(context)

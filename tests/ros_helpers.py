@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import threading
 import time
@@ -23,10 +22,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from scenario_runner.closed_loop import Recording
-from scenario_runner.run_experiment import claim_domain_id, node_command, stop_process
+from scenario_runner.run_experiment import node_command, stop_process
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS_DIR = REPO / "ros2_ws" / "params"
@@ -43,22 +41,6 @@ def wait_until(predicate: Callable[[], bool], timeout: float, step: float = 0.01
             return bool(predicate())
         time.sleep(step)
     return True
-
-
-@pytest.fixture(scope="session")
-def ros_env():
-    """The session's ROS environment (domain id, localhost discovery), also in os.environ."""
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ["ROS_DOMAIN_ID"] = str(claim_domain_id(keep=True))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    yield env
-    for key, value in saved.items():
-        if value is None:
-            os.environ.pop(key, None)
-        else:
-            os.environ[key] = value
 
 
 class NodeProcess:
@@ -155,15 +137,7 @@ def _ros_values(values: dict) -> dict[str, str]:
     return out
 
 
-@pytest.fixture
-def processes(ros_env, tmp_path):
-    """A :class:`Processes` whose processes are all ended at teardown."""
-    started = Processes(ros_env, tmp_path)
-    yield started
-    started.stop_all()
-
-
-def _context(domain_id: int | None):
+def new_context(domain_id: int | None):
     import rclpy
     from rclpy.context import Context
 
@@ -172,26 +146,9 @@ def _context(domain_id: int | None):
     return context
 
 
-def _close(context) -> None:
+def close_context(context) -> None:
     context.try_shutdown()
     context.destroy()  # the DDS participant goes with it
-
-
-@pytest.fixture
-def ros_context(ros_env):
-    """An rclpy context in the session's domain (with the node processes); closed at teardown."""
-    context = _context(None)
-    yield context
-    _close(context)
-
-
-@pytest.fixture
-def isolated_context(ros_env):
-    """An rclpy context in a ROS domain of its own, so that nothing of another test (a latched
-    timeline, a run event) reaches it; closed at teardown."""
-    context = _context(claim_domain_id(keep=True))
-    yield context
-    _close(context)
 
 
 class Spinner:

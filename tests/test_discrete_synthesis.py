@@ -10,7 +10,7 @@ import math
 import control as ct
 import numpy as np
 import pytest
-from ros_helpers import Spinner, call, isolated_context, ros_env  # noqa: F401
+from ros_helpers import Spinner, call
 
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import design_controller, plant_loop
@@ -131,7 +131,7 @@ def test_design_pipeline_synthesizes_in_discrete_time_when_asked(case_iv):
 
 @pytest.mark.ros
 def test_controller_node_synthesizes_in_discrete_time_through_its_service(
-    isolated_context,  # noqa: F811
+    isolated_context,
 ):
     from rclpy.node import Node
     from rclpy.parameter import Parameter

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from ros_helpers import Spinner, call, isolated_context, ros_env, wait_until  # noqa: F401
+from ros_helpers import Spinner, call, wait_until
 
 from inverter_plant.exogenous import SignalStep, Timeline
 from inverter_plant.ros_interface import (
@@ -194,7 +194,7 @@ def set_parameter(node, name, value):
 
 
 @pytest.fixture
-def plant(isolated_context):  # noqa: F811
+def plant(isolated_context):
     from inverter_plant.plant_node import PlantNode
 
     node = PlantNode(context=isolated_context)
@@ -443,7 +443,7 @@ def trigger(harness, timeout=90.0):
     return response.success, json.loads(response.message)
 
 
-def test_controller_refuses_invalid_parameters_with_the_reason(isolated_context):  # noqa: F811
+def test_controller_refuses_invalid_parameters_with_the_reason(isolated_context):
     node, harness = controller_harness(isolated_context, "events")
     try:
         result = set_parameter(node, "sensitivity_weight", "1/(s+")
@@ -461,7 +461,7 @@ def test_controller_refuses_invalid_parameters_with_the_reason(isolated_context)
 
 
 @pytest.mark.parametrize("executor_kind", ["events", "single"])
-def test_synthesis_service_and_a_failed_design(isolated_context, executor_kind):  # noqa: F811
+def test_synthesis_service_and_a_failed_design(isolated_context, executor_kind):
     node, harness = controller_harness(isolated_context, executor_kind)
     try:
         success, summary = trigger(harness)
@@ -479,7 +479,7 @@ def test_synthesis_service_and_a_failed_design(isolated_context, executor_kind):
         harness.close()
 
 
-def test_controller_serves_measurements_and_reports_anomalies(isolated_context):  # noqa: F811
+def test_controller_serves_measurements_and_reports_anomalies(isolated_context):
     from sensor_msgs.msg import JointState
 
     node, harness = controller_harness(isolated_context, "events")
@@ -560,7 +560,7 @@ def test_controller_serves_measurements_and_reports_anomalies(isolated_context):
 # --- scenario node -------------------------------------------------------------------------
 
 
-def test_scenario_repeats_a_parameter_request_whose_reply_was_lost(isolated_context):  # noqa: F811
+def test_scenario_repeats_a_parameter_request_whose_reply_was_lost(isolated_context):
     """Right after discovery a service reply can be lost; the scenario asks again."""
     from rcl_interfaces.msg import SetParametersResult
     from rcl_interfaces.srv import SetParametersAtomically

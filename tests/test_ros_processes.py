@@ -21,18 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from ros_helpers import (  # noqa: F401 - fixtures
-    REPO,
-    Spinner,
-    assert_same_run,
-    call,
-    processes,
-    read_with_rosbags,
-    report,
-    ros_context,
-    ros_env,
-    wait_until,
-)
+from ros_helpers import REPO, Spinner, assert_same_run, call, read_with_rosbags, report, wait_until
 
 from hinf_controller.design import design_controller_guarded
 from inverter_plant.ros_interface import (
@@ -50,7 +39,7 @@ from inverter_plant.ros_interface import (
 from scenario_runner.closed_loop import simulate
 from scenario_runner.experiment import load_experiment
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.processes]
 
 FULL = os.environ.get("INVERTER_FULL_RUNS") == "1"
 #: Wall seconds a whole run may take here (start-up, two syntheses, the run, the report; a
@@ -91,14 +80,14 @@ def reference_run(path: Path):
     return experiment, design, simulate(experiment, design)
 
 
-def run_three_processes(processes, experiment: Path, report_dir: Path, **plant):  # noqa: F811
+def run_three_processes(processes, experiment: Path, report_dir: Path, **plant):
     plant_process = processes.plant(**plant)
     controller_process = processes.controller()
     scenario = processes.scenario(experiment, report_dir)
     return plant_process, controller_process, scenario
 
 
-def wait_scenario(processes, scenario, limit: float = RUN_LIMIT) -> int:  # noqa: F811
+def wait_scenario(processes, scenario, limit: float = RUN_LIMIT) -> int:
     code = scenario.wait(limit)
     assert code is not None, f"the scenario did not end within {limit} s\n{processes.logs()}"
     return code
@@ -163,7 +152,7 @@ class Watcher:
 
 
 @pytest.fixture
-def watcher(ros_context):  # noqa: F811
+def watcher(ros_context):
     w = Watcher(ros_context)
     yield w
     w.close()
@@ -182,7 +171,7 @@ def watcher(ros_context):  # noqa: F811
         "switched",  # grid-forming on the PWM H-bridge model (unipolar), 0.15 s
     ],
 )
-def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path, name):  # noqa: F811
+def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path, name):
     edit = {"dc_l_filter_pi": None if FULL else shorten_dc, "switched": switched_short}.get(name)
     path = experiment_file(tmp_path, "grid_forming_case_iv" if name == "switched" else name, edit)
     experiment, design, reference = reference_run(path)
@@ -263,7 +252,7 @@ def assert_rosbags_reads_the_run(path: Path, recording, experiment, count=None) 
         assert {m.header.frame_id for m in topics[topic]} == {run_id}, topic
 
 
-def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):  # noqa: F811
+def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):
     path = experiment_file(tmp_path, "grid_forming_case_iv")
     _, _, reference = reference_run(path)
     results = {}
@@ -302,7 +291,7 @@ def test_cpu_placement_puts_the_ring_on_one_cpu():
 
 
 def test_refused_weight_and_failed_synthesis_leave_the_run_unchanged(
-    processes,  # noqa: F811
+    processes,
     watcher,
     tmp_path,
 ):
@@ -337,7 +326,7 @@ def test_refused_weight_and_failed_synthesis_leave_the_run_unchanged(
     assert "synthesis failed" in controller_log
 
 
-def test_resynthesis_during_a_run_is_bumpless(processes, watcher, tmp_path):  # noqa: F811
+def test_resynthesis_during_a_run_is_bumpless(processes, watcher, tmp_path):
     def longer(source):
         source["timeline"]["end_time"] = 1.0
 
@@ -375,7 +364,7 @@ def test_resynthesis_during_a_run_is_bumpless(processes, watcher, tmp_path):  # 
 
 
 def test_killed_controller_trips_the_plant_and_the_report_says_so(
-    processes,  # noqa: F811
+    processes,
     watcher,
     tmp_path,
 ):
@@ -398,7 +387,7 @@ def test_killed_controller_trips_the_plant_and_the_report_says_so(
     assert ros is not None and 2000 <= len(ros.data) < 40001
 
 
-def test_unstable_controller_trips_on_over_current(processes, tmp_path):  # noqa: F811
+def test_unstable_controller_trips_on_over_current(processes, tmp_path):
     # Six samples of computation delay: the design reports its discrete loop unstable.
     def delayed(source):
         source["controller"]["computation_delay_samples"] = 6
@@ -417,13 +406,13 @@ def test_unstable_controller_trips_on_over_current(processes, tmp_path):  # noqa
     assert np.array_equal(ros.data, reference.data)
 
 
-def burn_cpus(processes, count=2):  # noqa: F811
+def burn_cpus(processes, count=2):
     """`count` CPU-burning processes beside the test (ended by pid at teardown)."""
     for n in range(count):
         processes.start_command(f"burner-{n}", [sys.executable, "-c", "while True: pass"])
 
 
-def test_free_running_run_waits_for_late_controls_and_equals_lockstep(processes, tmp_path):  # noqa: F811
+def test_free_running_run_waits_for_late_controls_and_equals_lockstep(processes, tmp_path):
     """Deadline policy ``wait`` (the default): under load (two CPU burners beside the run) the
     plant never outruns the controller; the run equals the lock-step run bit for bit, and the
     report counts the missed deadlines."""
@@ -465,7 +454,7 @@ def inject_measurement(node, sample: int, run_id: str) -> None:
 
 
 def test_a_reset_injected_mid_run_is_refused_and_the_run_is_not_clean(
-    processes,  # noqa: F811
+    processes,
     watcher,
     tmp_path,
 ):
@@ -501,14 +490,14 @@ def child_pid(runner, name: str, timeout: float = 60.0) -> int:
     return int(line[len(pattern) :])
 
 
-def start_run_experiment(processes, path: Path, report_dir: Path):  # noqa: F811
+def start_run_experiment(processes, path: Path, report_dir: Path):
     command = [sys.executable, "-m", "scenario_runner.run_experiment", str(path)]
     command += ["--report-dir", str(report_dir), "--params-dir", str(REPO / "ros2_ws/params")]
     return processes.start_command("run_experiment", command)
 
 
 def test_killed_controller_keeps_every_applied_row_and_names_the_dead_process(
-    processes,  # noqa: F811
+    processes,
     watcher,
     tmp_path,
 ):
@@ -542,7 +531,7 @@ def test_killed_controller_keeps_every_applied_row_and_names_the_dead_process(
 
 
 def test_killed_scenario_still_gives_a_report_saying_what_died(
-    processes,  # noqa: F811
+    processes,
     watcher,
     tmp_path,
 ):

@@ -150,6 +150,7 @@ def test_bisection_on_a_real_sweep_brackets_the_stability_boundary(tmp_path):
         assert study.stable_as_implemented(trial) == expected
 
 
+@pytest.mark.processes
 def test_a_local_dask_cluster_gives_the_serial_results():
     values = (10.0, 31.6, 100.0, 316.0, 1000.0, 3147.0, 1e4, 3.16e4)  # two chunks
     lines = line("wd_pole", values)

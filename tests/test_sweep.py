@@ -154,6 +154,7 @@ def scheduler_address(tmp_path_factory):
                 pytest.fail(f"process {pid} outlived its dask worker and was killed")
 
 
+@pytest.mark.processes
 def test_a_sweep_on_a_scheduler_with_two_workers_equals_the_serial_run(scheduler_address):
     lines = study_lines()
     serial = study.StudyRunner(None, workers=0).run_lines(lines)
@@ -176,6 +177,7 @@ def test_a_sweep_on_a_scheduler_with_two_workers_equals_the_serial_run(scheduler
     assert len({task["worker"] for task in stream.data}) == 2
 
 
+@pytest.mark.processes
 def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
     scheduler_address, tmp_path
 ):
@@ -207,6 +209,7 @@ def test_a_hanging_evaluation_is_killed_and_reported_while_the_sweep_goes_on(
         assert sweep.computed == 6
 
 
+@pytest.mark.processes
 def test_the_cache_answers_a_rerun_without_a_cluster_and_an_extended_one_computes_the_new_point(
     scheduler_address, tmp_path
 ):
@@ -236,6 +239,7 @@ def test_the_cache_answers_a_rerun_without_a_cluster_and_an_extended_one_compute
     assert records[2]["doubled"] == 6.0 and records[2]["seed"] == 4.0
 
 
+@pytest.mark.processes
 def test_a_point_in_two_chains_gets_the_record_of_its_first_occurrence_as_in_serial(
     scheduler_address, tmp_path
 ):
@@ -259,6 +263,7 @@ def test_a_point_in_two_chains_gets_the_record_of_its_first_occurrence_as_in_ser
     assert run(scheduler=scheduler_address) == serial
 
 
+@pytest.mark.processes
 def test_a_study_point_over_its_time_limit_is_recorded_as_failed_and_not_cached(
     scheduler_address, tmp_path
 ):
@@ -273,6 +278,7 @@ def test_a_study_point_over_its_time_limit_is_recorded_as_failed_and_not_cached(
     assert len(PointCache(tmp_path)) == 0  # a rerun tries them again
 
 
+@pytest.mark.processes
 def test_the_study_cache_survives_a_distributed_run(scheduler_address, tmp_path):
     lines = {"wd": study_lines()["wd"][:3]}
     with study.StudyRunner(PointCache(tmp_path), scheduler=scheduler_address) as runner:
