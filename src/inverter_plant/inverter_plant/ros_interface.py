@@ -774,9 +774,9 @@ def freeze_startup_objects() -> None:
     """Keep the objects made so far (modules, nodes) out of later garbage collections.
 
     A full collection traverses every tracked object: with numpy, scipy, python-control and
-    rclpy loaded that takes 40-80 ms here, a stall of the lock-step loop each time one runs.
-    After ``gc.freeze()`` it only traverses what was made since (measured: composed mode 23k
-    instead of 19k samples/s, median of four runs). Call it once the nodes are built.
+    rclpy loaded it stalls the lock-step loop each time one runs. After ``gc.freeze()`` it only
+    traverses what was made since (the README's benchmark section has the measured effect).
+    Call it once the nodes are built.
     """
     gc.freeze()
 
