@@ -77,12 +77,12 @@ from inverter_plant.ros_interface import (
     NamedArray,
     diagnostic_array,
     json_message,
-    json_safe,
     parse_json,
     plant_parameter_overrides,
     run_node,
     short_text,
 )
+from inverter_plant.serialization import json_safe
 
 #: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
 CONFIG_FIELDS = tuple(

@@ -46,6 +46,7 @@ from hinf_controller.operating_set import OperatingSet, UncertainParameter
 from inverter_plant.discrete_plant import zoh_discretize
 from inverter_plant.models import make_plant
 from inverter_plant.parameters import LclParameters, LFilterParameters
+from inverter_plant.serialization import json_safe
 
 __all__ = [
     "OPEN_CIRCUIT_RESISTANCE",
@@ -889,20 +890,6 @@ def _named_values(loop: ImplementedLoop, delta) -> dict[str, float]:
 # --- the whole analysis ---------------------------------------------------------------------
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def analyze_robustness(
     config: ControllerConfig,
     controller: ct.StateSpace,
@@ -1077,4 +1064,4 @@ def analyze_robustness(
             "ray_spectral_radius": ray,
         },
     }
-    return _jsonable(result)
+    return json_safe(result)

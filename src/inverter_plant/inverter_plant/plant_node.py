@@ -95,7 +95,6 @@ from inverter_plant.ros_interface import (
     RecordBlock,
     diagnostic_array,
     json_message,
-    json_safe,
     parse_json,
     plant_parameter_overrides,
     run_node,
@@ -103,6 +102,7 @@ from inverter_plant.ros_interface import (
     short_text,
 )
 from inverter_plant.sample_loop import SampleLoop
+from inverter_plant.serialization import json_safe
 
 MODES = ("lockstep", "free_running")
 DEADLINE_POLICIES = ("wait", "hold")

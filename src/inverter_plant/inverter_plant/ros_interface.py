@@ -110,7 +110,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from inverter_plant.parameters import LclParameters, LFilterParameters
-from inverter_plant.serialization import json_safe  # noqa: F401 - part of this interface
 
 __all__ = [
     "PLANT_NODE",
@@ -147,7 +146,6 @@ __all__ = [
     "plant_parameter_overrides",
     "samples_to_stamp",
     "json_message",
-    "json_safe",
     "parse_json",
     "parameter_messages",
     "diagnostic_array",

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from inverter_plant.ros_interface import json_safe
+from inverter_plant.serialization import json_safe
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment
 from scenario_runner.metrics import segment_metrics

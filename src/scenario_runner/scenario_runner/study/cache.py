@@ -15,33 +15,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+
+from inverter_plant.serialization import json_safe
 
 #: Part of every key: bump it when the evaluation of a point changes what it records.
 CACHE_VERSION = 2
-
-
-def json_safe(value: Any) -> Any:
-    """A copy of ``value`` that JSON can hold: nan and inf become None, numpy scalars floats."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    if isinstance(value, bool) or value is None or isinstance(value, str):
-        return value
-    if hasattr(value, "item") and not isinstance(value, int | float):
-        value = value.item()  # numpy scalar
-    if isinstance(value, bool):
-        return value
-    if isinstance(value, int):
-        return value
-    if isinstance(value, float):
-        return float(value) if math.isfinite(value) else None
-    return str(value)
 
 
 def point_key(point: dict) -> str:

@@ -13,7 +13,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from scenario_runner.study.cache import json_safe
+from inverter_plant.serialization import json_safe
 from scenario_runner.study.verdicts import Spec, icov_like, works
 
 if TYPE_CHECKING:

@@ -21,7 +21,7 @@ from hinf_controller.synthesis import (
     SynthesisOptions,
     synthesize,
 )
-from scenario_runner.study.cache import json_safe
+from inverter_plant.serialization import json_safe
 
 # ---------------------------------------------------------------------------------------------
 # Reading controllers as ICOV loops

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from inverter_plant.serialization import json_safe
 from scenario_runner.progress import SweepProgress
-from scenario_runner.study.cache import PointCache, json_safe, point_key
+from scenario_runner.study.cache import PointCache, point_key
 from scenario_runner.study.evaluation import evaluate_point
 from scenario_runner.study.points import CHUNK_SIZE, cache_identity
 from scenario_runner.sweep import Sweep
