@@ -8,9 +8,9 @@ import pytest
 from hinf_controller import design
 from hinf_controller.config import ControllerConfig
 from scenario_runner import study
+from scenario_runner.point_cache import PointCache, point_key
 from scenario_runner.progress import SweepProgress
 from scenario_runner.study import evaluation
-from scenario_runner.study.cache import PointCache, point_key
 
 # The 10-state problem synthesizes in ~0.1 s; no Table I runs in these tests (0.6 s each).
 WD_POLES = (100.0, 1000.0, 3147.0)

@@ -18,9 +18,9 @@ from ros_helpers import wait_until
 
 from hinf_controller.guard import ComputationFailed, call_with_timeout
 from scenario_runner import study
+from scenario_runner.point_cache import PointCache
 from scenario_runner.progress import SweepProgress
 from scenario_runner.run_experiment import stop_process
-from scenario_runner.study.cache import PointCache
 from scenario_runner.sweep import Sweep, SweepError
 
 TESTS = Path(__file__).resolve().parent

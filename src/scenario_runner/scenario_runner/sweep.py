@@ -11,7 +11,7 @@ of points in order, each seeded from the record before it (a warm start along a 
 - **Same results everywhere.** A record depends only on its point and its seed, and a chain's
   seeds pass along the chain, so a serial run, a local cluster and a remote one give equal
   records, in the order the points were given.
-- **Cache.** With a :class:`~scenario_runner.study.cache.PointCache` and a ``key`` function,
+- **Cache.** With a :class:`~scenario_runner.point_cache.PointCache` and a ``key`` function,
   a point whose record is stored is not sent to a worker; computed records are stored by this
   process as they arrive (workers need no shared disk). Records that the engine made for a call
   that hung or died are not stored, so a rerun tries those points again.
@@ -44,8 +44,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from hinf_controller.guard import ComputationFailed, ComputationTimeout, GuardedProcess
+from scenario_runner.point_cache import PointCache, point_key
 from scenario_runner.progress import SweepProgress
-from scenario_runner.study.cache import PointCache, point_key
 
 #: ``function(point, seed) -> record``: what a sweep evaluates.
 Evaluation = Callable[[Any, Any], dict]

@@ -27,16 +27,16 @@ measurement:
 Points run on dask.distributed (:class:`StudyRunner` on :class:`scenario_runner.sweep.Sweep`:
 a local cluster of one worker per core, or a running cluster by its scheduler's address; each
 point killable on a time limit), seeded with the gamma of their neighbour along the sweep, and
-cached on disk (:mod:`scenario_runner.study.cache`). The command ``bandwidth_study`` writes the data
+cached on disk (:mod:`scenario_runner.point_cache`). The command ``bandwidth_study`` writes the data
 (CSV/JSON), figures and ``study.md`` with the answers.
 
 The package, one module per concept: :mod:`.points` (the weights as parameters, a point),
 :mod:`.evaluation` (one point), :mod:`.runner` (many points on the sweep engine, with the cache
-of :mod:`.cache`), :mod:`.boundaries` (bisection, the smallest working ratio), :mod:`.plan`
-(which lines are swept), :mod:`.run` (the whole study), :mod:`.verdicts` (what "works" means),
-:mod:`.data`, :mod:`.figures` and :mod:`.markdown` (the output; its prose in :mod:`.answers`,
-:mod:`.findings` and :mod:`.text`, each statement picked by a rule of :mod:`.rules`), and
-:mod:`.command` (``bandwidth_study``).
+of :mod:`scenario_runner.point_cache`), :mod:`.boundaries` (bisection, the smallest working
+ratio), :mod:`.plan` (which lines are swept), :mod:`.run` (the whole study), :mod:`.verdicts`
+(what "works" means), :mod:`.data`, :mod:`.figures` and :mod:`.markdown` (the output; its prose
+in :mod:`.answers`, :mod:`.findings` and :mod:`.text`, each statement picked by a rule of
+:mod:`.rules`), and :mod:`.command` (``bandwidth_study``).
 """
 
 from scenario_runner.study.boundaries import bisect_threshold, refine_boundary, smallest_ratio

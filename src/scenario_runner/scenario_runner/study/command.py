@@ -7,8 +7,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from scenario_runner.point_cache import PointCache
 from scenario_runner.progress import SweepProgress
-from scenario_runner.study.cache import PointCache
 from scenario_runner.study.data import write_data
 from scenario_runner.study.figures import write_figures
 from scenario_runner.study.markdown import study_markdown

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from hinf_controller.config import ControllerConfig
+from scenario_runner.point_cache import point_key
 from scenario_runner.study.boundaries import refine_line, smallest_ratio
-from scenario_runner.study.cache import point_key
 from scenario_runner.study.evaluation import (
     _classical_point,
     _continuous_point,

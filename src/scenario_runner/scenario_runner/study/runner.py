@@ -6,8 +6,8 @@ import math
 from collections.abc import Sequence
 
 from inverter_plant.serialization import json_safe
+from scenario_runner.point_cache import PointCache, point_key
 from scenario_runner.progress import SweepProgress
-from scenario_runner.study.cache import PointCache, point_key
 from scenario_runner.study.evaluation import evaluate_point
 from scenario_runner.study.points import CHUNK_SIZE, cache_identity
 from scenario_runner.sweep import Sweep
