@@ -32,6 +32,7 @@ from hinf_controller.structured import (
 )
 from hinf_controller.synthesis import SynthesisOptions, closed_loop, synthesize
 from scenario_runner.experiment import load_experiment
+from scenario_runner.structured_icov import margin_verdict
 
 L_I, R_I, CAP = 1.5e-3, 0.1, 20e-6
 SMALL = TuningOptions(max_evaluations=80, polish_evaluations=0)
@@ -206,13 +207,14 @@ def test_no_structured_design_beats_the_full_order_optimum(case_iv, full_order, 
     assert design.gamma >= full_order.gamma_sb10ad * (1 - 1e-6)
 
 
-def test_command_writes_designs_with_margin_not_computed(tmp_path):
-    from scenario_runner.structured_icov import Plan, run, write_results
+def test_command_writes_designs_with_their_margin_brackets(tmp_path):
+    from scenario_runner.structured_icov import MarginSettings, Plan, run, write_results
 
     plan = Plan(
         jobs=((IcovStructure("PI"), "continuous", (2.0,)),),
         n_starts=1,
         options=TuningOptions(max_evaluations=40, polish_evaluations=0),
+        margins=MarginSettings(n_samples=20, mu_grid=8, performance_samples=0),
     )
     result = run(plan, log=lambda text: None)
     paths = write_results(result, tmp_path)
@@ -222,16 +224,58 @@ def test_command_writes_designs_with_margin_not_computed(tmp_path):
             "omega_v", "works", "margin_lower"}  # fmt: skip
     for d in data["designs"]:
         assert keys <= set(d)
-        assert d["margin_lower"] is None and "not computed" in d["margin_lower_status"]
         assert isinstance(d["works"], bool)
         assert d["gamma_structured"] >= d["gamma_full_order"] * 0.99
+        # A bracket: the certified lower bound below any destabilizing scale found.
+        assert d["margin_lower"] is not None and d["margin_lower"] >= 0
+        if d["margin_upper"] is not None:
+            assert d["margin_lower"] <= d["margin_upper"]
+        assert d["margin_verdict"] == margin_verdict(d["margin_lower"], d["margin_upper"])
+    reference = data["full_order"]["continuous/physical"]["margin"]
+    assert 0 < reference["margin_lower"] <= (reference["margin_upper"] or math.inf)
     # The free design also starts from the grid's optimum, so it is not worse than it.
     grid, free = data["designs"]
     assert free["gamma_structured"] <= grid["gamma_structured"] * 1.01
     text = (tmp_path / "structured_icov.md").read_text()
     assert "No structured design beats the full-order optimum" in text
-    assert "not computed" in text
+    assert f"[{free['margin_lower']:.3g}, " in text
+    assert "Robustness over the default operating set, PI/PR (continuous)" in text
     assert all(p.exists() for p in paths)
+
+
+def test_margin_verdict_follows_the_bracket():
+    assert margin_verdict(1.2, None) == "robustly stable"
+    assert margin_verdict(1.2, 1.5) == "robustly stable"
+    assert margin_verdict(0.174, 0.336) == "not robustly stable"
+    assert margin_verdict(0.5, 1.0) == "not robustly stable"
+    assert margin_verdict(0.0, 0.0) == "nominally unstable"
+    assert margin_verdict(0.125, 1.80) == "undecided"
+    assert margin_verdict(0.9, None) == "undecided"
+    assert margin_verdict(None, None) == "not computed"
+
+
+def test_margin_findings_compare_with_the_full_order_only_when_verdicts_differ():
+    from scenario_runner.structured_icov import margin_findings
+
+    def design(ratio, lower, upper):
+        return {"structure": "PI/PR", "domain": "continuous", "ratio": ratio,
+                "ratio_imposed": ratio is not None, "margin_lower": lower, "margin_upper": upper,
+                "margin_verdict": margin_verdict(lower, upper)}  # fmt: skip
+
+    def result(reference_upper):
+        margin = {"margin_lower": 0.174, "margin_upper": reference_upper,
+                  "verdict": margin_verdict(0.174, reference_upper)}  # fmt: skip
+        return {
+            "designs": [design(10.0, 1.3, None), design(None, 0.2, 0.5)],
+            "full_order": {"continuous/physical": {"margin": margin}},
+        }
+
+    (line,) = margin_findings(result(0.336))
+    assert "ratio 10 [1.3, none found] (robustly stable)" in line
+    assert "free [0.2, 0.5] (not robustly stable)" in line
+    assert "certified robustly stable (10) where the full-order design is not" in line
+    (line,) = margin_findings(result(None))  # the full order undecided: no comparison
+    assert "where the full-order design is not" not in line
 
 
 def test_findings_flag_a_design_below_the_full_order():
@@ -242,3 +286,52 @@ def test_findings_flag_a_design_below_the_full_order():
               "works": False}  # fmt: skip
     lines = findings({"designs": [design]})
     assert "verification failed" in lines[0]
+
+
+# --- a tuned law as a controller configuration (what the controller node builds) -------------
+
+TUNED_PI = {"inner_gain": 6.4055150428874885, "inner_integral_gain": 1788.6849627833617,
+            "outer_gain": 0.01236901358607435, "resonant_gain": 650.7803710146954,
+            "resonant_bandwidth": 0.3352425632504038}  # fmt: skip
+
+
+@pytest.mark.parametrize("formulation", ["physical", "paper"])
+def test_icov_gains_give_the_tuners_law_exactly(formulation):
+    from hinf_controller.config import ControllerConfig
+    from hinf_controller.design import design_controller, implement_controller
+    from scenario_runner.structured_icov import gains_text
+
+    config = ControllerConfig(law="icov", formulation=formulation, icov_gains=gains_text(TUNED_PI))
+    assert config.tuned_icov_gains() == TUNED_PI  # the text round-trips every bit
+    design = design_controller(config)
+    structure = IcovStructure("PI", voltage_feedforward=formulation == "paper")
+    control_input = config.plant_model().control_inputs[0]
+    tuned = implement_controller(config, icov_controller(structure, TUNED_PI, control_input))
+    for m in ("A", "B", "C", "D"):
+        assert np.array_equal(getattr(design.discrete, m), getattr(tuned.discrete, m)), m
+    # P inner law: no integral gain given.
+    p_gains = {k: v for k, v in TUNED_PI.items() if k != "inner_integral_gain"}
+    p_design = design_controller(config.replace(icov_gains=gains_text(p_gains)))
+    assert p_design.continuous.nstates == 2 and design.continuous.nstates == 3
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"icov_gains": "inner_gain=1, outer_gain=1, resonant_gain=1"},
+         "missing resonant_bandwidth"),
+        ({"icov_gains": "inner_gain=-1, outer_gain=1, resonant_gain=1, resonant_bandwidth=1"},
+         "inner_gain: must be given once, finite and > 0"),
+        ({"icov_gains": "inner_gain=x"}, "inner_gain: not a number"),
+        ({"icov_gains": "kp=1"}, "'kp=1' is not name=value"),
+        ({"icov_gains": "inner_gain=1, inner_gain=2"}, "must be given once"),
+        ({"icov_gains": 3.0}, "must be text"),
+        ({"icov_gains": "inner_gain=1", "law": "hinf"}, "is for law icov only"),
+    ],
+)  # fmt: skip
+def test_bad_icov_gains_are_refused_naming_the_gain(changes, message):
+    from hinf_controller.config import ConfigError, ControllerConfig
+
+    with pytest.raises(ConfigError, match="icov_gains: ") as caught:
+        ControllerConfig.from_mapping({"law": "icov", **changes})
+    assert message in str(caught.value)

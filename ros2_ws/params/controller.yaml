@@ -23,4 +23,5 @@ hinf_controller:
     pi_bandwidth: 628.3185307179587
     icov_omega_i: 12566.370614359172
     icov_omega_v: 1256.6370614359173
+    icov_gains: ""                 # law icov: tuned gains "name=value, ..." (structured_icov); empty: from the bandwidths
     synthesize_on_start: true

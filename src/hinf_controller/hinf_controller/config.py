@@ -25,6 +25,14 @@ LAWS = ("hinf", "icov", "pi")
 FORMULATIONS = ("physical", "paper")
 DISCRETIZATIONS = ("tustin", "zoh")
 SYNTHESIS_DOMAINS = ("continuous", "discrete")
+#: The gains of a tuned ICOV law (``icov_gains``); ``inner_integral_gain`` is optional (PI).
+ICOV_GAIN_NAMES = (
+    "inner_gain",
+    "inner_integral_gain",
+    "outer_gain",
+    "resonant_gain",
+    "resonant_bandwidth",
+)
 
 
 class ConfigError(ValueError):
@@ -97,6 +105,12 @@ class ControllerConfig:
         Target bandwidth of the PI design, rad/s.
     icov_omega_i, icov_omega_v : float
         Target bandwidths of the classical ICOV design, rad/s.
+    icov_gains : str
+        The gains of a tuned ICOV law (:func:`hinf_controller.structured.icov_controller`) as
+        ``name=value`` pairs separated by commas (:data:`ICOV_GAIN_NAMES`; with
+        ``inner_integral_gain`` the inner law is PI; in the paper formulation the capacitor
+        voltage is fed forward), used instead of ``icov_omega_i``/``icov_omega_v``; empty: the
+        ICOV law is designed from those bandwidths.
     """
 
     law: str = "hinf"
@@ -121,10 +135,16 @@ class ControllerConfig:
     pi_bandwidth: float = 2 * math.pi * 100
     icov_omega_i: float = 2 * math.pi * 2000
     icov_omega_v: float = 2 * math.pi * 200
+    icov_gains: str = ""
 
     def __post_init__(self):
         def fail(name, reason):
             raise ConfigError(f"{name}: {reason}")
+
+        if self.icov_gains != "":
+            if self.law != "icov":
+                fail("icov_gains", f"is for law icov only, got law {self.law!r}")
+            self.tuned_icov_gains()  # raises ConfigError naming the gain
 
         if self.law not in LAWS:
             fail("law", f"must be one of {', '.join(LAWS)}, got {self.law!r}")
@@ -219,6 +239,41 @@ class ControllerConfig:
     def as_dict(self) -> dict[str, Any]:
         """JSON-safe copy of every field."""
         return asdict(self)
+
+    def tuned_icov_gains(self) -> dict[str, float]:
+        """``icov_gains`` as a mapping ({} when empty).
+
+        Raises
+        ------
+        ConfigError
+
+        Examples
+        --------
+        >>> ControllerConfig(law="icov", icov_gains="inner_gain=9.5, outer_gain=0.01, "
+        ...     "resonant_gain=500, resonant_bandwidth=0.4").tuned_icov_gains()["inner_gain"]
+        9.5
+        """
+        if not isinstance(self.icov_gains, str):
+            raise ConfigError(f"icov_gains: must be text, got {self.icov_gains!r}")
+        gains: dict[str, float] = {}
+        for item in filter(None, (part.strip() for part in self.icov_gains.split(","))):
+            name, equals, value = (text.strip() for text in item.partition("="))
+            if not equals or name not in ICOV_GAIN_NAMES:
+                raise ConfigError(
+                    f"icov_gains: {item!r} is not name=value with a name of "
+                    f"{', '.join(ICOV_GAIN_NAMES)}"
+                )
+            try:
+                number = float(value)
+            except ValueError:
+                raise ConfigError(f"icov_gains: {name}: not a number: {value!r}") from None
+            if not (math.isfinite(number) and number > 0) or name in gains:
+                raise ConfigError(f"icov_gains: {name}: must be given once, finite and > 0")
+            gains[name] = number
+        missing = [n for n in ICOV_GAIN_NAMES if n != "inner_integral_gain" and n not in gains]
+        if gains and missing:
+            raise ConfigError(f"icov_gains: missing {', '.join(missing)}")
+        return gains
 
     @property
     def parameters(self):

@@ -144,6 +144,16 @@ def continuous_controller(
         return pi_inverse_based(
             parameters.inductance, parameters.resistance, config.pi_bandwidth
         ), None
+    if config.law == "icov" and config.icov_gains:
+        from hinf_controller.structured import IcovStructure, icov_controller
+
+        gains = config.tuned_icov_gains()
+        structure = IcovStructure(
+            inner="PI" if "inner_integral_gain" in gains else "P",
+            voltage_feedforward=config.formulation == "paper",
+            grid_frequency=parameters.omega_r,
+        )
+        return icov_controller(structure, gains, model.control_inputs[0]), None
     if config.law == "icov":
         controller = classical_icov(
             parameters.inverter_inductance,

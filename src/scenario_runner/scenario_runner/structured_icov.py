@@ -18,7 +18,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import matplotlib
@@ -28,15 +28,13 @@ matplotlib.use("Agg")  # files only
 import matplotlib.pyplot as plt  # noqa: E402
 
 from hinf_controller.config import ControllerConfig  # noqa: E402
-from hinf_controller.design import implement_controller  # noqa: E402
-from hinf_controller.discrete_synthesis import (  # noqa: E402
-    discrete_generalized_plant,
-    discrete_synthesis,
-)
+from hinf_controller.design import discrete_design, implement_controller  # noqa: E402
+from hinf_controller.discrete_synthesis import discrete_generalized_plant  # noqa: E402
 from hinf_controller.generalized_plant import (  # noqa: E402
     GeneralizedPlant,
     build_generalized_plant,
 )
+from hinf_controller.robust_stability import analyze_robustness  # noqa: E402
 from hinf_controller.structured import (  # noqa: E402
     IcovStructure,
     StructuredDesign,
@@ -52,17 +50,116 @@ from scenario_runner.study import DEFAULT_EXPERIMENT, run_fields, works  # noqa:
 #: Relative tolerance of "no structured design beats the full-order optimum": the full-order
 #: gamma is itself a bisected level (synthesis gamma_rtol) and each norm is checked to 1 %.
 BEATS_TOLERANCE = 0.01
-MARGIN_NOT_COMPUTED = "not computed (the robustness analysis of issue 13 is not available yet)"
 
 
-def robustness_margin_lower(config: ControllerConfig, controller) -> float | None:
-    """THE PLACE TO CALL THE ROBUSTNESS ANALYSIS (issue 13): the lower bound of the design's
-    robustness margin.
+@dataclass(frozen=True)
+class MarginSettings:
+    """How the robustness analysis of each design is run
+    (:func:`hinf_controller.robust_stability.analyze_robustness`).
 
-    Returns None ("not computed") until that module exists; never a made-up number.
+    Attributes
+    ----------
+    n_samples : int
+        Monte Carlo points over the operating set (seeded by ``seed``).
+    mu_grid : int
+        Log-spaced unit-circle points of the mu sweep (points at lightly damped poles added).
+    performance_samples : int
+        Monte Carlo points at which the weighted norms are computed (not reported here).
+    seed : int
     """
-    del config, controller
-    return None
+
+    n_samples: int = 300
+    mu_grid: int = 40
+    performance_samples: int = 24
+    seed: int = 0
+
+
+#: ``--quick``'s analysis: fewer Monte Carlo and mu-sweep points than ``robust_analysis``'s
+#: defaults (300, 40) to keep the command within its time budget.
+QUICK_MARGINS = MarginSettings(n_samples=100, mu_grid=20, performance_samples=0)
+
+
+def robustness_margin(config: ControllerConfig, implemented, settings: MarginSettings) -> dict:
+    """The robustness margin bracket of an implemented design over the controller's default
+    operating set (``config.operating_set``): the complex-mu lower bound and the smallest
+    destabilizing scale found (None when none was found).
+
+    Parameters
+    ----------
+    config : ControllerConfig
+    implemented : ControllerDesign
+        Its ``discrete`` controller is the loop analysed (ZOH plant, computation delay).
+    settings : MarginSettings
+
+    Returns
+    -------
+    dict
+        ``margin_lower``, ``margin_upper``, ``margin_upper_searched_to``, ``verdict``
+        (:func:`margin_verdict`), ``monte_carlo_unstable_fraction``, ``seconds``; or
+        ``margin_error`` when the analysis raised.
+    """
+    if not implemented.discrete_stable:
+        # The nominal loop (delta = 0) is unstable: both bounds are 0, nothing to search.
+        return {
+            "margin_lower": 0.0,
+            "margin_upper": 0.0,
+            "margin_upper_searched_to": 0.0,
+            "verdict": margin_verdict(0.0, 0.0),
+            "monte_carlo_unstable_fraction": None,
+            "seconds": 0.0,
+            "note": "nominal loop unstable "
+            f"(spectral radius {implemented.discrete_spectral_radius:.4g}): not analysed",
+        }
+    start = time.perf_counter()
+    try:
+        result = analyze_robustness(
+            config,
+            implemented.discrete,
+            n_samples=settings.n_samples,
+            seed=settings.seed,
+            mu_grid=settings.mu_grid,
+            performance_samples=settings.performance_samples,
+        )
+    except Exception as exc:  # noqa: BLE001 - a failed analysis is reported, the run goes on
+        return {
+            "margin_lower": None,
+            "margin_upper": None,
+            "verdict": "not computed",
+            "margin_error": f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
+            "seconds": time.perf_counter() - start,
+        }
+    lower, upper = result["margin_lower"], result["margin_upper"]
+    return {
+        "margin_lower": lower,
+        "margin_upper": upper,
+        "margin_upper_searched_to": result["margin_upper_searched_to"],
+        "verdict": margin_verdict(lower, upper),
+        "monte_carlo_unstable_fraction": result["monte_carlo"]["unstable_fraction"],
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def margin_verdict(lower: float | None, upper: float | None) -> str:
+    """What a margin bracket says about the declared set (scale 1).
+
+    Rule: ``robustly stable`` when the certified lower bound exceeds 1; ``not robustly stable``
+    when a destabilizing point was found at a scale of at most 1 (``nominally unstable`` when
+    that scale is 0); ``undecided`` otherwise (the complex-mu bound is conservative).
+
+    Examples
+    --------
+    >>> margin_verdict(0.174, 0.336), margin_verdict(0.125, 1.80), margin_verdict(1.2, None)
+    ('not robustly stable', 'undecided', 'robustly stable')
+    """
+    if lower is None:
+        return "not computed"
+    if upper is not None and upper <= 0.0:
+        return "nominally unstable"
+    if upper is not None and upper <= 1.0:
+        return "not robustly stable"
+    if lower > 1.0:
+        return "robustly stable"
+    return "undecided"
 
 
 #: The grid of imposed ratios of the full run.
@@ -81,11 +178,15 @@ class Plan:
     n_starts : int
         Seeded starts per design (the neighbouring ratio's optimum is an extra start).
     options : TuningOptions
+    margins : MarginSettings or None
+        The robustness analysis of every design and of the full-order reference; None skips
+        it (``margin_lower`` null, "not computed").
     """
 
     jobs: tuple[tuple[IcovStructure, str, tuple[float, ...]], ...]
     n_starts: int
     options: TuningOptions
+    margins: MarginSettings | None = MarginSettings()
 
     @classmethod
     def full(cls) -> Plan:
@@ -112,34 +213,43 @@ class Plan:
             ),
             n_starts=1,
             options=TuningOptions(max_evaluations=150, polish_evaluations=0),
+            margins=QUICK_MARGINS,
         )
 
 
-def full_order_reference(gp: GeneralizedPlant) -> dict:
-    """The full-order optimum on the same generalized plant: verified gamma and its bounds."""
+def full_order_reference(
+    gp: GeneralizedPlant, config: ControllerConfig, margins: MarginSettings | None = None
+) -> dict:
+    """The full-order optimum on the same generalized plant: verified gamma and its bounds,
+    and with ``margins`` its robustness margin bracket (the loop the stack implements)."""
     start = time.perf_counter()
     if gp.system.isctime():
         result = synthesize(gp, SynthesisOptions(sb10ad_estimate=True))
-        return {
-            "gamma": result.gamma,
-            "norm": result.norm.value,
-            "gamma_sb10ad": result.gamma_sb10ad,
-            "order": int(result.controller.nstates),
-            "elapsed_s": time.perf_counter() - start,
-        }
-    result = discrete_synthesis(gp)
-    return {
+        implemented = implement_controller(config, result.controller, result)
+        gamma_sb10ad = result.gamma_sb10ad
+    else:
+        # The discrete pipeline builds this same generalized plant from the configuration.
+        implemented = discrete_design(config.replace(synthesis_domain="discrete"))
+        result = implemented.synthesis
+        gamma_sb10ad = None
+    reference = {
         "gamma": result.gamma,
         "norm": result.norm.value,
-        "gamma_sb10ad": None,
+        "gamma_sb10ad": gamma_sb10ad,
         "order": int(result.controller.nstates),
         "elapsed_s": time.perf_counter() - start,
     }
+    if margins is not None:
+        reference["margin"] = robustness_margin(config, implemented, margins)
+    return reference
 
 
-def table1_verdict(experiment, config: ControllerConfig, design: StructuredDesign) -> dict:
+def table1_verdict(
+    experiment, config: ControllerConfig, design: StructuredDesign, margins: MarginSettings | None
+) -> dict:
     """Implement a tuned design like every design (Tustin at the control rate, discrete loop
-    with the delay) and run the Table I experiment in process; the study's verdict."""
+    with the delay) and run the Table I experiment in process; the study's verdict, and with
+    ``margins`` the robustness margin bracket under ``margin``."""
     implemented = implement_controller(config, design.controller)
     record = {"status": "ok", **implemented.summary()}
     if implemented.discrete_stable:
@@ -149,6 +259,8 @@ def table1_verdict(experiment, config: ControllerConfig, design: StructuredDesig
     else:
         record["simulated"] = False
     record["works"] = works(record)
+    if margins is not None:
+        record["margin"] = robustness_margin(config, implemented, margins)
     return record
 
 
@@ -157,11 +269,11 @@ def design_entry(
     domain: str,
     reference: dict,
     verdict: dict,
-    margin_lower: float | None,
     elapsed: float,
 ) -> dict:
     """One element of ``designs`` in the JSON."""
     check = design.verification.norm
+    margin = verdict.get("margin") or {}
     gamma_full = reference["gamma"]
     return {
         "ratio": design.ratio_target if design.ratio_target is not None else design.ratio,
@@ -177,8 +289,12 @@ def design_entry(
         "omega_i": design.omega_i,
         "omega_v": design.omega_v,
         "works": bool(verdict["works"]),
-        "margin_lower": margin_lower,
-        "margin_lower_status": "computed" if margin_lower is not None else MARGIN_NOT_COMPUTED,
+        "margin_lower": margin.get("margin_lower"),
+        "margin_upper": margin.get("margin_upper"),
+        "margin_verdict": margin.get("verdict", "not computed"),
+        "margin_error": margin.get("margin_error"),
+        "margin_monte_carlo_unstable_fraction": margin.get("monte_carlo_unstable_fraction"),
+        "margin_seconds": margin.get("seconds"),
         "stable": design.verification.stable,
         "norm_ab13dd": check.ab13dd if check else None,
         "norm_sweep": check.sweep if check else None,
@@ -267,21 +383,22 @@ def tune_job(
                     "failed": "no stabilizing controller found",
                     "works": False,
                     "margin_lower": None,
-                    "margin_lower_status": MARGIN_NOT_COMPUTED,
+                    "margin_upper": None,
+                    "margin_verdict": "not computed",
                 }
             )
             continue
         design, elapsed, found_by = tuned[ratio]
-        verdict = table1_verdict(experiment, config, design)
-        margin = robustness_margin_lower(config, design.controller)
-        entry = design_entry(design, domain, reference, verdict, margin, elapsed)
+        verdict = table1_verdict(experiment, config, design, plan.margins)
+        entry = design_entry(design, domain, reference, verdict, elapsed)
         entry["found_by"] = found_by
         entries.append(entry)
         log(
             f"{entry['structure']} {domain} ratio "
             f"{'free' if ratio is None else f'{ratio:g}'}: gamma {design.gamma:.4g} "
             f"(full order {reference['gamma']:.4g}, {found_by} pass), measured ratio "
-            f"{design.ratio:.3g}, works {entry['works']}, {elapsed:.0f} s"
+            f"{design.ratio:.3g}, works {entry['works']}, margin "
+            f"[{_fmt(entry['margin_lower'], 3)}, {_fmt(entry['margin_upper'], 3)}], {elapsed:.0f} s"
         )
     return entries
 
@@ -302,8 +419,12 @@ def run(plan: Plan, experiment_name: str = DEFAULT_EXPERIMENT, log=print) -> dic
             gp = discrete_generalized_plant(config)
         key = f"{domain}/{structure.formulation}"
         if key not in references:
-            references[key] = full_order_reference(gp)
-            log(f"full-order {key}: gamma {references[key]['gamma']:.4g}")
+            references[key] = full_order_reference(gp, config, plan.margins)
+            margin = references[key].get("margin") or {}
+            log(
+                f"full-order {key}: gamma {references[key]['gamma']:.4g}, margin "
+                f"[{_fmt(margin.get('margin_lower'), 3)}, {_fmt(margin.get('margin_upper'), 3)}]"
+            )
         reference = references[key]
 
         designs += tune_job(plan, structure, domain, ratios, gp, experiment, reference, log)
@@ -322,11 +443,149 @@ def run(plan: Plan, experiment_name: str = DEFAULT_EXPERIMENT, log=print) -> dic
                 "max_evaluations_per_run": plan.options.max_evaluations,
                 "polish_evaluations": plan.options.polish_evaluations,
             },
+            "margin_settings": None if plan.margins is None else asdict(plan.margins),
+            "operating_set": base.controller.operating_set.as_dict(),
             "full_order": references,
             "designs": designs,
             "elapsed_s": time.perf_counter() - begin,
         }
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# The best designs through the ROS 2 nodes
+# ---------------------------------------------------------------------------------------------
+
+#: The imposed ratio whose design also runs through the nodes (when its Table I run works).
+ROS_RATIO = 10.0
+
+
+def gains_text(gains: dict[str, float]) -> str:
+    """``icov_gains`` text of a design: ``name=value`` pairs, each value's shortest exact repr.
+
+    Examples
+    --------
+    >>> gains_text({"inner_gain": 0.1, "outer_gain": 2.5e-3})
+    'inner_gain=0.1, outer_gain=0.0025'
+    """
+    return ", ".join(f"{name}={float(value)!r}" for name, value in gains.items())
+
+
+def ros_candidates(designs: list[dict]) -> list[dict]:
+    """The designs run through the nodes: each job's free optimum, and its design at
+    :data:`ROS_RATIO`, when its in-process Table I run works."""
+    return [
+        d
+        for d in designs
+        if d.get("gamma_structured") is not None
+        and d["works"]
+        and (not d["ratio_imposed"] or d["ratio"] == ROS_RATIO)
+    ]
+
+
+def structured_experiment(experiment_name: str, design: dict):
+    """The Table I experiment with a tuned design as its controller (law ``icov`` with
+    ``icov_gains``), the formulation the design was tuned in."""
+    formulation = "paper" if design["structure"].endswith("+ff") else "physical"
+    return load_experiment(experiment_name).with_controller(
+        law="icov", formulation=formulation, icov_gains=gains_text(design["gains"])
+    )
+
+
+def ros_run(experiment_name: str, design: dict, directory: Path, timeout: float = 900.0) -> dict:
+    """One tuned design through the three node processes (``run_experiment``), compared with
+    the in-process run of the same experiment.
+
+    The controller node builds the law from ``icov_gains`` itself; the in-process run is the
+    same configuration designed and simulated here. Also checked: that law, as implemented,
+    equals the tuner's (its gains through :func:`hinf_controller.structured.icov_controller`).
+
+    Returns
+    -------
+    dict
+        ``ros_status``, ``equal_in_process`` (every sample bit for bit), ``rows`` of each run,
+        ``max_abs_difference``, ``same_law_as_tuned``, ``report`` (folder), ``wall_s``.
+    """
+    import numpy as np
+
+    from hinf_controller.design import design_controller_guarded
+    from hinf_controller.structured import icov_controller
+    from scenario_runner.study.run import run_through_ros
+
+    experiment = structured_experiment(experiment_name, design)
+    config = experiment.controller
+    implemented = design_controller_guarded(config)
+    structure = IcovStructure(
+        inner="PI" if "inner_integral_gain" in design["gains"] else "P",
+        voltage_feedforward=config.formulation == "paper",
+    )
+    tuned = implement_controller(
+        config, icov_controller(structure, design["gains"], config.plant_model().control_inputs[0])
+    )
+    same_law = all(
+        np.array_equal(getattr(tuned.discrete, m), getattr(implemented.discrete, m))
+        for m in ("A", "B", "C", "D")
+    )
+    reference = simulate(experiment, implemented)
+    start = time.perf_counter()
+    record = {
+        "method": "structured",
+        "experiment": experiment_name,
+        "simulate": True,
+        "config": config.as_dict(),
+    }
+    recording, _, fields = run_through_ros(record, directory, timeout)
+    wall = time.perf_counter() - start
+    rows = (len(recording.data), len(reference.data))
+    same_shape = recording.data.shape == reference.data.shape
+    equal = same_shape and recording.names == reference.names
+    equal = bool(equal and np.array_equal(recording.data, reference.data))
+    difference = float(np.max(np.abs(recording.data - reference.data))) if same_shape else None
+    reports = sorted(p for p in directory.iterdir() if p.is_dir())
+    return {
+        "structure": design["structure"],
+        "domain": design["domain"],
+        "ratio": design["ratio"],
+        "ratio_imposed": design["ratio_imposed"],
+        "icov_gains": config.icov_gains,
+        "ros_status": fields.get("ros_status"),
+        "ros_trip_reason": recording.trip_reason,
+        "in_process_trip_reason": reference.trip_reason,
+        "rows_ros": rows[0],
+        "rows_in_process": rows[1],
+        "equal_in_process": equal,
+        "max_abs_difference": difference,
+        "same_law_as_tuned": bool(same_law),
+        "ros_works": bool(works({"status": "ok", **implemented.summary(), **fields})),
+        "report": str(reports[-1]) if reports else None,
+        "wall_s": wall,
+    }
+
+
+def ros_runs(result: dict, directory: Path, log=print) -> list[dict]:
+    """:func:`ros_run` for every :func:`ros_candidates` design; a failed run is recorded."""
+    out = []
+    for k, design in enumerate(ros_candidates(result["designs"])):
+        label = (
+            f"{design['structure']} {design['domain']} "
+            f"{'ratio ' + format(design['ratio'], 'g') if design['ratio_imposed'] else 'free'}"
+        )
+        try:
+            entry = ros_run(result["experiment"], design, directory / f"design_{k}")
+        except Exception as exc:  # noqa: BLE001 - a failed run is reported, the others go on
+            entry = {
+                "structure": design["structure"],
+                "domain": design["domain"],
+                "ratio": design["ratio"],
+                "ratio_imposed": design["ratio_imposed"],
+                "error": f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
+            }
+        log(
+            f"ROS run {label}: status {entry.get('ros_status')}, bit for bit "
+            f"{entry.get('equal_in_process')}, {entry.get('error', '')}"
+        )
+        out.append(entry)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,6 +669,64 @@ def findings(result: dict) -> list[str]:
                 f"the Table I run works at {n_works} of {len(grid)} ratios"
                 + (f" ({', '.join(working)})." if working else ".")
             )
+    return lines + margin_findings(result)
+
+
+def _bracket(margin: dict | None) -> str:
+    """``[lower, upper] (verdict)``; an upper bound not found is ``>searched``."""
+    if not margin or margin.get("margin_lower") is None:
+        return "not computed"
+    upper = margin.get("margin_upper")
+    if upper is None:
+        searched = margin.get("margin_upper_searched_to")
+        upper_text = f"none up to {_fmt(searched, 3)}" if searched is not None else "none found"
+    else:
+        upper_text = _fmt(upper, 3)
+    return f"[{_fmt(margin['margin_lower'], 3)}, {upper_text}] ({margin['verdict']})"
+
+
+def _design_margin(design: dict) -> dict:
+    return {
+        "margin_lower": design.get("margin_lower"),
+        "margin_upper": design.get("margin_upper"),
+        "verdict": design.get("margin_verdict", "not computed"),
+    }
+
+
+def margin_findings(result: dict) -> list[str]:
+    """The robustness sentences: each group's free design and imposed ratios against the
+    full-order reference of the same domain and formulation (verdicts by
+    :func:`margin_verdict`)."""
+    lines = []
+    for (structure, domain), group in _groups(result["designs"]).items():
+        computed = [d for d in group if d.get("margin_lower") is not None]
+        if not computed:
+            continue
+        formulation = "paper" if structure.endswith("+ff") else "physical"
+        reference = result["full_order"].get(f"{domain}/{formulation}", {}).get("margin")
+        ref_verdict = (reference or {}).get("verdict", "not computed")
+        parts = [
+            f"{'free' if not d['ratio_imposed'] else 'ratio ' + _fmt(d['ratio'], 3)} "
+            f"{_bracket(_design_margin(d))}"
+            for d in computed
+        ]
+        stable = [d for d in computed if d["margin_verdict"] == "robustly stable"]
+        where_not = [
+            _fmt(d["ratio"], 3) if d["ratio_imposed"] else "free"
+            for d in stable
+            if ref_verdict in ("not robustly stable", "nominally unstable")
+        ]
+        sentence = (
+            f"- Robustness over the default operating set, {structure} ({domain}): margin "
+            f"bracket {'; '.join(parts)}; the full order {_bracket(reference)}."
+        )
+        # Rule: the comparison is stated only when the verdicts differ in kind.
+        if where_not:
+            sentence += (
+                f" The structured loop is certified robustly stable ({', '.join(where_not)}) "
+                "where the full-order design is not."
+            )
+        lines.append(sentence)
     return lines
 
 
@@ -453,12 +770,14 @@ def markdown(result: dict) -> str:
         "",
         "## Full-order references",
         "",
-        "| domain / formulation | gamma (verified) | SB10AD estimate | order |",
-        "|---|---|---|---|",
+        "| domain / formulation | gamma (verified) | SB10AD estimate | order | "
+        "margin [lower, upper] |",
+        "|---|---|---|---|---|",
     ]
     for key, ref in result["full_order"].items():
         out.append(
-            f"| {key} | {_fmt(ref['gamma'])} | {_fmt(ref['gamma_sb10ad'])} | {ref['order']} |"
+            f"| {key} | {_fmt(ref['gamma'])} | {_fmt(ref['gamma_sb10ad'])} | {ref['order']} | "
+            f"{_bracket(ref.get('margin'))} |"
         )
     out.append("")
     for (structure, domain), group in _groups(result["designs"]).items():
@@ -467,7 +786,7 @@ def markdown(result: dict) -> str:
             "",
             "| ratio | measured ratio | gamma_structured | / full order | AB13DD | sweep | "
             "omega_i (rad/s) | omega_v (rad/s) | gains | works | settling (cycles) | "
-            "margin_lower |",
+            "margin [lower, upper] |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for d in group:
@@ -487,18 +806,68 @@ def markdown(result: dict) -> str:
                 f"{_fmt(d['gamma_ratio_to_full_order'], 3)} | {_fmt(d['norm_ab13dd'])} | "
                 f"{_fmt(d['norm_sweep'])} | {_fmt(d['omega_i'])} | {_fmt(d['omega_v'])} | "
                 f"{gains} | {_verdict_text(d)} | {settle} | "
-                f"{_fmt(d['margin_lower']) if d['margin_lower'] is not None else 'not computed'} |"
+                f"{_bracket(_design_margin(d))} |"
             )
         out.append("")
+    if "ros_runs" in result:
+        out += ros_markdown(result["ros_runs"])
     out += [
         "Settling: worst tracking / disturbance segment of the Table I run, in grid cycles "
         "(the study's verdict: both within 2 cycles and the load-step peak within 5 % of the "
-        "reference). margin_lower: " + MARGIN_NOT_COMPUTED + ".",
+        "reference). Margin: the robustness analysis of the implemented loop over the "
+        "controller's default operating set (scale 1 = the set; lower: the complex-mu bound, "
+        "upper: the smallest destabilizing scale found; "
+        + _margin_settings_text(result.get("margin_settings"))
+        + ").",
         "",
         "![gamma against the ratio](figures/gamma_vs_ratio.png)",
         "",
     ]
     return "\n".join(out)
+
+
+def ros_markdown(runs: list[dict]) -> list[str]:
+    """The section on the designs run through the three node processes."""
+    out = [
+        "## Through the ROS 2 nodes",
+        "",
+        "Each job's free optimum and its design at ratio "
+        f"{_fmt(ROS_RATIO)} when its in-process Table I run works, as an experiment with "
+        "`law: icov` and the tuned `icov_gains`, through the plant, controller and scenario node "
+        "processes (`run_experiment`); compared sample by sample with the in-process run of the "
+        "same experiment.",
+        "",
+        "| design | ROS status | works (ROS run) | rows (ROS / in process) | bit for bit | "
+        "max difference | law = the tuner's | wall (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    if not runs:
+        out.append("| none (no design qualified) | | | | | | | |")
+    for r in runs:
+        label = (
+            f"{r['structure']} {r['domain']} "
+            f"{'ratio ' + _fmt(r['ratio'], 3) if r['ratio_imposed'] else 'free'}"
+        )
+        if "error" in r:
+            out.append(f"| {label} | failed: {r['error']} | | | | | | |")
+            continue
+        out.append(
+            f"| {label} | {r['ros_status']} | {_fmt(r['ros_works'])} | {r['rows_ros']} / "
+            f"{r['rows_in_process']} | {_fmt(r['equal_in_process'])} | "
+            f"{_fmt(r['max_abs_difference'], 3)} | {_fmt(r['same_law_as_tuned'])} | "
+            f"{_fmt(r['wall_s'], 3)} |"
+        )
+    out.append("")
+    return out
+
+
+def _margin_settings_text(settings: dict | None) -> str:
+    if settings is None:
+        return "not computed in this run"
+    return (
+        f"{settings['n_samples']} Monte Carlo points, seed {settings['seed']}, "
+        f"{settings['mu_grid']} mu-sweep points"
+    )
 
 
 def figure(result: dict, path: Path) -> Path:
@@ -575,6 +944,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer structures, ratios, starts")
     parser.add_argument("--experiment", default=DEFAULT_EXPERIMENT)
     parser.add_argument(
+        "--ros",
+        action="store_true",
+        help="also run the best designs through the three ROS 2 node processes",
+    )
+    parser.add_argument(
+        "--ros-dir", type=Path, help="where the ROS runs' reports go (default: OUTPUT/ros)"
+    )
+    parser.add_argument(
         "--only",
         action="append",
         metavar="JOB",
@@ -588,7 +965,10 @@ def main(argv: list[str] | None = None) -> int:
         if len(jobs) != len(set(args.only)):
             parser.error(f"--only must name jobs of the plan: {known}")
         plan = replace(plan, jobs=tuple(jobs))
-    result = run(plan, args.experiment, log=lambda text: print(text, file=sys.stderr, flush=True))
+    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+    result = run(plan, args.experiment, log=log)
+    if args.ros:
+        result["ros_runs"] = json_safe(ros_runs(result, args.ros_dir or args.output / "ros", log))
     paths = write_results(result, args.output)
     print(
         f"structured_icov: {len(result['designs'])} designs, {result['elapsed_s']:.0f} s; wrote "
