@@ -30,6 +30,7 @@ setup(
             "thd_study = scenario_runner.power_quality:main",
             "compare_dc = scenario_runner.comparison:main",
             "structured_icov = scenario_runner.structured_icov:main",
+            "paper_plant = scenario_runner.paper_plant:main",
             "robust_analysis = scenario_runner.robust_analysis:main",
         ],
     },
