@@ -34,6 +34,7 @@ import numpy as np
 
 from inverter_plant.serialization import json_safe
 from scenario_runner.point_cache import PointCache
+from scenario_runner.study import rules
 from scenario_runner.sweep import Sweep
 from scenario_runner.table2 import FORMULATIONS, PAPER_CASES
 
@@ -401,7 +402,7 @@ def search(
 # ---------------------------------------------------------------------------------------------
 
 #: The shipped plans: the full run (about 15 minutes on 2 loaded cores) and ``--quick``.
-FULL = SearchPlan(levels=4, n_refine=2, max_evaluations=40)
+FULL = SearchPlan(levels=3, n_refine=2, max_evaluations=30)
 QUICK = SearchPlan(levels=2, n_refine=1, max_evaluations=8)
 
 #: Evaluation version: part of every cache key, changed when a record's meaning changes.
@@ -509,11 +510,6 @@ def _values_text(values: dict) -> str:
     )
 
 
-#: Rule of the summary: a fit "reproduces" the paper's gammas when every case is within 10 %
-#: (a residual of log(1.1) = 0.095 at most on each).
-REPRODUCED_RESIDUAL = math.log(1.1)
-
-
 def findings(result: dict) -> list[str]:
     """The summary sentences, each chosen from the numbers by a stated rule."""
     lines = []
@@ -525,8 +521,12 @@ def findings(result: dict) -> list[str]:
             for g, target in zip(record["gammas"], result["paper_gammas"], strict=True)
         ]
         worst = int(np.argmax(offs))
-        if offs[worst] <= REPRODUCED_RESIDUAL:
-            verdict = "reproduces the paper's gammas (every case within 10 %)"
+        # Rule (the study's): every case within PAPER_FIT_FACTOR of the paper's.
+        if rules.paper_fit(record["gammas"], result["paper_gammas"]) == "reproduces":
+            verdict = (
+                f"reproduces the paper's gammas (every case within a factor "
+                f"{rules.PAPER_FIT_FACTOR:g})"
+            )
         else:
             verdict = (
                 f"does not reproduce them: case {result['cases'][worst]} is a factor "

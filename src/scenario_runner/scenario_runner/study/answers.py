@@ -362,3 +362,143 @@ def _q3_text(result: StudyResult, spec: Spec) -> list[str]:
         + lc,
     ]
     return text
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's question (how much faster must the inner loop be), from the companion results
+# ---------------------------------------------------------------------------------------------
+
+#: The companion results the answer reads, by name: the folder (beside the study's) and file.
+COMPANIONS = {
+    "structured_icov": ("structured_icov", "structured_icov.json"),
+    "paper_plant": ("paper_plant", "paper_plant.json"),
+}
+
+
+def companion_results(results_directory) -> dict:
+    """The :data:`COMPANIONS` results found under ``results_directory`` (e.g. ``docs/results``),
+    by name; missing ones are left out."""
+    import json
+    from pathlib import Path
+
+    found = {}
+    for name, (folder, filename) in COMPANIONS.items():
+        path = Path(results_directory) / folder / filename
+        if path.is_file():
+            found[name] = json.loads(path.read_text())
+    return found
+
+
+def _bracket(margin: dict | None) -> str:
+    if not margin or margin.get("margin_lower") is None:
+        return "not computed"
+    upper = margin.get("margin_upper")
+    verdict = margin.get("verdict") or margin.get("margin_verdict")
+    upper_text = _fmt(upper) if upper is not None else "none found"
+    return f"[{_fmt(margin['margin_lower'])}, {upper_text}] ({verdict})"
+
+
+def _structured_text(result: dict) -> list[str]:
+    text = []
+    for domain in ("continuous", "discrete"):
+        group = [
+            d
+            for d in result["designs"]
+            if d["structure"] == "PI/PR" and d["domain"] == domain and d.get("gamma_structured")
+        ]
+        free = [d for d in group if not d["ratio_imposed"]]
+        if not free:
+            continue
+        free = free[0]
+        ratio = free["ratio_measured"]
+        where = {
+            "far below": "far below 1",
+            "below": "below 1: the inner loop slower than the outer one",
+            "not below": "not below 1",
+        }[rules.below_one(ratio)]
+        sentence = (
+            f"- **The classical PI/PR loop tuned by H-infinity** ({domain}"
+            f"{', delay inside' if domain == 'discrete' else ''}; `structured_icov`): its "
+            f"optimum picks omega_i/omega_v = {_fmt(ratio)}, {where}, at gamma "
+            f"{_fmt(free['gamma_structured'])} = {_fmt(free['gamma_ratio_to_full_order'])} x the "
+            "full-order optimum."
+        )
+        at_ten = [d for d in group if d["ratio_imposed"] and d["ratio"] == 10.0]
+        if at_ten:
+            d = at_ten[0]
+            cost = d["gamma_structured"] / free["gamma_structured"] - 1
+            sentence += (
+                f" Imposing the factor-of-ten rule costs {100 * cost:.0f} % more gamma, and that "
+                f"design's Table I run {'works' if d['works'] else 'does not work'}."
+            )
+        margins = [
+            f"{'free' if not d['ratio_imposed'] else 'ratio ' + _fmt(d['ratio'])} {_bracket(d)}"
+            for d in [free, *at_ten]
+            if d.get("margin_lower") is not None
+        ]
+        reference = result["full_order"].get(f"{domain}/physical", {}).get("margin")
+        if margins:
+            sentence += (
+                " Robustness margin over the default operating set: "
+                + "; ".join(margins)
+                + f"; the full-order design {_bracket(reference)}."
+            )
+        text.append(sentence)
+    return text
+
+
+def _paper_plant_text(result: dict) -> list[str]:
+    text = []
+    paper = result["paper_gammas"]
+    for search in result["searches"][:1] if _same_fit(result) else result["searches"]:
+        best = search["best"]
+        record = best["record"]
+        formulation = "both formulations" if _same_fit(result) else search["formulation"]
+        fit = {
+            "reproduces": "reproduces the paper's gammas",
+            "does not reproduce": "does not reproduce the paper's gammas",
+        }[rules.paper_fit(record["gammas"], paper)]
+        ordering = {
+            "all": "at every plant evaluated",
+            "some": f"at {search['ordering_count']} of {search['evaluated_complete']} plants "
+            "evaluated",
+            "none": f"at none of the {search['evaluated_complete']} plants evaluated",
+        }[rules.share(search["ordering_count"], search["evaluated_complete"])]
+        iv_ratio = _number({"r": record["bandwidth_ratio"][3]}, "r")
+        order = {
+            "matches": "matches the paper's ~1e3",
+            "differs": "is not of the paper's order ~1e3",
+            "unknown": "cannot be read (no inner bandwidth)",
+        }[rules.matches_paper_order(iv_ratio)]
+        text.append(
+            f"- **Which plant did the paper use?** (`paper_plant`, {formulation}): the plant in "
+            "range (L_i, L_g 0.1-10 mH, C 1-100 uF, Z_L 1-100 ohm) closest to the paper's "
+            f"Table II gammas has residual {_fmt(best['residual'])} (RMS log ratio; gammas "
+            + " / ".join(_fmt(g) for g in record["gammas"])
+            + f" against {' / '.join(_fmt(g) for g in paper)}) and {fit}. The ordering "
+            f"I > II > III > IV holds {ordering}. At that fit case IV's ratio (K2 reading, "
+            f"{search['formulation']} formulation) is "
+            f"{_fmt(iv_ratio)}, which {order}."
+        )
+    return text
+
+
+def _same_fit(result: dict) -> bool:
+    """Both formulations found the same best plant with the same gammas."""
+    searches = result["searches"]
+    return len(searches) > 1 and all(
+        s["best"]["values"] == searches[0]["best"]["values"]
+        and s["best"]["record"]["gammas"] == searches[0]["best"]["record"]["gammas"]
+        for s in searches
+    )
+
+
+def paper_question_text(companions: dict) -> list[str]:
+    """The answer to the paper's question (how much faster must the inner loop be?) from the
+    structured-ICOV and paper-plant results (:func:`companion_results`); [] without them."""
+    text = []
+    if "structured_icov" in companions:
+        text += _structured_text(companions["structured_icov"])
+    if "paper_plant" in companions:
+        text += _paper_plant_text(companions["paper_plant"])
+    return text

@@ -208,7 +208,10 @@ def read_result(directory: Path) -> StudyResult:
 
 def rerender(directory: Path, output: Path | None = None) -> list[Path]:
     """Write ``study.md``, the data files and the figures again from a study's stored data
-    (into ``output``, default ``directory``); nothing is synthesized or simulated."""
+    (into ``output``, default ``directory``); nothing is synthesized or simulated. The
+    companion results beside ``directory`` (``../structured_icov``, ``../paper_plant``) add the
+    answer to the paper's question."""
+    from scenario_runner.study.answers import companion_results
     from scenario_runner.study.figures import write_figures
     from scenario_runner.study.markdown import study_markdown
 
@@ -216,7 +219,8 @@ def rerender(directory: Path, output: Path | None = None) -> list[Path]:
     output = Path(output or directory)
     paths = write_data(result, output)
     paths += write_figures(result, output / "figures")
-    (output / "study.md").write_text(study_markdown(result))
+    companions = companion_results(Path(directory).resolve().parent)
+    (output / "study.md").write_text(study_markdown(result, companions))
     return [*paths, output / "study.md"]
 
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
-from scenario_runner.study.answers import _q1_text, _q2_text, _q3_text
+from scenario_runner.study.answers import _q1_text, _q2_text, _q3_text, paper_question_text
 from scenario_runner.study.findings import (
     _choice_text,
     _classical_text,
@@ -32,8 +32,10 @@ if TYPE_CHECKING:
     from scenario_runner.study.run import StudyResult
 
 
-def study_markdown(result: StudyResult) -> str:
-    """``study.md``: what was measured and the answers to the paper's three questions."""
+def study_markdown(result: StudyResult, companions: dict | None = None) -> str:
+    """``study.md``: what was measured and the answers to the paper's three questions;
+    ``companions`` (:func:`scenario_runner.study.answers.companion_results`) adds the answer
+    to the paper's question from the structured-ICOV and paper-plant results."""
     from scenario_runner.study.points import PARAMETERS
 
     spec = result.spec
@@ -307,6 +309,9 @@ def study_markdown(result: StudyResult) -> str:
         out += ["", "## Past the paper: synthesis in discrete time with the delay in the model", ""]
         out += _discrete_text(result, spec)
 
+    if companions:
+        out += ["", "## The paper's question: the classical loop tuned, and the paper's plant", ""]
+        out += paper_question_text(companions)
     out += ["", "## Differences from the paper", ""]
     out += _differences_text(result, spec, base)
     out += [

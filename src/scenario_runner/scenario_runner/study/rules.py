@@ -49,6 +49,8 @@ FAR_BELOW_ONE = 0.1
 #: The paper's ratio for case IV (its Table II) and the decades from it that still "match".
 PAPER_CASE_IV_RATIO = 1e3
 ORDER_OF_MAGNITUDE = 1.0
+#: Largest factor between a fitted gamma and the paper's for a plant to "reproduce" Table II.
+PAPER_FIT_FACTOR = 1.1
 
 
 def _finite(values: Sequence[float]) -> list[float]:
@@ -275,3 +277,14 @@ def matches_paper_order(ratio: float, paper: float = PAPER_CASE_IV_RATIO) -> str
     if not (math.isfinite(ratio) and ratio > 0):
         return "unknown"
     return "matches" if abs(math.log10(ratio / paper)) < ORDER_OF_MAGNITUDE else "differs"
+
+
+def paper_fit(gammas: Sequence[float | None], paper: Sequence[float]) -> str:
+    """``reproduces`` when every gamma is within ``PAPER_FIT_FACTOR`` of the paper's, else
+    ``does not reproduce`` (a missing gamma never reproduces)."""
+    for gamma, target in zip(gammas, paper, strict=True):
+        if gamma is None or not (math.isfinite(gamma) and gamma > 0):
+            return "does not reproduce"
+        if abs(math.log(gamma / target)) > math.log(PAPER_FIT_FACTOR):
+            return "does not reproduce"
+    return "reproduces"
