@@ -335,3 +335,34 @@ def test_bad_icov_gains_are_refused_naming_the_gain(changes, message):
     with pytest.raises(ConfigError, match="icov_gains: ") as caught:
         ControllerConfig.from_mapping({"law": "icov", **changes})
     assert message in str(caught.value)
+
+
+def test_margins_of_stored_designs_are_added_from_their_gains():
+    from scenario_runner.structured_icov import MarginSettings, add_margins
+
+    stored = {
+        "experiment": "grid_forming_case_iv",
+        "full_order": {"continuous/physical": {"gamma": 3.379}},
+        "designs": [
+            {"structure": "PI/PR", "domain": "continuous", "ratio": 0.615,
+             "ratio_imposed": False, "gamma_structured": 8.05, "gains": TUNED_PI,
+             "margin_lower": None},
+            {"structure": "PI/PR", "domain": "continuous", "ratio": 10.0, "ratio_imposed": True,
+             "gamma_structured": None, "margin_lower": None},
+        ],
+    }  # fmt: skip
+    settings = MarginSettings(n_samples=20, mu_grid=8, performance_samples=0)
+    out = add_margins(stored, settings, log=lambda text: None)
+    design, failed = out["designs"]
+    assert 0 < design["margin_lower"] <= (design["margin_upper"] or math.inf)
+    assert design["margin_verdict"] == margin_verdict(
+        design["margin_lower"], design["margin_upper"]
+    )
+    assert design["gamma_structured"] == 8.05  # the stored gamma is kept
+    assert failed["margin_lower"] is None
+    reference = out["full_order"]["continuous/physical"]
+    assert reference["gamma"] == 3.379 and reference["margin"]["margin_lower"] > 0
+    assert reference["margin"]["gamma_of_analysed_design"] == pytest.approx(3.379, rel=0.01)
+    assert (
+        out["margin_settings"]["n_samples"] == 20 and stored["designs"][0]["margin_lower"] is None
+    )

@@ -39,6 +39,7 @@ from hinf_controller.structured import (  # noqa: E402
     IcovStructure,
     StructuredDesign,
     TuningOptions,
+    icov_controller,
     tune_icov,
 )
 from hinf_controller.synthesis import SynthesisOptions, synthesize  # noqa: E402
@@ -452,6 +453,55 @@ def run(plan: Plan, experiment_name: str = DEFAULT_EXPERIMENT, log=print) -> dic
     )
 
 
+def structure_of(label: str) -> IcovStructure:
+    """The structure of a label (:meth:`IcovStructure.label`), e.g. ``PI/PR+ff``."""
+    return IcovStructure(inner=label.split("/")[0], voltage_feedforward=label.endswith("+ff"))
+
+
+def add_margins(result: dict, settings: MarginSettings, log=print) -> dict:
+    """A stored result with every design's margin bracket (re)computed from its gains, and each
+    full-order reference's from the current full-order design (its gamma is recorded beside
+    the margin, ``gamma_of_analysed_design``); the gammas are left as stored."""
+    base = load_experiment(result["experiment"])
+    out = json_safe(result)
+    for key, reference in out["full_order"].items():
+        domain, formulation = key.split("/")
+        config = base.with_controller(formulation=formulation).controller
+        gp = (
+            build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
+            if domain == "continuous"
+            else discrete_generalized_plant(config)
+        )
+        fresh = full_order_reference(gp, config, settings)
+        reference["margin"] = {**fresh["margin"], "gamma_of_analysed_design": fresh["gamma"]}
+        log(f"full-order {key}: margin {_bracket(reference['margin'])}")
+    for design in out["designs"]:
+        if design.get("gamma_structured") is None:
+            continue
+        structure = structure_of(design["structure"])
+        config = base.with_controller(formulation=structure.formulation).controller
+        control_input = config.plant_model().control_inputs[0]
+        implemented = implement_controller(
+            config, icov_controller(structure, design["gains"], control_input)
+        )
+        margin = robustness_margin(config, implemented, settings)
+        design.update(
+            margin_lower=margin.get("margin_lower"),
+            margin_upper=margin.get("margin_upper"),
+            margin_verdict=margin.get("verdict", "not computed"),
+            margin_error=margin.get("margin_error"),
+            margin_monte_carlo_unstable_fraction=margin.get("monte_carlo_unstable_fraction"),
+            margin_seconds=margin.get("seconds"),
+        )
+        log(
+            f"{design['structure']} {design['domain']} ratio {design['ratio']:.3g}: margin "
+            f"{_bracket(_design_margin(design))}"
+        )
+    out["margin_settings"] = asdict(settings)
+    out["operating_set"] = base.controller.operating_set.as_dict()
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # The best designs through the ROS 2 nodes
 # ---------------------------------------------------------------------------------------------
@@ -509,16 +559,12 @@ def ros_run(experiment_name: str, design: dict, directory: Path, timeout: float 
     import numpy as np
 
     from hinf_controller.design import design_controller_guarded
-    from hinf_controller.structured import icov_controller
     from scenario_runner.study.run import run_through_ros
 
     experiment = structured_experiment(experiment_name, design)
     config = experiment.controller
     implemented = design_controller_guarded(config)
-    structure = IcovStructure(
-        inner="PI" if "inner_integral_gain" in design["gains"] else "P",
-        voltage_feedforward=config.formulation == "paper",
-    )
+    structure = structure_of(design["structure"])
     tuned = implement_controller(
         config, icov_controller(structure, design["gains"], config.plant_model().control_inputs[0])
     )
@@ -952,6 +998,13 @@ def main(argv: list[str] | None = None) -> int:
         "--ros-dir", type=Path, help="where the ROS runs' reports go (default: OUTPUT/ros)"
     )
     parser.add_argument(
+        "--margins-of",
+        type=Path,
+        metavar="JSON",
+        help="tune nothing: add the margin brackets to the designs of a stored "
+        "structured_icov.json (default analysis settings) and write the result to OUTPUT",
+    )
+    parser.add_argument(
         "--only",
         action="append",
         metavar="JOB",
@@ -966,6 +1019,15 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--only must name jobs of the plan: {known}")
         plan = replace(plan, jobs=tuple(jobs))
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+    if args.margins_of:
+        start = time.perf_counter()
+        result = add_margins(json.loads(args.margins_of.read_text()), MarginSettings(), log)
+        paths = write_results(result, args.output)
+        print(
+            f"structured_icov: margins of {len(result['designs'])} designs, "
+            f"{time.perf_counter() - start:.0f} s; wrote " + ", ".join(str(p) for p in paths)
+        )
+        return 0
     result = run(plan, args.experiment, log=log)
     if args.ros:
         result["ros_runs"] = json_safe(ros_runs(result, args.ros_dir or args.output / "ros", log))
