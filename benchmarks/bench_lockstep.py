@@ -48,13 +48,9 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from inverter_plant.ros_interface import (
-        STREAM_QOS,
-        NamedArray,
-        init_ros,
-        make_executor,
-        spin_until,
-    )
+    from inverter_plant.cdr_codec import NamedArray
+    from inverter_plant.node_runtime import init_ros, make_executor, spin_until
+    from inverter_plant.ros_names import STREAM_QOS
 
     stop = init_ros()
     nodes = []

@@ -138,7 +138,8 @@ def test_controller_node_synthesizes_in_discrete_time_through_its_service(
     from std_srvs.srv import Trigger
 
     from hinf_controller.controller_node import ControllerNode
-    from inverter_plant.ros_interface import SYNTHESIZE_SERVICE, make_executor
+    from inverter_plant.node_runtime import make_executor
+    from inverter_plant.ros_names import SYNTHESIZE_SERVICE
 
     node = ControllerNode(
         context=isolated_context,

@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hinf_controller.weights import Weight, WeightError, parse_weight
-from inverter_plant.ros_interface import MessageError, NamedArray
+from inverter_plant.cdr_codec import MessageError, NamedArray
 from scenario_runner.experiment import (
     Experiment,
     ExperimentError,

@@ -15,8 +15,11 @@ import numpy as np
 import pytest
 from ros_helpers import Spinner, call, wait_until
 
+from inverter_plant.cdr_codec import NamedArray, RecordBlock, samples_to_stamp
 from inverter_plant.exogenous import SignalStep, Timeline
-from inverter_plant.ros_interface import (
+from inverter_plant.node_runtime import make_executor
+from inverter_plant.ros_messages import json_message
+from inverter_plant.ros_names import (
     CONTROL_TOPIC,
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
@@ -30,11 +33,6 @@ from inverter_plant.ros_interface import (
     STREAM_QOS,
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
-    NamedArray,
-    RecordBlock,
-    json_message,
-    make_executor,
-    samples_to_stamp,
 )
 
 pytestmark = pytest.mark.ros

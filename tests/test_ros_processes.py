@@ -24,7 +24,9 @@ import yaml
 from ros_helpers import REPO, Spinner, assert_same_run, call, read_with_rosbags, report, wait_until
 
 from hinf_controller.design import design_controller_guarded
-from inverter_plant.ros_interface import (
+from inverter_plant.node_runtime import make_executor
+from inverter_plant.ros_messages import parameter_messages
+from inverter_plant.ros_names import (
     CLOCK_QOS,
     CLOCK_TOPIC,
     CONTROL_TOPIC,
@@ -33,8 +35,6 @@ from inverter_plant.ros_interface import (
     MEASUREMENT_TOPIC,
     STREAM_QOS,
     SYNTHESIZE_SERVICE,
-    make_executor,
-    parameter_messages,
 )
 from scenario_runner.closed_loop import simulate
 from scenario_runner.experiment import load_experiment

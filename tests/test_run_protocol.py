@@ -8,8 +8,9 @@ import json
 import numpy as np
 from rclpy.serialization import serialize_message
 
+from inverter_plant.cdr_codec import RecordBlock
 from inverter_plant.plant_node import DeadlineMisses
-from inverter_plant.ros_interface import RecordBlock, short_text
+from inverter_plant.ros_messages import short_text
 from scenario_runner.experiment import experiment_from_mapping, load_experiment
 from scenario_runner.outcome import ANOMALOUS, EXIT_CODES, FAILED, FINISHED, TRIPPED, RunOutcome
 from scenario_runner.scenario_node import RecordSpool, report_from_spool, stream_layout

@@ -7,7 +7,7 @@ they are set; the service ``/hinf_controller/synthesize`` designs a controller f
 parameters with :func:`hinf_controller.design.design_controller_guarded` (in a child process,
 waited for by a worker thread, so measurements keep being served), and each measurement is
 passed to :meth:`hinf_controller.discrete_controller.DiscreteController.step`. The protocol is
-described in :mod:`inverter_plant.ros_interface`.
+described in ``docs/protocol.md``.
 
 Extra parameter: ``synthesize_on_start`` (bool, default true) designs a controller from the
 start-up parameters as soon as the node spins.
@@ -59,7 +59,15 @@ from std_srvs.srv import Trigger
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import ControllerDesign, DesignError, design_controller_guarded
 from hinf_controller.operating_set import OperatingSet
-from inverter_plant.ros_interface import (
+from inverter_plant.cdr_codec import MessageError, NamedArray
+from inverter_plant.node_runtime import run_node
+from inverter_plant.plant_parameters_ros import (
+    PLANT_PARAMETER_FIELDS,
+    PLANT_PARAMETER_PREFIX,
+    plant_parameter_overrides,
+)
+from inverter_plant.ros_messages import diagnostic_array, json_message, parse_json, short_text
+from inverter_plant.ros_names import (
     CONTROL_TOPIC,
     CONTROLLER_NODE,
     DIAGNOSTICS_QOS,
@@ -68,19 +76,9 @@ from inverter_plant.ros_interface import (
     EVENT_TOPIC,
     LATCHED_QOS,
     MEASUREMENT_TOPIC,
-    PLANT_PARAMETER_FIELDS,
-    PLANT_PARAMETER_PREFIX,
     STREAM_QOS,
     SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
-    MessageError,
-    NamedArray,
-    diagnostic_array,
-    json_message,
-    parse_json,
-    plant_parameter_overrides,
-    run_node,
-    short_text,
 )
 from inverter_plant.serialization import json_safe
 

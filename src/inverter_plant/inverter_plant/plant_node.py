@@ -3,7 +3,7 @@
 The node turns ROS parameters into the core's plant, protection and delay objects, and topics
 into numpy arrays and back; every sample goes through
 :class:`inverter_plant.sample_loop.SampleLoop`, so a lock-step run equals the in-process
-simulation bit for bit. The protocol is described in :mod:`inverter_plant.ros_interface`.
+simulation bit for bit. The protocol is described in ``docs/protocol.md``.
 
 Parameters
 ----------
@@ -64,13 +64,21 @@ from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
+from inverter_plant.cdr_codec import MessageError, NamedArray, RecordBlock, samples_to_stamp
 from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import Timeline
 from inverter_plant.implementation import PlantImplementation
 from inverter_plant.models import PLANT_KINDS, PlantModel, make_plant
+from inverter_plant.node_runtime import run_node
 from inverter_plant.parameters import LclParameters, LFilterParameters
+from inverter_plant.plant_parameters_ros import (
+    PLANT_PARAMETER_FIELDS,
+    PLANT_PARAMETER_PREFIX,
+    plant_parameter_overrides,
+)
 from inverter_plant.protection import ProtectionLimits
-from inverter_plant.ros_interface import (
+from inverter_plant.ros_messages import diagnostic_array, json_message, parse_json, short_text
+from inverter_plant.ros_names import (
     CLOCK_QOS,
     CLOCK_TOPIC,
     CONTROL_TOPIC,
@@ -81,8 +89,6 @@ from inverter_plant.ros_interface import (
     LATCHED_QOS,
     MEASUREMENT_TOPIC,
     PLANT_NODE,
-    PLANT_PARAMETER_FIELDS,
-    PLANT_PARAMETER_PREFIX,
     RECORD_BLOCK_ROWS,
     RECORD_FLUSH_PERIOD,
     RECORD_QOS,
@@ -90,16 +96,6 @@ from inverter_plant.ros_interface import (
     STATE_TOPIC,
     STREAM_QOS,
     TIMELINE_TOPIC,
-    MessageError,
-    NamedArray,
-    RecordBlock,
-    diagnostic_array,
-    json_message,
-    parse_json,
-    plant_parameter_overrides,
-    run_node,
-    samples_to_stamp,
-    short_text,
 )
 from inverter_plant.sample_loop import SampleLoop
 from inverter_plant.serialization import json_safe

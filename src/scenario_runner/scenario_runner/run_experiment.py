@@ -335,8 +335,8 @@ def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: P
     from rclpy.parameter import Parameter
 
     from hinf_controller.controller_node import ControllerNode
+    from inverter_plant.node_runtime import freeze_startup_objects, init_ros, make_executor
     from inverter_plant.plant_node import PlantNode
-    from inverter_plant.ros_interface import freeze_startup_objects, init_ros, make_executor
     from scenario_runner.scenario_node import ScenarioNode, run_with_executor
 
     args = ["run_experiment", "--ros-args"]

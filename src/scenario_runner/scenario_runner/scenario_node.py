@@ -53,7 +53,11 @@ from std_srvs.srv import Trigger
 
 from hinf_controller.config import ControllerConfig
 from hinf_controller.controller_node import CONFIG_FIELDS
-from inverter_plant.ros_interface import (
+from inverter_plant.cdr_codec import NamedArray, RecordBlock
+from inverter_plant.node_runtime import freeze_startup_objects, init_ros, make_executor, spin_until
+from inverter_plant.plant_parameters_ros import PLANT_PARAMETER_FIELDS, PLANT_PARAMETER_PREFIX
+from inverter_plant.ros_messages import json_message, parameter_messages, parse_json
+from inverter_plant.ros_names import (
     CLOCK_QOS,
     CLOCK_TOPIC,
     CONTROL_TOPIC,
@@ -65,8 +69,6 @@ from inverter_plant.ros_interface import (
     LATCHED_QOS,
     MEASUREMENT_TOPIC,
     PLANT_NODE,
-    PLANT_PARAMETER_FIELDS,
-    PLANT_PARAMETER_PREFIX,
     RECORD_QOS,
     RECORD_TOPIC,
     SCENARIO_NODE,
@@ -74,15 +76,6 @@ from inverter_plant.ros_interface import (
     SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
-    NamedArray,
-    RecordBlock,
-    freeze_startup_objects,
-    init_ros,
-    json_message,
-    make_executor,
-    parameter_messages,
-    parse_json,
-    spin_until,
 )
 from inverter_plant.sample_loop import SampleLoop
 from scenario_runner.closed_loop import Recording
@@ -712,7 +705,7 @@ def run_with_executor(
 ) -> RunOutcome:
     """Run the scenario in a worker thread while this thread spins the executor.
 
-    When `stop` is set (SIGINT or SIGTERM, see :func:`inverter_plant.ros_interface.init_ros`)
+    When `stop` is set (SIGINT or SIGTERM, see :func:`inverter_plant.node_runtime.init_ros`)
     the run is aborted; the report is still written.
     """
     stop = stop or threading.Event()
