@@ -35,7 +35,7 @@ from scenario_runner.experiment import (  # noqa: E402
     experiment_from_mapping,
     load_experiment,
 )
-from scenario_runner.report import rise_times, run_metrics  # noqa: E402
+from scenario_runner.metrics import run_segments  # noqa: E402
 
 DC_EXPERIMENTS = {
     "PI (inverse-based)": "dc_l_filter_pi",
@@ -104,12 +104,7 @@ def compare_dc(sources: dict | None = None, output: str | Path = "comparison") -
     for label, experiment in experiments.items():
         design = design_controller_guarded(experiment.controller)
         recording = simulate(experiment, design)
-        segments = run_metrics(experiment, recording)
-        for segment, rise in zip(
-            segments, rise_times(experiment, recording, segments), strict=True
-        ):
-            segment["rise_time"] = rise
-        recordings[label], rows[label] = recording, segments
+        recordings[label], rows[label] = recording, run_segments(experiment, recording)
     files = [
         folder / "comparison.png",
         folder / "comparison_zoom.png",

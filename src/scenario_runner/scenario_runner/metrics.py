@@ -14,8 +14,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only: closed_loop imports the controller packages
+    from scenario_runner.closed_loop import Recording
+    from scenario_runner.experiment import Experiment
 
 
 @dataclass(frozen=True)
@@ -204,3 +209,73 @@ def experiment_metrics(experiment, recording) -> list[SegmentMetrics]:
         experiment.frequency_hz,
         experiment.tolerance,
     )
+
+
+def rise_times(experiment: Experiment, recording: Recording, segments: list[dict]) -> list:
+    """10-90 % rise time of the output after each reference step (None where none applies).
+
+    DC: the output crossing 10 % and 90 % of the step from the previous reference to the new one.
+    AC: the output's one-cycle RMS envelope crossing 10 % and 90 % of its change over the segment
+    (from the envelope just before the step to the segment's last value). Segments that start with
+    a disturbance step only (the reference level unchanged) have no rise time.
+    """
+    if not segments:
+        return []
+    time = recording.time
+    output = recording.column(experiment.output)
+    if experiment.frequency_hz > 0:
+        window = max(1, int(round(1 / (experiment.frequency_hz * experiment.sample_time))))
+        padded = np.concatenate([np.zeros(window), output])
+        sums = np.concatenate([[0.0], np.cumsum(padded**2)])
+        # RMS over the window ending at each sample, the run preceded by zeros.
+        signal = np.sqrt(np.maximum(sums[window + 1 :] - sums[1 : len(output) + 1], 0) / window)
+    else:
+        signal = output
+    result = []
+    previous_reference = 0.0
+    for segment in segments:
+        level = segment["reference_level"] or 0.0
+        previous, previous_reference = previous_reference, level
+        changed = abs(level - previous) > 1e-3 * max(abs(level), 1.0)
+        mask = (time >= segment["start"]) & (time <= segment["end"])
+        index = np.nonzero(mask)[0]
+        if not changed or index.size < 2:
+            result.append(None)
+            continue
+        if experiment.frequency_hz > 0:
+            before = float(signal[index[0] - 1]) if index[0] > 0 else 0.0
+            after = float(signal[index[-1]])
+        else:
+            before, after = previous, level
+        change = after - before
+        if abs(change) <= 1e-9 * max(abs(after), 1.0):
+            result.append(None)
+            continue
+        progress = (signal[index] - before) / change
+        t10 = np.nonzero(progress >= 0.1)[0]
+        t90 = np.nonzero(progress >= 0.9)[0]
+        if t10.size == 0 or t90.size == 0:
+            result.append(None)
+            continue
+        result.append(float(time[index[t90[0]]] - time[index[t10[0]]]))
+    return result
+
+
+def run_segments(experiment: Experiment, recording: Recording) -> list[dict]:
+    """The segment metrics of a run as dicts, each with its rise time.
+
+    Returns
+    -------
+    list of dict
+        :meth:`SegmentMetrics.as_dict` of :func:`experiment_metrics`, plus ``rise_time``
+        (:func:`rise_times`, s) and ``rise_cycles`` (grid cycles; None for DC).
+    """
+    segments = [m.as_dict() for m in experiment_metrics(experiment, recording)]
+    for segment, rise in zip(segments, rise_times(experiment, recording, segments), strict=True):
+        segment["rise_time"] = rise
+        segment["rise_cycles"] = (
+            rise * experiment.frequency_hz
+            if rise is not None and experiment.frequency_hz > 0
+            else None
+        )
+    return segments

@@ -16,6 +16,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from hinf_controller.design import DesignError, design_controller_guarded
 from inverter_plant.serialization import json_safe
@@ -23,7 +24,12 @@ from inverter_plant.thd import thd
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.experiment import Experiment, load_experiment
 from scenario_runner.metrics import experiment_metrics
+from scenario_runner.outcome import ANOMALOUS, FINISHED, RunOutcome
 
+#: THD needs extra in-process runs; runs longer than this (simulated seconds) are not repeated.
+THD_MAX_SIMULATED_S = 2.0
+#: The plant's main current, measured for THD beside the experiment's output.
+MAIN_CURRENT = {"grid_forming": "i", "lcl_grid_following": "i_g"}
 ANALYSIS_CYCLES = 3  # the last three grid cycles of a run: steady state after the last step
 
 
@@ -113,6 +119,94 @@ COLUMNS = (
     "saturated_samples",
     "note",
 )
+
+
+def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict:
+    """THD of the output (and main current) on the averaged and the switched model.
+
+    The recorded run gives its own implementation; an in-process run of the same experiment gives
+    the other. A switched run without a ripple-resolved waveform (a ROS recording) is repeated in
+    process with the waveform recorded.
+
+    Returns
+    -------
+    dict
+        ``signals``, ``averaged`` and ``switched`` (signal -> THD figures), ``sources`` (where each
+        implementation's run came from), ``switched_saturated_samples`` and ``notes``.
+    """
+    signals = [experiment.output]
+    current = MAIN_CURRENT.get(experiment.controller.plant)
+    if current and current not in signals:
+        signals.append(current)
+    own = experiment.implementation.implementation
+    result: dict[str, Any] = {
+        "signals": signals,
+        "sources": {},
+        "averaged": None,
+        "switched": None,
+        "switched_saturated_samples": None,
+        "notes": [],
+    }
+    runs = {}
+    plant = recording.plant
+    has_waveform = own == "averaged" or bool(getattr(plant, "record_waveform", False))
+    if has_waveform:
+        runs[own] = (experiment, recording, "the recorded run")
+    for implementation in ("averaged", "switched"):
+        if implementation in runs:
+            continue
+        variant = experiment.with_implementation(
+            implementation=implementation, record_waveform=implementation == "switched"
+        )
+        runs[implementation] = (variant, simulate(variant, design), "in-process simulation")
+    for implementation, (variant, run, source) in runs.items():
+        result["sources"][implementation] = source
+        if implementation == "switched":
+            result["switched_saturated_samples"] = int(getattr(run.plant, "saturated_samples", 0))
+        if run.trip_reason is not None:
+            result["notes"].append(
+                f"the {implementation} run ({source}) tripped: {run.trip_reason}"
+            )
+            continue
+        figures = {}
+        for signal in signals:
+            try:
+                measured = run_thd(run, variant, signal)
+            except ValueError as exc:
+                result["notes"].append(f"{implementation} THD of {signal}: {exc}")
+                continue
+            figures[signal] = {
+                "thd": measured.thd,
+                "thd_switching": measured.thd_switching,
+                "fundamental": measured.fundamental,
+            }
+        result[implementation] = figures
+    saturated = result["switched_saturated_samples"]
+    if saturated:
+        result["notes"].append(f"the switched run saturated the bridge on {saturated} samples")
+    return result
+
+
+def thd_if_applicable(
+    experiment: Experiment, recording: Recording | None, outcome: RunOutcome, design
+) -> tuple[dict | None, str]:
+    """The THD comparison, or None and why not ("" for DC runs, where it does not apply)."""
+    if experiment.frequency_hz <= 0:
+        return None, ""
+    if outcome.status not in (FINISHED, ANOMALOUS) or recording is None or recording.trip_reason:
+        return None, f"no THD: the run {outcome.status} before the end of its timeline"
+    simulated = experiment.timeline.end_sample * experiment.sample_time
+    if simulated > THD_MAX_SIMULATED_S:
+        return None, (
+            f"no THD: the run simulates {simulated:g} s, more than the {THD_MAX_SIMULATED_S:g} s "
+            "an in-process repeat on the other implementation is allowed"
+        )
+    if design is None:
+        return None, "no THD: no design to repeat the run with"
+    try:
+        return thd_comparison(experiment, recording, design), ""
+    except Exception as exc:
+        return None, f"no THD: {type(exc).__name__}: {exc}"
 
 
 def variant_row(experiment: Experiment, variant: str, changes: dict, implementation: str) -> dict:
