@@ -33,7 +33,7 @@ def case_iv():
     return gp, discrete_synthesis(gp)
 
 
-def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_as_implemented(case_iv):
+def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_in_the_sampled_loop(case_iv):
     gp, result = case_iv
     config = DISCRETE
     assert gp.system.dt == config.sample_time
@@ -41,7 +41,7 @@ def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_as_implemented
     assert gp.system.nstates == 11
     K = result.controller
     assert K.dt == config.sample_time and (K.ninputs, K.noutputs) == (3, 1)
-    # The implemented loop: exact ZOH plant, the controller as synthesized, one sample delay.
+    # The sampled loop: exact ZOH plant, the controller as synthesized, one sample delay.
     plant_d = ct.c2d(plant_loop(config), config.sample_time, "zoh")
     stable, radius = discrete_stability(plant_d, K, config.computation_delay_samples)
     assert stable and radius < 1
@@ -55,12 +55,12 @@ def test_discrete_synthesis_with_the_delay_in_the_model_is_stable_as_implemented
     assert hinf_norm_ab13dd(cl)[0] == pytest.approx(result.norm.ab13dd, rel=1e-9)
     assert result.norm.value <= result.gamma * 1.01
     assert result.norm.value >= result.gamma / 1.01**3  # gamma is near-optimal, not loose
-    # The implemented loop's poles are among the weighted closed loop's (weights add poles).
-    implemented = np.linalg.eigvals(
+    # The sampled loop's poles are among the weighted closed loop's (weights add poles).
+    sampled = np.linalg.eigvals(
         discrete_closed_loop(plant_d, K, config.computation_delay_samples).A
     )
     weighted = np.linalg.eigvals(cl.A)
-    for pole in implemented:
+    for pole in sampled:
         assert np.min(np.abs(weighted - pole)) < 1e-6 * max(1.0, abs(pole))
     # The search log ends on the one fully verified level; below the optimum nothing passes.
     assert result.trials[-1].verified and result.trials[-1].gamma == result.gamma

@@ -55,7 +55,7 @@ def test_thd_refuses_dc_runs():
         run_thd(None, experiment, "i")
 
 
-def test_removing_the_high_frequency_penalty_of_wu_is_reported_unstable_as_implemented():
+def test_removing_the_high_frequency_penalty_of_wu_is_reported_unstable_once_sampled():
     row = variant_row(
         short_lcl(0.05),
         "no Wu high-frequency penalty",

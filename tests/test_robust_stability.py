@@ -1,4 +1,4 @@
-"""Robust stability of the implemented loop: the bracket on problems with a known answer, the
+"""Robust stability of the sampled loop: the bracket on problems with a known answer, the
 LFT against the direct computations, and the paper's designs over the default operating set."""
 
 import math
@@ -17,7 +17,7 @@ from hinf_controller.lft import (
     radau_zoh_residual,
 )
 from hinf_controller.robust_stability import (
-    ImplementedLoop,
+    SampledLoop,
     disk_margins_at_input,
     monte_carlo,
     mu_sweep,
@@ -30,7 +30,7 @@ from scenario_runner.experiment import load_experiment
 L0, R0, TS = 2e-3, 0.2, 2e-4  # the L filter's defaults, 5 kHz
 
 
-def _l_filter_loop(gain: float, delay: int, **tolerances) -> ImplementedLoop:
+def _l_filter_loop(gain: float, delay: int, **tolerances) -> SampledLoop:
     config = ControllerConfig(
         law="pi",
         plant="l_filter",
@@ -42,10 +42,10 @@ def _l_filter_loop(gain: float, delay: int, **tolerances) -> ImplementedLoop:
             **tolerances,
         },
     )
-    return ImplementedLoop(config, ct.ss([], [], [], [[gain]], TS))
+    return SampledLoop(config, ct.ss([], [], [], [[gain]], TS))
 
 
-def _bracket(loop: ImplementedLoop, delay: int):
+def _bracket(loop: SampledLoop, delay: int):
     sweep = mu_sweep(loop, delay)
     worst = worst_case_search(loop, delay)
     return sweep.margin_lower, worst
@@ -72,7 +72,7 @@ def test_plant_lft_is_the_radau_step_and_close_to_the_zoh_plant(kind):
         plant=kind,
         operating_set={"resistance_tolerance": 0.5},
     )
-    loop = ImplementedLoop(
+    loop = SampledLoop(
         config,
         ct.ss(
             [], [], [], np.zeros((1, len(config.plant_model().measurements))), config.sample_time
@@ -153,13 +153,13 @@ def test_second_order_loop_with_uncertain_damping():
 @pytest.fixture(scope="module")
 def case_iv():
     design = design_controller(load_experiment("grid_forming_case_iv").controller)
-    return design, ImplementedLoop(design.config, design.discrete)
+    return design, SampledLoop(design.config, design.discrete)
 
 
 @pytest.fixture(scope="module")
 def classical_icov():
     design = design_controller(load_experiment("grid_forming_classical_icov").controller)
-    return design, ImplementedLoop(design.config, design.discrete)
+    return design, SampledLoop(design.config, design.discrete)
 
 
 @pytest.mark.parametrize("which", ["case_iv", "classical_icov"])

@@ -49,7 +49,7 @@ class ControllerDesign:
     continuous : control.StateSpace or None
         ``u = K y`` on the plant's measurements; None for a discrete-time synthesis.
     discrete : control.StateSpace
-        The implemented controller at the control period.
+        The sampled controller: what runs at the control period.
     discretization : DiscretizationReport or None
         None for a discrete-time synthesis.
     synthesis : SynthesisResult, DiscreteSynthesisResult or None
@@ -183,7 +183,7 @@ def design_controller(
     if config.law == "hinf" and config.synthesis_domain == "discrete":
         return discrete_design(config, seed_gamma)
     controller, synthesis = continuous_controller(config)
-    return implement_controller(config, controller, synthesis)
+    return sampled_design(config, controller, synthesis)
 
 
 def discrete_design(config: ControllerConfig, seed_gamma: float | None = None) -> ControllerDesign:
@@ -220,7 +220,7 @@ def discrete_design(config: ControllerConfig, seed_gamma: float | None = None) -
     )
 
 
-def implement_controller(
+def sampled_design(
     config: ControllerConfig,
     controller: ct.StateSpace,
     synthesis: SynthesisResult | None = None,

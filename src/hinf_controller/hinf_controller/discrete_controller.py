@@ -28,7 +28,7 @@ def _matrix(values, shape: tuple[int, int], label: str) -> np.ndarray:
 class DiscreteController:
     """Per-sample implementation of a discrete-time state-space controller.
 
-    Implements ``u_k = C x_k + D y_k`` and ``x_{k+1} = A x_k + B y_k`` with
+    Computes ``u_k = C x_k + D y_k`` and ``x_{k+1} = A x_k + B y_k`` with
     preallocated arrays and no control-library calls, for use inside a
     real-time loop.
 

@@ -2,7 +2,7 @@
 
 The continuous design (:mod:`hinf_controller.synthesis`) is discretized afterwards and the
 sample of computation delay is only checked, not designed for; with the delay some weights give
-loops that are stable in continuous time and unstable as implemented. Here the generalized plant
+loops that are stable in continuous time and unstable once sampled. Here the generalized plant
 is built at the control rate, the delay is part of it (:func:`discrete_generalized_plant`), and
 SLICOT's SB10DD computes the discrete central controller at each level of the same gamma search
 as the continuous synthesis (:func:`hinf_controller.synthesis.search_gamma`): the cheap test is

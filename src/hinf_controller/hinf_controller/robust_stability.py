@@ -1,7 +1,7 @@
-"""Robust stability and worst-case performance of the implemented loop over an operating set.
+"""Robust stability and worst-case performance of the sampled loop over an operating set.
 
 The loop analysed is the one the stack runs and checks (:func:`hinf_controller.design.
-implement_controller`): the plant model sampled with a zero-order hold, the discrete
+sampled_design`): the plant model sampled with a zero-order hold, the discrete
 controller, and the computation delay in samples, in positive feedback ``u = K y``. Over an
 :class:`hinf_controller.operating_set.OperatingSet`, normalized to ``|delta_i| <= 1``, the
 robust-stability margin (MATLAB robstab's sense) is the largest factor ``k`` such that the loop
@@ -50,7 +50,7 @@ from inverter_plant.serialization import json_safe
 
 __all__ = [
     "OPEN_CIRCUIT_RESISTANCE",
-    "ImplementedLoop",
+    "SampledLoop",
     "MuSweep",
     "WorstCase",
     "continuous_loop_matrices",
@@ -96,7 +96,7 @@ def continuous_loop_matrices(
 
 
 @dataclass
-class ImplementedLoop:
+class SampledLoop:
     """The discrete loop of a design over an operating set, as a function of ``delta``.
 
     Parameters
@@ -104,7 +104,7 @@ class ImplementedLoop:
     config : ControllerConfig
         The design's configuration (plant kind, formulation, nominal values, operating set).
     controller : control.StateSpace
-        The implemented discrete controller, ``u = K y``.
+        The sampled controller, ``u = K y``.
 
     Attributes
     ----------
@@ -494,7 +494,7 @@ class MuSweep:
 
 
 def mu_sweep(
-    loop: ImplementedLoop, delay: int, n_grid: int = 40, n_refine: int = 2, real: bool = False
+    loop: SampledLoop, delay: int, n_grid: int = 40, n_refine: int = 2, real: bool = False
 ) -> MuSweep:
     """The mu upper bound of the loop's LFT over ``z = exp(j theta)``, theta in [0, pi].
 
@@ -609,7 +609,7 @@ def _box_points(n: int, scale: float) -> np.ndarray:
 
 
 def worst_case_search(
-    loop: ImplementedLoop,
+    loop: SampledLoop,
     delay: int,
     samples: np.ndarray | None = None,
     max_scale: float | None = None,
@@ -620,7 +620,7 @@ def worst_case_search(
 
     Parameters
     ----------
-    loop : ImplementedLoop
+    loop : SampledLoop
     delay : int
         Computation delay, samples.
     samples : numpy.ndarray, optional
@@ -728,7 +728,7 @@ def _finish(loop, delay, delta, unstable, searched_to, count) -> WorstCase:
 
 
 def monte_carlo(
-    loop: ImplementedLoop, delay: int, n_samples: int, seed: int, scale: float = 1.0
+    loop: SampledLoop, delay: int, n_samples: int, seed: int, scale: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Spectral radii at uniform random points of the box ``|delta_i| <= scale``.
 
@@ -747,7 +747,7 @@ def monte_carlo(
 # --- disk margins and worst-case performance ------------------------------------------------
 
 
-def _loop_systems(loop: ImplementedLoop, delta, delay: int):
+def _loop_systems(loop: SampledLoop, delta, delay: int):
     """Discrete plant (control + exogenous inputs) and the controller, at ``delta``."""
     parameters = _plant_parameters(loop.kind, loop.values(delta))
     model = make_plant(loop.kind, parameters, loop.formulation)
@@ -755,7 +755,7 @@ def _loop_systems(loop: ImplementedLoop, delta, delay: int):
     return model, plant_d
 
 
-def disk_margins_at_input(loop: ImplementedLoop, delta, delay: int) -> dict:
+def disk_margins_at_input(loop: SampledLoop, delta, delay: int) -> dict:
     """Balanced disk margins (skew 0) with the loop broken at the modulator input.
 
     The loop gain there is ``L = -z^-delay K P`` (``control.disk_margins`` takes negative
@@ -794,7 +794,7 @@ def disk_margins_at_input(loop: ImplementedLoop, delta, delay: int) -> dict:
 
 
 def _weighted_channel_norms(
-    loop: ImplementedLoop, delta, delay: int, weights, verify: bool = False
+    loop: SampledLoop, delta, delay: int, weights, verify: bool = False
 ) -> dict:
     """H-inf norms of ``Ws e`` from the reference and from ``Wd d``, on the discrete loop
     (AB13DD; with `verify`, also a frequency sweep, the larger kept)."""
@@ -837,7 +837,7 @@ def _weighted_channel_norms(
 
 
 def worst_case_performance(
-    loop: ImplementedLoop, delay: int, points: np.ndarray, radii: np.ndarray
+    loop: SampledLoop, delay: int, points: np.ndarray, radii: np.ndarray
 ) -> dict:
     """Worst weighted tracking and disturbance norms over points of the set.
 
@@ -882,7 +882,7 @@ def worst_case_performance(
     return result
 
 
-def _named_values(loop: ImplementedLoop, delta) -> dict[str, float]:
+def _named_values(loop: SampledLoop, delta) -> dict[str, float]:
     values = loop.values(delta)
     return {p.name: values[p.name] for p in loop.uncertain}
 
@@ -905,7 +905,7 @@ def analyze_robustness(
     config : ControllerConfig
         The design's configuration; its ``operating_set`` is the set analysed.
     controller : control.StateSpace
-        The implemented discrete controller (``ControllerDesign.discrete``).
+        The sampled controller (``ControllerDesign.discrete``).
     n_samples : int
         Monte Carlo points (uniform in the normalized box), seeded by `seed`.
     mu_grid : int
@@ -923,7 +923,7 @@ def analyze_robustness(
     """
     if not (isinstance(n_samples, int) and n_samples >= 1):
         raise ValueError(f"n_samples must be a positive integer, got {n_samples!r}")
-    loop = ImplementedLoop(config, controller)
+    loop = SampledLoop(config, controller)
     n = loop.n_parameters
     per_delay = []
     started = time.perf_counter()

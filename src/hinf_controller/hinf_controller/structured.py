@@ -205,7 +205,7 @@ def icov_controller(
     control_input : str
         Name of the output (``v_inv``, or ``u`` in the paper formulation).
     sample_time : float, optional
-        Tustin-discretized at this period (what the stack implements); continuous when None.
+        Tustin-discretized at this period (what the stack runs); continuous when None.
 
     Returns
     -------
@@ -605,7 +605,7 @@ class StructuredDesign:
     gains : dict
         The tuned gains (:attr:`IcovStructure.gain_names`), SI units.
     controller : control.StateSpace
-        Continuous, inputs ``(v_err, i, i_inv)``; the stack implements its Tustin
+        Continuous, inputs ``(v_err, i, i_inv)``; the stack runs its Tustin
         discretization.
     closed : control.StateSpace
         The controller closed against ``gp`` (continuous, or Tustin-discretized for a discrete

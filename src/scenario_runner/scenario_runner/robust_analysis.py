@@ -1,6 +1,6 @@
 """Command ``robust_analysis [NAME or FILE] --output DIR``: robustness of one design.
 
-Designs the experiment's controller (as ``run_experiment`` does), then analyses the implemented
+Designs the experiment's controller (as ``run_experiment`` does), then analyses the sampled
 loop (ZOH plant, discrete controller, computation delay) over the controller's operating set
 (:mod:`hinf_controller.operating_set`) with :func:`hinf_controller.robust_stability.
 analyze_robustness`, and writes ``robustness.json`` (margin bracket, worst case, disk margins,

@@ -28,7 +28,7 @@ matplotlib.use("Agg")  # files only
 import matplotlib.pyplot as plt  # noqa: E402
 
 from hinf_controller.config import ControllerConfig  # noqa: E402
-from hinf_controller.design import implement_controller  # noqa: E402
+from hinf_controller.design import sampled_design  # noqa: E402
 from hinf_controller.discrete_synthesis import (  # noqa: E402
     discrete_generalized_plant,
     discrete_synthesis,
@@ -138,12 +138,12 @@ def full_order_reference(gp: GeneralizedPlant) -> dict:
 
 
 def table1_verdict(experiment, config: ControllerConfig, design: StructuredDesign) -> dict:
-    """Implement a tuned design like every design (Tustin at the control rate, discrete loop
+    """Sample a tuned design like every design (Tustin at the control rate, discrete loop
     with the delay) and run the Table I experiment in process; the study's verdict."""
-    implemented = implement_controller(config, design.controller)
-    record = {"status": "ok", **implemented.summary()}
-    if implemented.discrete_stable:
-        recording = simulate(experiment, implemented)
+    sampled = sampled_design(config, design.controller)
+    record = {"status": "ok", **sampled.summary()}
+    if sampled.discrete_stable:
+        recording = simulate(experiment, sampled)
         record.update(run_fields(experiment, recording))
         record.pop("segments", None)
     else:

@@ -1,4 +1,4 @@
-"""Evaluating one point: synthesis, the ICOV reading, the design as implemented, its Table I run."""
+"""Evaluating one point: synthesis, the ICOV reading, the sampled design, its Table I run."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
-from hinf_controller.design import design_controller, implement_controller
+from hinf_controller.design import design_controller, sampled_design
 from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
 from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
 from hinf_controller.norms import (
@@ -96,11 +96,11 @@ def _seeded_synthesis(gp: GeneralizedPlant, config: ControllerConfig, seed: floa
     return synthesize(gp, options), options.initial_gamma
 
 
-def _implement(config: ControllerConfig, controller: ct.StateSpace, synthesis=None):
+def _sampled_design(config: ControllerConfig, controller: ct.StateSpace, synthesis=None):
     """The design chain after the continuous controller: ICOV reading, continuous loop poles,
     discretization at the control rate, discrete stability with the computation delay."""
     parameters = config.parameters
-    design = implement_controller(config, controller, synthesis)
+    design = sampled_design(config, controller, synthesis)
     icov = design.icov
     report = design.discretization
     fields = design.summary()
@@ -119,7 +119,7 @@ def _implement(config: ControllerConfig, controller: ct.StateSpace, synthesis=No
 def _continuous_point(config: ControllerConfig, seed: float | None):
     gp = build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
     result, start = _seeded_synthesis(gp, config, seed)
-    fields, design = _implement(config, result.controller, result)
+    fields, design = _sampled_design(config, result.controller, result)
     fields["gamma_search_start"] = start
     return fields, design
 
@@ -152,7 +152,7 @@ def _classical_point(config: ControllerConfig, options: dict):
         control_input=config.plant_model().control_inputs[0],
         resonant_bandwidth=float(options.get("resonant_bandwidth", 10.0)),
     )
-    fields, design = _implement(config, controller)
+    fields, design = _sampled_design(config, controller)
     fields["icov_omega_i_target"] = config.icov_omega_i
     fields["icov_omega_v_target"] = config.icov_omega_v
     fields["resonant_bandwidth"] = float(options.get("resonant_bandwidth", 10.0))

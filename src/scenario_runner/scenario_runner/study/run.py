@@ -158,7 +158,7 @@ def _neighbours(chosen: dict, boundaries: list[dict], lines: dict) -> list[tuple
 
 
 def run_design(point: dict, seed: float | None):
-    """Rebuild a point's implemented design in this process (for validation runs)."""
+    """Rebuild a point's sampled design in this process (for validation runs)."""
     config = ControllerConfig.from_mapping(point["config"])
     if point["method"] == "continuous":
         return _continuous_point(config, seed)[1]
