@@ -17,6 +17,7 @@ import scipy.linalg
 from inverter_plant.computation_delay import ComputationDelay
 
 from .models import PlantModel
+from .sampled_plant import load_state
 
 __all__ = ["DiscretePlant", "zoh_discretize"]
 
@@ -200,16 +201,7 @@ class DiscretePlant:
         ValueError
             If `state` has the wrong length or is not finite.
         """
-        if state is None:
-            self._state[:] = 0.0
-        else:
-            values = np.asarray(state, dtype=float)
-            if values.shape != self._state.shape or not np.all(np.isfinite(values)):
-                raise ValueError(
-                    f"state must be {self._state.size} finite values "
-                    f"{self.model.state_names}, got {state!r}"
-                )
-            self._state[:] = values
+        load_state(self._state, state, self.model.state_names)
         self._delay.reset()
         self._work[self._state.size :] = 0.0  # w and the applied control
         self.sample = 0

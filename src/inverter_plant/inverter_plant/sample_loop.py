@@ -22,6 +22,7 @@ from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import Timeline
 from inverter_plant.models import PlantModel
 from inverter_plant.protection import ProtectionLimits, TripCheck
+from inverter_plant.sampled_plant import SampledPlant
 
 
 class SampleLoop:
@@ -35,9 +36,11 @@ class SampleLoop:
     limits : ProtectionLimits
     computation_delay_samples : int
         See :class:`inverter_plant.discrete_plant.DiscretePlant`.
-    plant : DiscretePlant or SwitchedPlant, optional
-        The plant implementation; by default the averaged model, exactly discretized. It must
-        be built for ``model`` at the timeline's sample time.
+    plant : SampledPlant, optional
+        The plant implementation (`DiscretePlant`, `SwitchedPlant`, or anything else with what
+        :class:`inverter_plant.sampled_plant.SampledPlant` lists); by default the averaged
+        model, exactly discretized. It must be built for ``model`` at the timeline's sample
+        time.
 
     Attributes
     ----------
@@ -67,7 +70,7 @@ class SampleLoop:
         timeline: Timeline,
         limits: ProtectionLimits,
         computation_delay_samples: int = 1,
-        plant=None,
+        plant: SampledPlant | None = None,
     ):
         if tuple(timeline.signal_names) != tuple(model.exogenous_inputs):
             raise ValueError(
@@ -81,7 +84,7 @@ class SampleLoop:
             plant = DiscretePlant(model, timeline.sample_time, computation_delay_samples)
         elif plant.model is not model or plant.sample_time != timeline.sample_time:
             raise ValueError("the plant must be built for this model at the timeline's rate")
-        self.plant = plant
+        self.plant: SampledPlant = plant
         self.record_names = (
             ("sample", "time")
             + tuple(model.exogenous_inputs)

@@ -50,6 +50,7 @@ from inverter_plant.computation_delay import ComputationDelay
 from .discrete_plant import zoh_discretize
 from .models import PlantModel
 from .pwm import MODULATIONS, carrier_jumps, duty_of, period_jumps
+from .sampled_plant import load_state
 
 __all__ = ["EXOGENOUS_HOLDS", "MODULATIONS", "METHODS", "SwitchedPlant", "ramp_response"]
 
@@ -441,16 +442,7 @@ class SwitchedPlant:
         ValueError
             If `state` has the wrong length or is not finite.
         """
-        if state is None:
-            self._state[:] = 0.0
-        else:
-            values = np.asarray(state, dtype=float)
-            if values.shape != self._state.shape or not np.all(np.isfinite(values)):
-                raise ValueError(
-                    f"state must be {self._state.size} finite values "
-                    f"{self.model.state_names}, got {state!r}"
-                )
-            self._state[:] = values
+        load_state(self._state, state, self.model.state_names)
         self._delay.reset()
         self._applied_duty = 0.0
         self._previous_saturated = False
