@@ -430,17 +430,8 @@ class SwitchedPlant:
     def reset(self, state: np.ndarray | None = None) -> None:
         """Return to sample 0 with the given state, an empty delay line and no waveform.
 
-        Also clears the saturation counters.
-
-        Parameters
-        ----------
-        state : array_like, optional
-            Initial state in ``model.state_names`` order; zero when omitted.
-
-        Raises
-        ------
-        ValueError
-            If `state` has the wrong length or is not finite.
+        Also clears the saturation counters. `state` and its errors as for
+        :meth:`inverter_plant.discrete_plant.DiscretePlant.reset`.
         """
         load_state(self._state, state, self.model.state_names)
         self._delay.reset()
