@@ -298,7 +298,7 @@ TUNED_PI = {"inner_gain": 6.4055150428874885, "inner_integral_gain": 1788.684962
 @pytest.mark.parametrize("formulation", ["physical", "paper"])
 def test_icov_gains_give_the_tuners_law_exactly(formulation):
     from hinf_controller.config import ControllerConfig
-    from hinf_controller.design import design_controller, implement_controller
+    from hinf_controller.design import design_controller, sampled_design
     from scenario_runner.structured_icov import gains_text
 
     config = ControllerConfig(law="icov", formulation=formulation, icov_gains=gains_text(TUNED_PI))
@@ -306,7 +306,7 @@ def test_icov_gains_give_the_tuners_law_exactly(formulation):
     design = design_controller(config)
     structure = IcovStructure("PI", voltage_feedforward=formulation == "paper")
     control_input = config.plant_model().control_inputs[0]
-    tuned = implement_controller(config, icov_controller(structure, TUNED_PI, control_input))
+    tuned = sampled_design(config, icov_controller(structure, TUNED_PI, control_input))
     for m in ("A", "B", "C", "D"):
         assert np.array_equal(getattr(design.discrete, m), getattr(tuned.discrete, m)), m
     # P inner law: no integral gain given.

@@ -28,7 +28,7 @@ matplotlib.use("Agg")  # files only
 import matplotlib.pyplot as plt  # noqa: E402
 
 from hinf_controller.config import ControllerConfig  # noqa: E402
-from hinf_controller.design import discrete_design, implement_controller  # noqa: E402
+from hinf_controller.design import discrete_design, sampled_design  # noqa: E402
 from hinf_controller.discrete_synthesis import discrete_generalized_plant  # noqa: E402
 from hinf_controller.generalized_plant import (  # noqa: E402
     GeneralizedPlant,
@@ -80,15 +80,15 @@ class MarginSettings:
 QUICK_MARGINS = MarginSettings(n_samples=100, mu_grid=20, performance_samples=0)
 
 
-def robustness_margin(config: ControllerConfig, implemented, settings: MarginSettings) -> dict:
-    """The robustness margin bracket of an implemented design over the controller's default
+def robustness_margin(config: ControllerConfig, sampled, settings: MarginSettings) -> dict:
+    """The robustness margin bracket of a sampled design over the controller's default
     operating set (``config.operating_set``): the complex-mu lower bound and the smallest
     destabilizing scale found (None when none was found).
 
     Parameters
     ----------
     config : ControllerConfig
-    implemented : ControllerDesign
+    sampled : ControllerDesign
         Its ``discrete`` controller is the loop analysed (ZOH plant, computation delay).
     settings : MarginSettings
 
@@ -99,7 +99,7 @@ def robustness_margin(config: ControllerConfig, implemented, settings: MarginSet
         (:func:`margin_verdict`), ``monte_carlo_unstable_fraction``, ``seconds``; or
         ``margin_error`` when the analysis raised.
     """
-    if not implemented.discrete_stable:
+    if not sampled.discrete_stable:
         # The nominal loop (delta = 0) is unstable: both bounds are 0, nothing to search.
         return {
             "margin_lower": 0.0,
@@ -109,13 +109,13 @@ def robustness_margin(config: ControllerConfig, implemented, settings: MarginSet
             "monte_carlo_unstable_fraction": None,
             "seconds": 0.0,
             "note": "nominal loop unstable "
-            f"(spectral radius {implemented.discrete_spectral_radius:.4g}): not analysed",
+            f"(spectral radius {sampled.discrete_spectral_radius:.4g}): not analysed",
         }
     start = time.perf_counter()
     try:
         result = analyze_robustness(
             config,
-            implemented.discrete,
+            sampled.discrete,
             n_samples=settings.n_samples,
             seed=settings.seed,
             mu_grid=settings.mu_grid,
@@ -226,12 +226,12 @@ def full_order_reference(
     start = time.perf_counter()
     if gp.system.isctime():
         result = synthesize(gp, SynthesisOptions(sb10ad_estimate=True))
-        implemented = implement_controller(config, result.controller, result)
+        sampled = sampled_design(config, result.controller, result)
         gamma_sb10ad = result.gamma_sb10ad
     else:
         # The discrete pipeline builds this same generalized plant from the configuration.
-        implemented = discrete_design(config.replace(synthesis_domain="discrete"))
-        result = implemented.synthesis
+        sampled = discrete_design(config.replace(synthesis_domain="discrete"))
+        result = sampled.synthesis
         gamma_sb10ad = None
     reference = {
         "gamma": result.gamma,
@@ -241,27 +241,27 @@ def full_order_reference(
         "elapsed_s": time.perf_counter() - start,
     }
     if margins is not None:
-        reference["margin"] = robustness_margin(config, implemented, margins)
+        reference["margin"] = robustness_margin(config, sampled, margins)
     return reference
 
 
 def table1_verdict(
     experiment, config: ControllerConfig, design: StructuredDesign, margins: MarginSettings | None
 ) -> dict:
-    """Implement a tuned design like every design (Tustin at the control rate, discrete loop
+    """Sample a tuned design like every design (Tustin at the control rate, discrete loop
     with the delay) and run the Table I experiment in process; the study's verdict, and with
     ``margins`` the robustness margin bracket under ``margin``."""
-    implemented = implement_controller(config, design.controller)
-    record = {"status": "ok", **implemented.summary()}
-    if implemented.discrete_stable:
-        recording = simulate(experiment, implemented)
+    sampled = sampled_design(config, design.controller)
+    record = {"status": "ok", **sampled.summary()}
+    if sampled.discrete_stable:
+        recording = simulate(experiment, sampled)
         record.update(run_fields(experiment, recording))
         record.pop("segments", None)
     else:
         record["simulated"] = False
     record["works"] = works(record)
     if margins is not None:
-        record["margin"] = robustness_margin(config, implemented, margins)
+        record["margin"] = robustness_margin(config, sampled, margins)
     return record
 
 
@@ -481,10 +481,8 @@ def add_margins(result: dict, settings: MarginSettings, log=print) -> dict:
         structure = structure_of(design["structure"])
         config = base.with_controller(formulation=structure.formulation).controller
         control_input = config.plant_model().control_inputs[0]
-        implemented = implement_controller(
-            config, icov_controller(structure, design["gains"], control_input)
-        )
-        margin = robustness_margin(config, implemented, settings)
+        sampled = sampled_design(config, icov_controller(structure, design["gains"], control_input))
+        margin = robustness_margin(config, sampled, settings)
         design.update(
             margin_lower=margin.get("margin_lower"),
             margin_upper=margin.get("margin_upper"),
@@ -547,7 +545,7 @@ def ros_run(experiment_name: str, design: dict, directory: Path, timeout: float 
     the in-process run of the same experiment.
 
     The controller node builds the law from ``icov_gains`` itself; the in-process run is the
-    same configuration designed and simulated here. Also checked: that law, as implemented,
+    same configuration designed and simulated here. Also checked: that law, as sampled,
     equals the tuner's (its gains through :func:`hinf_controller.structured.icov_controller`).
 
     Returns
@@ -563,16 +561,16 @@ def ros_run(experiment_name: str, design: dict, directory: Path, timeout: float 
 
     experiment = structured_experiment(experiment_name, design)
     config = experiment.controller
-    implemented = design_controller_guarded(config)
+    sampled = design_controller_guarded(config)
     structure = structure_of(design["structure"])
-    tuned = implement_controller(
+    tuned = sampled_design(
         config, icov_controller(structure, design["gains"], config.plant_model().control_inputs[0])
     )
     same_law = all(
-        np.array_equal(getattr(tuned.discrete, m), getattr(implemented.discrete, m))
+        np.array_equal(getattr(tuned.discrete, m), getattr(sampled.discrete, m))
         for m in ("A", "B", "C", "D")
     )
-    reference = simulate(experiment, implemented)
+    reference = simulate(experiment, sampled)
     start = time.perf_counter()
     record = {
         "method": "structured",
@@ -602,7 +600,7 @@ def ros_run(experiment_name: str, design: dict, directory: Path, timeout: float 
         "equal_in_process": equal,
         "max_abs_difference": difference,
         "same_law_as_tuned": bool(same_law),
-        "ros_works": bool(works({"status": "ok", **implemented.summary(), **fields})),
+        "ros_works": bool(works({"status": "ok", **sampled.summary(), **fields})),
         "report": str(reports[-1]) if reports else None,
         "wall_s": wall,
     }
@@ -860,7 +858,7 @@ def markdown(result: dict) -> str:
     out += [
         "Settling: worst tracking / disturbance segment of the Table I run, in grid cycles "
         "(the study's verdict: both within 2 cycles and the load-step peak within 5 % of the "
-        "reference). Margin: the robustness analysis of the implemented loop over the "
+        "reference). Margin: the robustness analysis of the sampled loop over the "
         "controller's default operating set (scale 1 = the set; lower: the complex-mu bound, "
         "upper: the smallest destabilizing scale found; "
         + _margin_settings_text(result.get("margin_settings"))
