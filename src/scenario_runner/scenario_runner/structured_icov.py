@@ -292,6 +292,7 @@ def design_entry(
         "works": bool(verdict["works"]),
         "margin_lower": margin.get("margin_lower"),
         "margin_upper": margin.get("margin_upper"),
+        "margin_upper_searched_to": margin.get("margin_upper_searched_to"),
         "margin_verdict": margin.get("verdict", "not computed"),
         "margin_error": margin.get("margin_error"),
         "margin_monte_carlo_unstable_fraction": margin.get("monte_carlo_unstable_fraction"),
@@ -486,6 +487,7 @@ def add_margins(result: dict, settings: MarginSettings, log=print) -> dict:
         design.update(
             margin_lower=margin.get("margin_lower"),
             margin_upper=margin.get("margin_upper"),
+            margin_upper_searched_to=margin.get("margin_upper_searched_to"),
             margin_verdict=margin.get("verdict", "not computed"),
             margin_error=margin.get("margin_error"),
             margin_monte_carlo_unstable_fraction=margin.get("monte_carlo_unstable_fraction"),
@@ -733,6 +735,7 @@ def _design_margin(design: dict) -> dict:
     return {
         "margin_lower": design.get("margin_lower"),
         "margin_upper": design.get("margin_upper"),
+        "margin_upper_searched_to": design.get("margin_upper_searched_to"),
         "verdict": design.get("margin_verdict", "not computed"),
     }
 
