@@ -58,7 +58,7 @@ class SearchSpace:
     Examples
     --------
     >>> space = SearchSpace(("a", "b"), (1.0, 1.0), (100.0, 10.0))
-    >>> space.values(np.array([0.5, 1.0]))
+    >>> {k: round(v, 12) for k, v in space.values(np.array([0.5, 1.0])).items()}
     {'a': 10.0, 'b': 10.0}
     >>> space.unit(space.values(np.array([0.25, 0.0]))).round(12).tolist()
     [0.25, 0.0]
