@@ -216,3 +216,29 @@ def test_experiment_file_refuses_a_bad_load_in_one_line():
     source["plant"]["rectifier_rated_power"] = -5.0
     with pytest.raises(ExperimentError, match=r"^bad\.yaml: plant: rectifier_rated_power"):
         experiment_from_mapping(source, "bad.yaml")
+
+
+# --- the limits ---------------------------------------------------------------------------------
+
+
+def test_limits_are_the_iec_61000_2_2_levels_and_the_8_percent_thd():
+    from scenario_runner.power_quality import (
+        THD_LIMIT,
+        DistortionFigures,
+        harmonic_compliance,
+        harmonic_voltage_limit,
+    )
+
+    assert THD_LIMIT == 0.08
+    levels = {2: 2.0, 3: 5.0, 4: 1.0, 5: 6.0, 7: 5.0, 9: 1.5, 11: 3.5, 13: 3.0, 15: 0.4, 17: 2.0}
+    for order, percent in levels.items():
+        assert harmonic_voltage_limit(order) == pytest.approx(percent / 100)
+    assert harmonic_voltage_limit(27) == pytest.approx(0.002)  # odd multiple of 3 above 21
+    with pytest.raises(ValueError, match="2 to 50"):
+        harmonic_voltage_limit(51)
+    ratios = [0.0] * 51
+    ratios[1], ratios[5], ratios[9] = 1.0, 0.059, 0.016  # 5th within, 9th above 1.5 %
+    figures = DistortionFigures("v", "averaged", 0.061, None, 180.0, tuple(ratios))
+    compliance = harmonic_compliance(figures)
+    assert compliance["thd_within"] and compliance["violations"] == [9]
+    assert not compliance["within"]

@@ -42,6 +42,8 @@ class DistortionFigures:
         The switching-frequency bands over the fundamental (switched model only).
     fundamental : float
         Peak amplitude of the fundamental.
+    harmonics : tuple of float
+        Harmonics 0 (DC) .. 50 over the fundamental (index = order).
     """
 
     signal: str
@@ -49,6 +51,7 @@ class DistortionFigures:
     thd: float
     thd_switching: float | None
     fundamental: float
+    harmonics: tuple[float, ...] = ()
 
 
 def run_thd(recording: Recording, experiment: Experiment, signal: str) -> DistortionFigures:
@@ -85,7 +88,106 @@ def run_thd(recording: Recording, experiment: Experiment, signal: str) -> Distor
         thd=float(result.thd),
         thd_switching=None if result.thd_switching is None else float(result.thd_switching),
         fundamental=float(result.fundamental),
+        harmonics=tuple(float(h) for h in result.harmonics / result.fundamental),
     )
+
+
+# --- limits of the output voltage under the reference non-linear load -------------------------
+
+#: IEC 62040-3 (output voltage classification "S", sinusoidal, with the reference non-linear
+#: load): output-voltage THD at most 8 %, the IEC 61000-2-2 compatibility level; the individual
+#: harmonics within the IEC 61000-2-2 levels (:func:`harmonic_voltage_limit`). Recalled for this
+#: project, not re-checked against the standards' text here.
+THD_LIMIT = 0.08
+
+
+def harmonic_voltage_limit(order: int) -> float:
+    """IEC 61000-2-2 (2002) Table 1: compatibility level of harmonic ``order`` in LV networks.
+
+    A ratio of the fundamental. Odd non-multiples of 3: 6 % (5th), 5 % (7th), 3.5 % (11th),
+    3 % (13th), ``2.27 (17/h) - 0.27`` % for 17 <= h <= 49; odd multiples of 3: 5 % (3rd),
+    1.5 % (9th), 0.4 % (15th), 0.3 % (21st), 0.2 % for 21 < h <= 45; even: 2 % (2nd), 1 %
+    (4th), 0.5 % (6th, 8th), ``0.25 (10/h) + 0.25`` % for 10 <= h <= 50.
+
+    Raises
+    ------
+    ValueError
+        For an order outside 2 .. 50.
+
+    Examples
+    --------
+    >>> harmonic_voltage_limit(5), round(harmonic_voltage_limit(19), 5)
+    (0.06, 0.01761)
+    """
+    if isinstance(order, bool) or not isinstance(order, int) or not 2 <= order <= 50:
+        raise ValueError(f"harmonic orders 2 to 50 have a level, got {order!r}")
+    fixed = {2: 2.0, 3: 5.0, 4: 1.0, 5: 6.0, 6: 0.5, 7: 5.0, 8: 0.5, 9: 1.5, 11: 3.5, 13: 3.0}
+    fixed.update({15: 0.4, 21: 0.3})
+    if order in fixed:
+        percent = fixed[order]
+    elif order % 2 == 0:
+        percent = 0.25 * 10 / order + 0.25
+    elif order % 3 == 0:
+        percent = 0.2
+    else:
+        percent = 2.27 * 17 / order - 0.27
+    return percent / 100.0
+
+
+def harmonic_compliance(figures: DistortionFigures, max_order: int = 50) -> dict:
+    """THD and each harmonic of a run against :data:`THD_LIMIT` and the IEC 61000-2-2 levels.
+
+    Returns
+    -------
+    dict
+        ``thd``, ``thd_limit``, ``thd_within``, ``harmonics`` (order, ratio, limit, within, for
+        orders 2 .. ``max_order``), ``violations`` (the orders above their level) and
+        ``within`` (all of it).
+    """
+    orders = range(2, min(max_order, len(figures.harmonics) - 1) + 1)
+    rows = [
+        {
+            "order": h,
+            "ratio": figures.harmonics[h],
+            "limit": harmonic_voltage_limit(h),
+            "within": figures.harmonics[h] <= harmonic_voltage_limit(h),
+        }
+        for h in orders
+    ]
+    violations = [row["order"] for row in rows if not row["within"]]
+    return {
+        "signal": figures.signal,
+        "implementation": figures.implementation,
+        "thd": figures.thd,
+        "thd_limit": THD_LIMIT,
+        "thd_within": figures.thd <= THD_LIMIT,
+        "harmonics": rows,
+        "violations": violations,
+        "within": figures.thd <= THD_LIMIT and not violations,
+    }
+
+
+def compliance_lines(compliance: dict, orders: int = 15) -> list[str]:
+    """Markdown of :func:`harmonic_compliance`: the verdict and the first harmonics' table."""
+    verdict = "within" if compliance["within"] else "outside"
+    violations = ", ".join(str(h) for h in compliance["violations"]) or "none"
+    shown = compliance["harmonics"][:orders]
+
+    def row(label: str, cells) -> str:
+        return f"| {label} | " + " | ".join(cells) + " |"
+
+    return [
+        f"Output voltage `{compliance['signal']}` ({compliance['implementation']} model) "
+        f"against IEC 62040-3 / IEC 61000-2-2: **{verdict}** the limits. THD "
+        f"{100 * compliance['thd']:.2f} % (limit {100 * compliance['thd_limit']:.0f} %); "
+        f"harmonics above their level: {violations}.",
+        "",
+        row("harmonic", (str(r["order"]) for r in shown)),
+        "|---|" + "---|" * len(shown),
+        row("% of fundamental", (f"{100 * r['ratio']:.2f}" for r in shown)),
+        row("level (%)", (f"{100 * r['limit']:.2f}" for r in shown)),
+        "",
+    ]
 
 
 LCL_VARIANTS = {
