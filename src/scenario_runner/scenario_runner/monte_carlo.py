@@ -32,9 +32,17 @@ __all__ = [
     "run_monte_carlo",
     "summarize",
     "severity_order",
+    "choose_reruns",
+    "ros_variant",
+    "ros_reruns",
     "figure",
     "markdown_section",
 ]
+
+#: What a run's record keeps of its draw.
+DRAW_KEYS = ("index", "delta", "values", "delay_samples", "plant_parameters")
+#: Wall seconds one re-run through the ROS nodes may take (start-up, synthesis, the run).
+ROS_RUN_TIMEOUT = 600.0
 
 #: A run "diverges" when its error RMS over the last grid cycle exceeds the cycle before's
 #: by this factor and the last segment never settled.
@@ -170,7 +178,7 @@ def run_sample(point: dict, seed: Any = None) -> dict:
         sample_time=k["dt"],
     )
     recording = simulate(experiment, _FixedController(controller))
-    draw = {key: point[key] for key in ("index", "delta", "values", "delay_samples")}
+    draw = {key: point[key] for key in DRAW_KEYS}
     error = recording.column(experiment.reference) - recording.column(experiment.output)
     peak = float(np.max(np.abs(error))) if error.size else math.nan
     if recording.trip_reason is not None:
@@ -271,7 +279,7 @@ def run_monte_carlo(
         record.pop("cached", None)
         if record.get("status") == "failed":  # the call itself failed: counted as a trip
             record = {
-                **{k: sample[k] for k in ("index", "delta", "values", "delay_samples")},
+                **{k: sample[k] for k in DRAW_KEYS},
                 "status": "failed",
                 "reason": record.get("reason"),
                 "trip_time": None,
@@ -351,6 +359,119 @@ def severity_order(runs: Sequence[dict]) -> list[int]:
         return (1, 0.0, -(peak if peak is not None else math.inf))
 
     return sorted(range(len(runs)), key=key)
+
+
+def choose_reruns(result: dict, count: int) -> list[int]:
+    """Which runs to repeat through ROS: the worst (:func:`severity_order`), then others drawn
+    with the Monte Carlo's seed (the same seed, the same choice)."""
+    runs = result["runs"]
+    if count <= 0 or not runs:
+        return []
+    order = severity_order(runs)
+    rest = sorted(order[1:])
+    generator = np.random.default_rng(result["seed"])
+    extra = generator.choice(rest, size=min(count - 1, len(rest)), replace=False) if rest else []
+    return [order[0], *sorted(int(i) for i in extra)]
+
+
+def ros_variant(experiment_path: str | Path, record: dict) -> dict:
+    """The experiment file's content with a run's drawn plant values and delay.
+
+    The plant section's ``parameters`` carry the drawn values, which the scenario node sends to
+    the plant node as its ``plant_parameters.<name>`` parameters.
+    """
+    import copy
+
+    import yaml
+
+    content = copy.deepcopy(yaml.safe_load(Path(experiment_path).read_text()))
+    content["name"] = f"{content.get('name', Path(experiment_path).stem)}_mc{record['index']}"
+    content["plant"]["parameters"] = dict(record["plant_parameters"])
+    content["controller"]["computation_delay_samples"] = int(record["delay_samples"])
+    return content
+
+
+def ros_reruns(
+    experiment_path: str | Path,
+    result: dict,
+    count: int,
+    work_dir: str | Path | None = None,
+    env: Mapping[str, str] | None = None,
+    timeout: float = ROS_RUN_TIMEOUT,
+) -> list[dict]:
+    """Repeat some runs through the three ROS node processes (``run_experiment``).
+
+    Each chosen run (:func:`choose_reruns`) becomes an experiment file (:func:`ros_variant`)
+    that ``run_experiment`` runs through the plant, controller and scenario processes; its
+    recorded samples are compared with the in-process run of the same file.
+
+    The controller node designs its controller from the plant section it is given, as every
+    experiment does, so through ROS the controller is the design **at the drawn plant**, not
+    the nominal design of the Monte Carlo record; the comparison is therefore with the
+    in-process run of the same file (its own design), and the record's status with the nominal
+    controller is listed beside it.
+
+    Returns
+    -------
+    list of dict
+        ``index``, ``in_process_status`` (the Monte Carlo record's), ``ros_status``,
+        ``ros_exit_code``, ``same_design_in_process_status``, ``samples``, ``equal`` (bit for
+        bit), ``max_abs_difference`` and ``report_dir``.
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    import yaml
+
+    from hinf_controller.design import design_controller_guarded
+    from scenario_runner.closed_loop import Recording, simulate
+    from scenario_runner.experiment import load_experiment
+
+    work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="mc_ros_"))
+    work.mkdir(parents=True, exist_ok=True)
+    environment = dict(os.environ if env is None else env)
+    environment.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    entries = []
+    for index in choose_reruns(result, count):
+        record = result["runs"][index]
+        path = work / f"run_{index}.yaml"
+        path.write_text(yaml.safe_dump(ros_variant(experiment_path, record)))
+        report_dir = work / f"run_{index}"
+        command = [sys.executable, "-m", "scenario_runner.run_experiment", str(path)]
+        command += ["--report-dir", str(report_dir)]
+        entry = {"index": index, "in_process_status": record.get("status"), "report_dir": None}
+        with open(work / f"run_{index}.log", "w") as log:
+            process = subprocess.Popen(command, env=environment, stdout=log, stderr=log)
+            try:
+                code = process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                process.kill()  # the command we started, by its handle; it ends its children
+                code = process.wait(timeout=30)
+                entry["ros_status"] = f"timed out after {timeout:g} s"
+        entry["ros_exit_code"] = code
+        variant = load_experiment(path)
+        reference = simulate(variant, design_controller_guarded(variant.controller))
+        entry["same_design_in_process_status"] = (
+            "ok" if reference.trip_reason is None else f"tripped: {reference.trip_reason}"
+        )
+        csv = report_dir / "samples.csv"
+        if not csv.is_file():
+            entry.setdefault("ros_status", f"no samples (exit code {code})")
+            entries.append(entry)
+            continue
+        ros = Recording.from_csv(csv)
+        entry["report_dir"] = str(report_dir)
+        entry.setdefault("ros_status", "ok" if code == 0 else f"exit code {code}")
+        entry["samples"] = int(ros.data.shape[0])
+        same_shape = ros.data.shape == reference.data.shape and ros.names == reference.names
+        entry["equal"] = bool(same_shape and np.array_equal(ros.data, reference.data))
+        entry["max_abs_difference"] = (
+            float(np.max(np.abs(ros.data - reference.data))) if same_shape else None
+        )
+        entries.append(entry)
+    return entries
 
 
 def figure(result: dict, path: str | Path) -> Path:
@@ -435,14 +556,23 @@ def markdown_section(result: dict, figure_name: str | None) -> str:
             "",
             "Re-runs through the ROS nodes (three processes):",
             "",
-            "| run | status in process | status through ROS | samples | max abs difference |",
-            "|---|---|---|---|---|",
+            "| run | Monte Carlo (nominal controller) | through ROS (design at the drawn "
+            "plant) | the same in process | samples | bit for bit | max abs difference |",
+            "|---|---|---|---|---|---|---|",
         ]
         for entry in ros:
             lines.append(
                 f"| {entry['index']} | {entry['in_process_status']} | {entry['ros_status']} | "
-                f"{entry.get('samples', '-')} | {_fmt(entry.get('max_abs_difference'))} |"
+                f"{entry.get('same_design_in_process_status', '-')} | "
+                f"{entry.get('samples', '-')} | {entry.get('equal', '-')} | "
+                f"{_fmt(entry.get('max_abs_difference'))} |"
             )
+        lines += [
+            "",
+            "The scenario node gives the controller node the plant section it gives the plant "
+            "node, so through ROS the controller is designed at the drawn plant; the ROS run is "
+            "compared with the in-process run of that same file.",
+        ]
     if figure_name:
         lines += ["", f"![Monte Carlo runs](figures/{figure_name})"]
     return "\n".join(lines) + "\n"

@@ -35,14 +35,27 @@ def robust_analysis(
     n_samples: int = 300,
     seed: int = 0,
     mu_grid: int = 40,
+    runs: int = 0,
+    ros_reruns: int = 0,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> dict:
     """Design the experiment's controller and analyse its robustness.
+
+    Parameters
+    ----------
+    runs : int, default 0
+        Monte Carlo runs of the experiment over the operating set
+        (:mod:`scenario_runner.monte_carlo`, seeded with `seed`), on the sweep engine
+        (`workers`, `scheduler`); none by default.
+    ros_reruns : int, default 0
+        How many of those runs (the worst first) to repeat through the ROS nodes.
 
     Returns
     -------
     dict
         :func:`analyze_robustness`'s result with ``experiment``, ``design`` (the design's
-        summary) and ``seconds.design`` added.
+        summary) and ``seconds.design`` added; ``monte_carlo_runs`` with `runs`.
     """
     experiment = load_experiment(name_or_path)
     clock = time.perf_counter()
@@ -54,7 +67,46 @@ def robust_analysis(
     result["experiment"] = experiment.name
     result["design"] = design.summary()
     result["seconds"]["design"] = design_seconds
+    if runs:
+        result["monte_carlo_runs"] = _monte_carlo_runs(
+            name_or_path, experiment, design, runs, seed, ros_reruns, workers, scheduler
+        )
     return result
+
+
+# --- Monte Carlo runs (scenario_runner.monte_carlo) -----------------------------------------
+
+
+def _monte_carlo_runs(name_or_path, experiment, design, runs, seed, ros, workers, scheduler):
+    from inverter_plant.serialization import json_safe
+    from scenario_runner import monte_carlo
+    from scenario_runner.experiment import resolve_experiment_path
+
+    clock = time.perf_counter()
+    path = resolve_experiment_path(name_or_path).resolve()
+    result = monte_carlo.run_monte_carlo(
+        path,
+        experiment.controller,
+        design.discrete,
+        runs,
+        seed,
+        workers=workers,
+        scheduler=scheduler,
+    )
+    result["seconds"] = time.perf_counter() - clock
+    if ros:
+        clock = time.perf_counter()
+        result["ros_reruns"] = monte_carlo.ros_reruns(path, result, ros)
+        result["ros_seconds"] = time.perf_counter() - clock
+    return json_safe(result)
+
+
+def _monte_carlo_section(result: dict, folder: Path) -> str:
+    from scenario_runner import monte_carlo
+
+    runs = result["monte_carlo_runs"]
+    monte_carlo.figure(runs, folder / "figures" / "monte_carlo_runs.png")
+    return "\n" + monte_carlo.markdown_section(runs, "monte_carlo_runs.png")
 
 
 def _figures(result: dict, folder: Path) -> list[str]:
@@ -237,7 +289,10 @@ def write_robustness(result: dict, output: str | Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     figures = _figures(result, folder / "figures")
     (folder / "robustness.json").write_text(json.dumps(result, indent=2, allow_nan=False))
-    (folder / "robustness.md").write_text(_markdown(result, figures))
+    markdown = _markdown(result, figures)
+    if "monte_carlo_runs" in result:
+        markdown += _monte_carlo_section(result, folder)
+    (folder / "robustness.md").write_text(markdown)
     return folder
 
 
@@ -249,9 +304,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=300, help="Monte Carlo points")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mu-grid", type=int, default=40, help="unit-circle points of mu")
+    parser.add_argument("--runs", type=int, default=0, help="Monte Carlo runs of the experiment")
+    parser.add_argument("--ros", type=int, default=0, help="of them, re-run through ROS nodes")
+    parser.add_argument("--workers", type=int, default=None, help="local dask workers (0: here)")
+    parser.add_argument("--scheduler", default=None, help="a running dask scheduler's address")
     args = parser.parse_args(argv)
     try:
-        result = robust_analysis(args.experiment, args.samples, args.seed, args.mu_grid)
+        result = robust_analysis(
+            args.experiment,
+            args.samples,
+            args.seed,
+            args.mu_grid,
+            runs=args.runs,
+            ros_reruns=args.ros,
+            workers=args.workers,
+            scheduler=args.scheduler,
+        )
     except (DesignError, ValueError) as exc:
         print(f"robust_analysis: {exc}", file=sys.stderr)
         return 1
