@@ -242,3 +242,13 @@ def test_limits_are_the_iec_61000_2_2_levels_and_the_8_percent_thd():
     compliance = harmonic_compliance(figures)
     assert compliance["thd_within"] and compliance["violations"] == [9]
     assert not compliance["within"]
+
+
+def test_run_experiment_refuses_the_load_before_any_process_starts(capsys):
+    from pathlib import Path
+
+    from scenario_runner.run_experiment import EXIT_USAGE, main
+
+    params = Path(__file__).resolve().parents[1] / "ros2_ws" / "params"
+    assert main(["grid_forming_rectifier_load", "--params-dir", str(params)]) == EXIT_USAGE
+    assert "runs in process only" in capsys.readouterr().err
