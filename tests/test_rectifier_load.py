@@ -252,3 +252,16 @@ def test_run_experiment_refuses_the_load_before_any_process_starts(capsys):
     params = Path(__file__).resolve().parents[1] / "ros2_ws" / "params"
     assert main(["grid_forming_rectifier_load", "--params-dir", str(params)]) == EXIT_USAGE
     assert "runs in process only" in capsys.readouterr().err
+
+
+def test_a_run_report_shows_the_output_voltage_against_the_limits(short_run, tmp_path):
+    from scenario_runner.outcome import FINISHED, RunOutcome
+    from scenario_runner.report import write_report
+
+    experiment, design = short_run
+    recording = simulate(experiment, design)
+    write_report(tmp_path, experiment, recording, RunOutcome(FINISHED, design=design.summary()))
+    page = (tmp_path / "report.md").read_text()
+    for model in ("averaged", "switched"):
+        assert f"Output voltage `v` ({model} model) against IEC 62040-3 / IEC 61000-2-2" in page
+    assert "| level (%) | 2.00 | 5.00 | 1.00 | 6.00 |" in page

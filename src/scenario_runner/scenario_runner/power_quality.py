@@ -234,7 +234,9 @@ def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict
     -------
     dict
         ``signals``, ``averaged`` and ``switched`` (signal -> THD figures), ``sources`` (where each
-        implementation's run came from), ``switched_saturated_samples`` and ``notes``.
+        implementation's run came from), ``switched_saturated_samples`` and ``notes``; with a
+        non-linear load, ``compliance`` (implementation -> :func:`harmonic_compliance` of the
+        output).
     """
     signals = [experiment.output]
     current = MAIN_CURRENT.get(experiment.controller.plant)
@@ -282,6 +284,8 @@ def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict
                 "thd_switching": measured.thd_switching,
                 "fundamental": measured.fundamental,
             }
+            if signal == experiment.output and experiment.implementation.nonlinear_load != "none":
+                result.setdefault("compliance", {})[implementation] = harmonic_compliance(measured)
         result[implementation] = figures
     saturated = result["switched_saturated_samples"]
     if saturated:

@@ -334,4 +334,9 @@ def _thd_table(thd: dict) -> list[str]:
         "",
     ]
     lines += [f"- {note}" for note in thd.get("notes") or []]
+    if thd.get("compliance"):  # a non-linear load: the output voltage against the limits
+        from scenario_runner.power_quality import compliance_lines
+
+        for compliance in thd["compliance"].values():
+            lines += ["", *compliance_lines(compliance)]
     return lines + [""]
