@@ -5,7 +5,9 @@ loop (ZOH plant, discrete controller, computation delay) over the controller's o
 (:mod:`hinf_controller.operating_set`) with :func:`hinf_controller.robust_stability.
 analyze_robustness`, and writes ``robustness.json`` (margin bracket, worst case, disk margins,
 Monte Carlo, mu sweep, worst-case performance) and ``robustness.md`` with its figures in
-``figures/``.
+``figures/``. With ``--runs N`` it also runs the experiment N times over the operating set
+(:mod:`scenario_runner.monte_carlo`, ``monte_carlo_runs``), ``--ros K`` of them again through
+the ROS nodes.
 """
 
 from __future__ import annotations
@@ -329,6 +331,9 @@ def main(argv: list[str] | None = None) -> int:
         f"worst spectral radius {_fmt(result['worst_case']['spectral_radius'], 6)}; "
         f"written to {folder}"
     )
+    if "monte_carlo_runs" in result:
+        summary = result["monte_carlo_runs"]["summary"]
+        print(f"Monte Carlo runs: {summary['trips']} of {summary['n_runs']} tripped")
     return 0
 
 
