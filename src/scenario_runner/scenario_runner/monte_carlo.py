@@ -44,6 +44,9 @@ DRAW_KEYS = ("index", "delta", "values", "delay_samples", "plant_parameters")
 #: Wall seconds one re-run through the ROS nodes may take (start-up, synthesis, the run).
 ROS_RUN_TIMEOUT = 600.0
 
+#: THD below this is the round-off of a linear averaged run, not distortion.
+ROUND_OFF_THD = 1e-9
+
 #: A run "diverges" when its error RMS over the last grid cycle exceeds the cycle before's
 #: by this factor and the last segment never settled.
 GROWTH_FACTOR = 1.0
@@ -550,6 +553,13 @@ def markdown_section(result: dict, figure_name: str | None) -> str:
             + " | ".join(_fmt(d[q] * scale) for q in ("min", "median", "p90", "max"))
             + " |"
         )
+    thd = s["thd"]
+    if thd["count"] and thd["max"] < ROUND_OFF_THD:
+        lines += [
+            "",
+            f"The THD figures are round-off (at most {thd['max']:.1e}): the averaged plant with a "
+            "linear load and a sinusoidal reference has no distortion to measure.",
+        ]
     ros = result.get("ros_reruns")
     if ros:
         lines += [
