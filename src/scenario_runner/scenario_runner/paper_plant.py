@@ -675,20 +675,27 @@ def figure(result: dict, path: Path) -> Path:
             z[~np.isfinite(z)] = np.nan
             axis = axes[row][col]
             sx, sy = _UNITS[names[a]], _UNITS[names[b]]
+            # Log10 coordinates on linear axes: every grid value gets a cell of equal size.
             mesh = axis.pcolormesh(
-                [x * sx[0] for x in xs], [y * sy[0] for y in ys], z, shading="nearest"
+                [math.log10(x * sx[0]) for x in xs],
+                [math.log10(y * sy[0]) for y in ys],
+                z,
+                shading="nearest",
             )
             fig.colorbar(mesh, ax=axis, label="residual")
-            axis.set_xscale("log")
-            axis.set_yscale("log")
-            axis.set_xlabel(f"{sx[2]} ({sx[1]})")
-            axis.set_ylabel(f"{sy[2]} ({sy[1]})")
+            axis.set_xlabel(f"log10 {sx[2]} ({sx[1]})")
+            axis.set_ylabel(f"log10 {sy[2]} ({sy[1]})")
             axis.set_title(
                 f"{s['formulation']}: at {_values_text({n: best['values'][n] for n in held})}",
                 fontsize=9,
             )
             fit = s["best"]["values"]
-            axis.plot(fit[names[a]] * sx[0], fit[names[b]] * sy[0], "r*", markersize=12)
+            axis.plot(
+                math.log10(fit[names[a]] * sx[0]),
+                math.log10(fit[names[b]] * sy[0]),
+                "r*",
+                markersize=12,
+            )
     fig.suptitle("residual RMS log(gamma / gamma_paper) over the grid (star: best fit)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
