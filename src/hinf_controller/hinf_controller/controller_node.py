@@ -10,7 +10,9 @@ passed to :meth:`hinf_controller.discrete_controller.DiscreteController.step`. T
 described in :mod:`inverter_plant.ros_interface`.
 
 Extra parameter: ``synthesize_on_start`` (bool, default true) designs a controller from the
-start-up parameters as soon as the node spins.
+start-up parameters as soon as the node spins. A service request made while the parameters are
+those of the design in place, or of the one running, is answered with that design (the
+synthesis is deterministic; python-control itself is loaded with the first design).
 
 A new design replaces the running controller between two samples, started with
 ``bumpless_start(last_output, last_measurement)`` so that the control output does not jump;
@@ -43,7 +45,7 @@ import math
 import sys
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -57,7 +59,6 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from hinf_controller.config import ConfigError, ControllerConfig
-from hinf_controller.design import ControllerDesign, DesignError, design_controller_guarded
 from hinf_controller.operating_set import OperatingSet
 from inverter_plant.ros_interface import (
     CONTROL_TOPIC,
@@ -83,6 +84,9 @@ from inverter_plant.ros_interface import (
     short_text,
 )
 from inverter_plant.serialization import json_safe
+
+if TYPE_CHECKING:  # python-control loads with the first design, not at start-up
+    from hinf_controller.design import ControllerDesign
 
 #: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
 CONFIG_FIELDS = tuple(
@@ -196,6 +200,7 @@ class ControllerNode(Node):
         self._lock = threading.Lock()
         self._active: _Active | None = None
         self._running: Future | None = None
+        self._running_config: ControllerConfig | None = None
         self._queued = False
         self._last_output: np.ndarray | None = None
         self._last_measurement: np.ndarray | None = None
@@ -391,11 +396,24 @@ class ControllerNode(Node):
         self.start_synthesis("synthesize_on_start")
 
     def _on_synthesize(self, request, response):
-        """Start a design; answered by `_answer_deferred` once it is in place (or failed)."""
+        """Start a design; answered by `_answer_deferred` once it is in place (or failed).
+
+        When the design in place, or the one running, comes from the current parameters, it
+        is the answer: the synthesis is deterministic, so designing again would only repeat
+        it (the scenario's request right after the start-up design, on the same values).
+        """
+        try:
+            config = self.config
+        except ConfigError:
+            config = None  # start_synthesis answers with the reason
         if self._running is not None:
-            # A design is running (from older parameters, maybe): answer with the next one.
-            self._queued = True
+            if config is None or config != self._running_config:
+                self._queued = True  # from older parameters: answer with the next one
             return _DEFERRED
+        active = self._active
+        if active is not None and config is not None and config == active.config:
+            response.success, response.message = True, _json(active.summary)
+            return response
         future = self.start_synthesis("service")
         if future.done():  # refused at once (invalid parameters)
             response.success, response.message = future.result()
@@ -441,6 +459,7 @@ class ControllerNode(Node):
             future.set_result((False, _json({"error": str(exc)})))
             return future
         self._running = future
+        self._running_config = config
         future.add_done_callback(self._answer_deferred)
         worker = threading.Thread(
             target=self._synthesis_worker,
@@ -452,6 +471,8 @@ class ControllerNode(Node):
         return future
 
     def _synthesis_worker(self, config: ControllerConfig, future: Future, trigger: str) -> None:
+        from hinf_controller.design import DesignError, design_controller_guarded
+
         started = time.monotonic()
         try:
             design: ControllerDesign | str = design_controller_guarded(config)

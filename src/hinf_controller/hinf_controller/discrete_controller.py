@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
+
+if TYPE_CHECKING:  # the controller node serves samples without loading python-control
+    import control
 
 
 def _matrix(values, shape: tuple[int, int], label: str) -> np.ndarray:

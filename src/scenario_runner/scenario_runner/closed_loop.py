@@ -11,12 +11,15 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hinf_controller.design import ControllerDesign
 from inverter_plant.sample_loop import SampleLoop
 from scenario_runner.experiment import Experiment
+
+if TYPE_CHECKING:  # a Recording is read without loading python-control
+    from hinf_controller.design import ControllerDesign
 
 
 @dataclass

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import json
 import math
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -108,12 +110,21 @@ def rise_times(experiment: Experiment, recording: Recording, segments: list[dict
     return result
 
 
-def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict:
+def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=None) -> dict:
     """THD of the output (and main current) on the averaged and the switched model.
 
     The recorded run gives its own implementation; an in-process run of the same experiment gives
     the other. A switched run without a ripple-resolved waveform (a ROS recording) is repeated in
     process with the waveform recorded.
+
+    Parameters
+    ----------
+    experiment : Experiment
+    recording : Recording
+    design : ControllerDesign
+    ahead : dict, optional
+        Implementation to its :func:`simulated_thd`, computed beforehand (see
+        :class:`PreparedReport`); the others are simulated here.
 
     Returns
     -------
@@ -121,66 +132,168 @@ def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict
         ``signals``, ``averaged`` and ``switched`` (signal -> THD figures), ``sources`` (where each
         implementation's run came from), ``switched_saturated_samples`` and ``notes``.
     """
-    from scenario_runner.closed_loop import simulate
-    from scenario_runner.power_quality import run_thd
-
-    signals = [experiment.output]
-    current = MAIN_CURRENT.get(experiment.controller.plant)
-    if current and current not in signals:
-        signals.append(current)
     own = experiment.implementation.implementation
     result: dict[str, Any] = {
-        "signals": signals,
+        "signals": thd_signals(experiment),
         "sources": {},
         "averaged": None,
         "switched": None,
         "switched_saturated_samples": None,
         "notes": [],
     }
-    runs = {}
     plant = recording.plant
     has_waveform = own == "averaged" or bool(getattr(plant, "record_waveform", False))
-    if has_waveform:
-        runs[own] = (experiment, recording, "the recorded run")
     for implementation in ("averaged", "switched"):
-        if implementation in runs:
-            continue
-        variant = experiment.with_implementation(
-            implementation=implementation, record_waveform=implementation == "switched"
-        )
-        runs[implementation] = (variant, simulate(variant, design), "in-process simulation")
-    for implementation, (variant, run, source) in runs.items():
-        result["sources"][implementation] = source
+        if implementation == own and has_waveform:
+            entry = _thd_of_run(experiment, recording, "the recorded run", implementation)
+        elif ahead is not None and implementation in ahead:
+            entry = ahead[implementation]
+        else:
+            entry = simulated_thd(experiment, design, implementation)
+        result["sources"][implementation] = entry["source"]
         if implementation == "switched":
-            result["switched_saturated_samples"] = int(getattr(run.plant, "saturated_samples", 0))
-        if run.trip_reason is not None:
-            result["notes"].append(
-                f"the {implementation} run ({source}) tripped: {run.trip_reason}"
-            )
-            continue
-        figures = {}
-        for signal in signals:
-            try:
-                measured = run_thd(run, variant, signal)
-            except ValueError as exc:
-                result["notes"].append(f"{implementation} THD of {signal}: {exc}")
-                continue
-            figures[signal] = {
-                "thd": measured.thd,
-                "thd_switching": measured.thd_switching,
-                "fundamental": measured.fundamental,
-            }
-        result[implementation] = figures
+            result["switched_saturated_samples"] = entry["saturated"]
+        result["notes"] += entry["notes"]
+        result[implementation] = entry["figures"]
     saturated = result["switched_saturated_samples"]
     if saturated:
         result["notes"].append(f"the switched run saturated the bridge on {saturated} samples")
     return result
 
 
-def _remake_design(experiment: Experiment, outcome: RunOutcome, notes: list[str]):
+def thd_signals(experiment: Experiment) -> list[str]:
+    """The signals whose THD a report gives: the output and the plant's main current."""
+    signals = [experiment.output]
+    current = MAIN_CURRENT.get(experiment.controller.plant)
+    if current and current not in signals:
+        signals.append(current)
+    return signals
+
+
+def simulated_thd(experiment: Experiment, design, implementation: str) -> dict:
+    """The THD figures of an in-process run of the experiment on `implementation`.
+
+    Returns
+    -------
+    dict
+        ``figures`` (signal -> THD figures, None if the run tripped), ``source``,
+        ``saturated`` (switched: samples the bridge saturated) and ``notes``.
+    """
+    from scenario_runner.closed_loop import simulate
+
+    variant = experiment.with_implementation(
+        implementation=implementation, record_waveform=implementation == "switched"
+    )
+    return _thd_of_run(variant, simulate(variant, design), "in-process simulation", implementation)
+
+
+def _thd_of_run(variant: Experiment, run: Recording, source: str, implementation: str) -> dict:
+    from scenario_runner.power_quality import run_thd
+
+    entry: dict[str, Any] = {"figures": None, "source": source, "saturated": None, "notes": []}
+    if implementation == "switched":
+        entry["saturated"] = int(getattr(run.plant, "saturated_samples", 0))
+    if run.trip_reason is not None:
+        entry["notes"].append(f"the {implementation} run ({source}) tripped: {run.trip_reason}")
+        return entry
+    figures = {}
+    for signal in thd_signals(variant):
+        try:
+            measured = run_thd(run, variant, signal)
+        except ValueError as exc:
+            entry["notes"].append(f"{implementation} THD of {signal}: {exc}")
+            continue
+        figures[signal] = {
+            "thd": measured.thd,
+            "thd_switching": measured.thd_switching,
+            "fundamental": measured.fundamental,
+        }
+    entry["figures"] = figures
+    return entry
+
+
+@dataclass
+class PreparedReport:
+    """What a report needs that does not depend on the run's samples, made while the run goes
+    (:func:`prepare_report`, in the scenario node's guarded child).
+
+    Attributes
+    ----------
+    design : ControllerDesign or None
+        The design re-made for the figures (None: `notes` says why).
+    figures : list of str
+        Figure files written in the report folder (relative to it): the design's, and the
+        time response once drawn (:func:`draw_time_response`).
+    thd_ahead : dict
+        Implementation to its :func:`simulated_thd`, for those a ROS recording does not give.
+    notes : list of str
+    wall_time : dict
+        Seconds the preparation spent on ``design``, ``design_figures`` and ``thd_ahead``.
+    """
+
+    design: Any = None
+    figures: list = field(default_factory=list)
+    thd_ahead: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+    wall_time: dict = field(default_factory=dict)
+
+
+def prepare_report(experiment: Experiment, directory: str | Path) -> PreparedReport:
+    """The design, its figures and the THD repeats of a report, before the run's samples.
+
+    The design is made here (call this in a child process: :mod:`hinf_controller.guard`); the
+    figures are written in ``directory/figures``. The THD repeats are the implementations a
+    recording of the ROS nodes does not hold a waveform of (all but an averaged run's own),
+    when the experiment is AC and short enough (`THD_MAX_SIMULATED_S`).
+    """
+    from hinf_controller.design import DesignError, design_controller
+
+    folder = Path(directory)
+    prepared = PreparedReport()
+    at = time.monotonic()
+    try:
+        prepared.design = design_controller(experiment.controller)
+    except DesignError as exc:
+        prepared.notes.append(f"no design figures: re-making the design in process failed: {exc}")
+        return prepared
+    prepared.wall_time["design"] = time.monotonic() - at
+    at = time.monotonic()
+    (folder / "figures").mkdir(parents=True, exist_ok=True)
+    prepared.figures = _design_figures(folder, prepared.design, prepared.notes)
+    prepared.wall_time["design_figures"] = time.monotonic() - at
+    simulated = experiment.timeline.end_sample * experiment.sample_time
+    if experiment.frequency_hz > 0 and simulated <= THD_MAX_SIMULATED_S:
+        at = time.monotonic()
+        own = experiment.implementation.implementation
+        for implementation in ("averaged", "switched"):
+            if implementation != own or own == "switched":
+                prepared.thd_ahead[implementation] = simulated_thd(
+                    experiment, prepared.design, implementation
+                )
+        prepared.wall_time["thd_ahead"] = time.monotonic() - at
+    return prepared
+
+
+def draw_time_response(
+    directory: str | Path, experiment: Experiment, recording: Recording | None
+) -> tuple[list[str], list[str]]:
+    """The time-response figure of a run (in ``directory/figures``); ``(files, notes)``."""
+    folder = Path(directory)
+    (folder / "figures").mkdir(parents=True, exist_ok=True)
+    notes: list[str] = []
+    return _time_response_figure(folder, experiment, recording, notes), notes
+
+
+def remake_design(experiment: Experiment, outcome: RunOutcome | None, notes: list[str]):
+    """The run's design re-made here for the figures (in a guarded child), or None (`notes`
+    says why).
+
+    `outcome` None: before the run (the scenario node makes it while the run goes); the
+    design is checked against the controller node's when the report is written.
+    """
     from hinf_controller.design import DesignError, design_controller_guarded
 
-    if outcome.status == FAILED and outcome.design is None:
+    if outcome is not None and outcome.status == FAILED and outcome.design is None:
         notes.append("no design figures: the run failed before a controller was designed")
         return None
     try:
@@ -188,6 +301,12 @@ def _remake_design(experiment: Experiment, outcome: RunOutcome, notes: list[str]
     except DesignError as exc:
         notes.append(f"no design figures: re-making the design in process failed: {exc}")
         return None
+    if outcome is not None:
+        _check_remade(design, outcome, notes)
+    return design
+
+
+def _check_remade(design, outcome: RunOutcome, notes: list[str]) -> None:
     gamma = (outcome.design or {}).get("gamma")
     remade = design.summary().get("gamma")
     if gamma is not None and remade is not None and not math.isclose(gamma, remade, rel_tol=1e-9):
@@ -195,7 +314,6 @@ def _remake_design(experiment: Experiment, outcome: RunOutcome, notes: list[str]
             f"the design re-made for the figures has gamma {remade:.6g}, the controller node's "
             f"{gamma:.6g}: the figures may not show the controller that ran"
         )
-    return design
 
 
 def _figures(
@@ -206,24 +324,38 @@ def _figures(
     notes: list[str],
 ) -> list[str]:
     """Draw the figures that apply; returns their paths relative to the report folder."""
+    (folder / "figures").mkdir(exist_ok=True)
+    written = _time_response_figure(folder, experiment, recording, notes)
+    if design is not None:
+        written += _design_figures(folder, design, notes)
+    return written
+
+
+def _time_response_figure(
+    folder: Path, experiment: Experiment, recording: Recording | None, notes: list[str]
+) -> list[str]:
     from scenario_runner import figures
 
-    directory = folder / "figures"
-    directory.mkdir(exist_ok=True)
-    written = []
-    if recording is not None and recording.data.shape[0] >= 2:
-        try:
-            figures.plot_time_response(recording, experiment, directory / "time_response.png")
-            written.append(directory / "time_response.png")
-        except Exception as exc:  # a figure must not cost the report
-            notes.append(f"time-response figure failed: {type(exc).__name__}: {exc}")
-    else:
+    path = folder / "figures" / "time_response.png"
+    if recording is None or recording.data.shape[0] < 2:
         notes.append("no time-response figure: fewer than two samples were recorded")
-    if design is not None:
-        try:
-            written += figures.design_figures(design, directory)
-        except Exception as exc:
-            notes.append(f"design figures failed: {type(exc).__name__}: {exc}")
+        return []
+    try:
+        figures.plot_time_response(recording, experiment, path)
+    except Exception as exc:  # a figure must not cost the report
+        notes.append(f"time-response figure failed: {type(exc).__name__}: {exc}")
+        return []
+    return [str(path.relative_to(folder))] if path.is_file() else []
+
+
+def _design_figures(folder: Path, design, notes: list[str]) -> list[str]:
+    from scenario_runner import figures
+
+    try:
+        written = figures.design_figures(design, folder / "figures")
+    except Exception as exc:
+        notes.append(f"design figures failed: {type(exc).__name__}: {exc}")
+        return []
     return [str(path.relative_to(folder)) for path in written if path.is_file()]
 
 
@@ -233,6 +365,8 @@ def write_report(
     recording: Recording | None,
     outcome: RunOutcome,
     experiment_name: str = "",
+    prepared: PreparedReport | None = None,
+    started: float | None = None,
 ) -> Path:
     """Write the report folder.
 
@@ -247,12 +381,19 @@ def write_report(
     outcome : RunOutcome
     experiment_name : str
         Used when `experiment` is None.
+    prepared : PreparedReport, optional
+        The design, the figures and the THD repeats made while the run went
+        (:func:`prepare_report`, :func:`draw_time_response`); by default they are made here.
+    started : float, optional
+        Wall time (``time.time()``) the command started: the wall times then end with the
+        whole command's ``total``, up to this report written.
 
     Returns
     -------
     Path
         The folder.
     """
+    began = time.monotonic()
     folder = Path(directory)
     folder.mkdir(parents=True, exist_ok=True)
     rows = 0 if recording is None else int(recording.data.shape[0])
@@ -296,12 +437,32 @@ def write_report(
     design = None
     figure_files: list[str] = []
     thd: dict | None = None
-    if experiment is not None:
-        design = _remake_design(experiment, outcome, notes)
+    wall = metrics["wall_time"] = dict(outcome.wall_time)
+    apart = 0.0  # the figures and the THD, timed on their own
+    ahead = None
+    if experiment is not None and prepared is not None:
+        design, ahead = prepared.design, prepared.thd_ahead
+        notes += prepared.notes
+        if design is not None:
+            _check_remade(design, outcome, notes)
+        figure_files = list(prepared.figures)
+    elif experiment is not None:
+        design = remake_design(experiment, outcome, notes)
+        at = time.monotonic()
         figure_files = _figures(folder, experiment, recording, design, notes)
-        thd, why = _thd_if_applicable(experiment, recording, outcome, design)
+        wall["figures"] = time.monotonic() - at
+        apart += wall["figures"]
+    if experiment is not None:
+        at = time.monotonic()
+        thd, why = _thd_if_applicable(experiment, recording, outcome, design, ahead)
+        wall["thd"] = time.monotonic() - at
+        apart += wall["thd"]
         if why:
             notes.append(why)
+    # The rest of this report: samples.csv, metrics, the design when re-made here, the text.
+    wall["report"] = time.monotonic() - began - apart
+    if started is not None:
+        wall["total"] = time.time() - started
     metrics["figures"] = figure_files
     metrics["thd"] = thd
     metrics["report_notes"] = notes
@@ -315,7 +476,7 @@ def write_report(
 
 
 def _thd_if_applicable(
-    experiment: Experiment, recording: Recording | None, outcome: RunOutcome, design
+    experiment: Experiment, recording: Recording | None, outcome: RunOutcome, design, ahead=None
 ) -> tuple[dict | None, str]:
     """The THD comparison, or None and why not ("" for DC runs, where it does not apply)."""
     if experiment.frequency_hz <= 0:
@@ -331,7 +492,7 @@ def _thd_if_applicable(
     if design is None:
         return None, "no THD: no design to repeat the run with"
     try:
-        return thd_comparison(experiment, recording, design), ""
+        return thd_comparison(experiment, recording, design, ahead), ""
     except Exception as exc:
         return None, f"no THD: {type(exc).__name__}: {exc}"
 

@@ -54,6 +54,7 @@ import threading
 import time
 from pathlib import Path
 
+from inverter_plant.process_clock import process_started
 from scenario_runner.experiment import (
     DEFAULT_EXPERIMENT,
     Experiment,
@@ -165,12 +166,16 @@ def node_command(module: str, params_file: Path, overrides: dict[str, str] | Non
     return command
 
 
-def scenario_overrides(experiment: str, report_dir: str, timeout: float) -> dict[str, str]:
-    """The scenario node's ``-p`` values (strings in ROS's YAML syntax)."""
+def scenario_overrides(
+    experiment: str, report_dir: str, timeout: float, started: float = 0.0
+) -> dict[str, str]:
+    """The scenario node's ``-p`` values (strings in ROS's YAML syntax); `started` is the
+    command's start (``time.time()``), the origin of the report's wall times."""
     return {
         "experiment": _yaml_string(experiment),
         "report_dir": _yaml_string(report_dir),
         "run_timeout": repr(float(timeout)),
+        "command_started": repr(float(started)),
     }
 
 
@@ -217,12 +222,14 @@ def run_processes(
     env: dict[str, str],
     placement: dict[str, set[int]] | None = None,
     loaded: Experiment | None = None,
+    command_started: float = 0.0,
 ) -> int:
     """The three nodes as separate processes; returns the exit code (see the module).
 
     `placement` (see `cpu_placement`) sets each process's CPUs before it starts, so that every
     thread it creates inherits them. `loaded` (the validated experiment) lets a report be
-    written from the scenario's spool if the scenario process dies.
+    written from the scenario's spool if the scenario process dies. `command_started` is the
+    command's start (:func:`scenario_overrides`).
     """
     from scenario_runner.scenario_node import FINAL_EVENT_NAME
 
@@ -234,7 +241,7 @@ def run_processes(
         for name, module, params in NODES:
             overrides = None
             if name == "scenario_runner":
-                overrides = scenario_overrides(experiment, report_dir, timeout)
+                overrides = scenario_overrides(experiment, report_dir, timeout, command_started)
             cpus = (placement or {}).get(name)
             pin = None if cpus is None else functools.partial(os.sched_setaffinity, 0, cpus)
             processes[name] = subprocess.Popen(
@@ -328,7 +335,9 @@ def _placement_note(placement: dict[str, set[int]]) -> str:
     )
 
 
-def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: Path) -> int:
+def run_composed(
+    experiment: str, report_dir: str, timeout: float, params_dir: Path, started: float = 0.0
+) -> int:
     """The three node classes in this process under one executor; returns the exit code."""
     os.environ.update(ros_environment())
     import rclpy
@@ -352,6 +361,7 @@ def run_composed(experiment: str, report_dir: str, timeout: float, params_dir: P
                 Parameter("experiment", value=experiment),
                 Parameter("report_dir", value=report_dir),
                 Parameter("run_timeout", value=float(timeout)),
+                Parameter("command_started", value=float(started)),
             ]
         )
         nodes.append(scenario)
@@ -394,6 +404,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--params-dir", help="folder of plant.yaml, controller.yaml, ...")
     args = parser.parse_args(argv)
+    # The report's wall times start here: at this process's start (when run as the command).
+    started = process_started() if argv is None else time.time()
     try:
         params_dir = find_params_dir(args.params_dir)
     except FileNotFoundError as exc:
@@ -410,12 +422,19 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     try:
         if args.composed:
-            code = run_composed(args.experiment, report_dir, args.timeout, params_dir)
+            code = run_composed(args.experiment, report_dir, args.timeout, params_dir, started)
         else:
             env = ros_environment()
             placement = cpu_placement(not args.no_pin)
             code = run_processes(
-                args.experiment, report_dir, args.timeout, params_dir, env, placement, loaded
+                args.experiment,
+                report_dir,
+                args.timeout,
+                params_dir,
+                env,
+                placement,
+                loaded,
+                started,
             )
     finally:
         if main_thread:

@@ -21,7 +21,14 @@ anomaly: the controller's counters come from its ``run <id> ended`` diagnostic, 
 Parameters: ``experiment`` (a shipped experiment's name or a YAML path), ``report_dir`` (""
 means ``reports/<experiment>-<timestamp>``), ``run_timeout`` (wall s for the run itself),
 ``start_timeout`` (wall s to wait for the other nodes' services and for the run to start),
-``synthesis_margin`` (wall s added to the synthesis time limit).
+``synthesis_margin`` (wall s added to the synthesis time limit), ``command_started`` (the
+``time.time()`` at which ``run_experiment`` started; 0: this process's start).
+
+The report's wall times cover the whole command, from its launch to the report written
+(:data:`WALL_STAGES`). While the plant and the controller start, are set and synthesize, and
+while the run goes, this node re-makes the design, draws the design's figures and simulates
+the THD repeats in a guarded child process (on this process's CPUs, not the run's), and
+draws the time response there while it writes the MCAP file.
 
 :meth:`ScenarioNode.run` blocks: call it from a thread other than the one spinning the node.
 """
@@ -53,6 +60,7 @@ from std_srvs.srv import Trigger
 
 from hinf_controller.config import ControllerConfig
 from hinf_controller.controller_node import CONFIG_FIELDS
+from inverter_plant.process_clock import process_started
 from inverter_plant.ros_interface import (
     CLOCK_QOS,
     CLOCK_TOPIC,
@@ -90,12 +98,41 @@ from scenario_runner.experiment import Experiment, ExperimentError, load_experim
 from scenario_runner.mcap_log import McapLog
 from scenario_runner.outcome import ANOMALOUS, FAILED, FINISHED, TRIPPED, RunOutcome
 from scenario_runner.progress import ProgressLine
-from scenario_runner.report import add_note, write_report
+from scenario_runner.report import (
+    PreparedReport,
+    add_note,
+    draw_time_response,
+    prepare_report,
+    write_report,
+)
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
-#: Wall seconds before a parameter request without an answer is sent again.
-_REPLY_RETRY = 3.0
+#: Wall seconds before a parameter request without an answer is first sent again (then
+#: twice as long each time, up to `_REPLY_RETRY_MAX`).
+_REPLY_RETRY = 0.25
+_REPLY_RETRY_MAX = 3.0
+#: The stages of the report's wall times, in order (s): the command's own start-up (its
+#: imports, the file's validation, the launch); this process's start-up (imports, the node);
+#: loading the experiment here (python-control, for the plant model); discovery of the
+#: plant's and the controller's parameter services (what remains of their start-up); their
+#: parameters; the synthesis; the run; the MCAP file; the wait for the figures (drawn in a
+#: child while the run goes: only what is not overlapped); the THD; the rest of the report;
+#: ``total`` from the command's launch to the report written.
+WALL_STAGES = (
+    "command_startup",
+    "scenario_startup",
+    "experiment",
+    "discovery",
+    "parameters",
+    "synthesis",
+    "run",
+    "mcap",
+    "figures",
+    "thd",
+    "report",
+    "total",
+)
 #: Wall seconds to wait for the last record rows once the plant's final event has arrived.
 _ROWS_GRACE = 10.0
 #: Wall seconds to wait for the controller's counters once the plant's final event has arrived.
@@ -316,6 +353,74 @@ class _Recorder:
         return Recording(tuple(self.names), self.data[: self.rows].copy(), trip_reason)
 
 
+class _ReportAhead:
+    """The report's work that can be done before the run ends, in a guarded child process
+    (on this process's CPUs; a thread here only waits for it, the GIL stays free).
+
+    At the start of a run the child re-makes the design and draws its figures and the THD
+    repeats (:func:`scenario_runner.report.prepare_report`), while the plant and the
+    controller start, synthesize and run; after the run it draws the time response
+    (:func:`scenario_runner.report.draw_time_response`) while this process writes the MCAP
+    file.
+    """
+
+    def __init__(self, experiment: Experiment, folder: str, timeout: float):
+        from hinf_controller.guard import GuardedProcess
+
+        self._guarded = GuardedProcess(preload=("scenario_runner.figures",))
+        self._timeout = timeout
+        self._prepared: PreparedReport | None = None
+        self._notes: list[str] = []
+        self._thread = self._start(self._prepare, experiment, folder)
+
+    @staticmethod
+    def _start(target, *args) -> threading.Thread:
+        thread = threading.Thread(target=target, args=args, name="scenario_runner-report")
+        thread.daemon = True
+        thread.start()
+        return thread
+
+    def _call(self, function, args):
+        from hinf_controller.guard import ComputationFailed, ComputationTimeout
+
+        try:
+            return self._guarded.call(function, args, timeout=self._timeout)
+        except (ComputationFailed, ComputationTimeout) as exc:
+            self._notes.append(f"{function.__name__} failed in its child process: {exc}")
+            return None
+
+    def _prepare(self, experiment: Experiment, folder: str) -> None:
+        self._prepared = self._call(prepare_report, (experiment, folder))
+
+    def _draw(self, preparing, folder: str, experiment: Experiment, recording) -> None:
+        preparing.join(self._timeout)
+        if preparing.is_alive() or self._prepared is None:
+            self._prepared = None
+            return
+        drawn = self._call(draw_time_response, (folder, experiment, recording))
+        if drawn is not None and self._prepared is not None:
+            files, notes = drawn
+            self._prepared.figures[:0] = files
+            self._prepared.notes += notes
+        elif self._prepared is not None:
+            self._prepared = None  # the report draws its figures itself
+
+    def draw_time_response(self, folder: str, experiment: Experiment, recording) -> None:
+        """Draw the run's time response once the preparation is done (returns at once)."""
+        self._thread = self._start(self._draw, self._thread, folder, experiment, recording)
+
+    def result(self) -> PreparedReport | None:
+        """What was prepared, or None (the report then makes it all itself)."""
+        self._thread.join(self._timeout)
+        prepared = None if self._thread.is_alive() else self._prepared
+        if prepared is not None:
+            prepared.notes += self._notes
+        return prepared
+
+    def close(self) -> None:
+        self._guarded.close()
+
+
 class ScenarioNode(Node):
     """The ``scenario_runner`` node (see the module docstring)."""
 
@@ -327,6 +432,7 @@ class ScenarioNode(Node):
         self.declare_parameter("start_timeout", 120.0)
         self.declare_parameter("synthesis_margin", 15.0)
         self.declare_parameter("record_mcap", True)
+        self.declare_parameter("command_started", 0.0)
         self._timeline_pub = self.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
         self.create_subscription(
             Float64MultiArray, RECORD_TOPIC, self._on_record, RECORD_QOS, raw=True
@@ -357,6 +463,7 @@ class ScenarioNode(Node):
         self._controller_final: dict | None = None
         self._spool: RecordSpool | None = None
         self.report_path: Path | None = None
+        self._ready = time.time()
 
     # --- callbacks (executor thread) -------------------------------------------------------
 
@@ -414,11 +521,14 @@ class ScenarioNode(Node):
         return self.get_parameter(name).value
 
     def _wait_future(self, future, timeout: float):
+        done = threading.Event()  # set from the executor thread: no polling delay
+        future.add_done_callback(lambda _: done.set())
         deadline = time.monotonic() + timeout
         while not future.done():
-            if self._abort.is_set() or time.monotonic() > deadline:
+            remaining = deadline - time.monotonic()
+            if self._abort.is_set() or remaining <= 0:
                 return None
-            time.sleep(0.002)
+            done.wait(min(remaining, 0.05))
         return future.result()
 
     def _wait_service(self, client, timeout: float) -> bool:
@@ -429,54 +539,93 @@ class ScenarioNode(Node):
             time.sleep(0.02)
         return True
 
-    def _set_parameters(self, node: str, values: dict[str, Any], timeout: float) -> str | None:
-        """Set a node's parameters at once; None on success, else why not."""
-        client = self._parameter_clients[node]
-        if not self._wait_service(client, timeout):
-            return f"{client.srv_name} is not available within {timeout:g} s (is {node} running?)"
-        request = SetParametersAtomically.Request(parameters=parameter_messages(values))
+    def _set_parameters(self, requests: dict[str, dict[str, Any]], timeout: float) -> str | None:
+        """Set each node's parameters at once (the nodes in parallel); None on success, else
+        why not."""
+        pending = {
+            node: SetParametersAtomically.Request(parameters=parameter_messages(values))
+            for node, values in requests.items()
+        }
         # Right after discovery a reply can be lost (the service's "failed to send response":
         # this client's reply reader not matched yet). Setting the same values again is
-        # harmless, so the request is repeated every few seconds until the timeout.
+        # harmless, so a request without an answer is repeated, after 0.25 s, then twice as
+        # long each time, until the timeout.
         deadline = time.monotonic() + timeout
-        response = None
-        while response is None and not self._abort.is_set():
+        retry = _REPLY_RETRY
+        while pending and not self._abort.is_set():
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 break
-            attempt = client.call_async(request)
-            response = self._wait_future(attempt, min(_REPLY_RETRY, remaining))
-            if response is None:
-                client.remove_pending_request(attempt)
-        if response is None:
+            attempts = {
+                node: self._parameter_clients[node].call_async(request)
+                for node, request in pending.items()
+            }
+            wait_until = time.monotonic() + min(retry, remaining)
+            for node, attempt in attempts.items():
+                response = self._wait_future(attempt, max(wait_until - time.monotonic(), 0.0))
+                if response is None:
+                    self._parameter_clients[node].remove_pending_request(attempt)
+                    continue
+                del pending[node]
+                if not response.result.successful:
+                    return f"{node} refused the experiment's parameters: {response.result.reason}"
+            retry = min(2 * retry, _REPLY_RETRY_MAX)
+        for node in pending:
+            client = self._parameter_clients[node]
             return f"{client.srv_name} did not answer within {timeout:g} s"
-        if not response.result.successful:
-            return f"{node} refused the experiment's parameters: {response.result.reason}"
         return None
 
     def run(self) -> RunOutcome:
         """Run the experiment and write the report; returns the outcome."""
-        started = time.monotonic()
+        process_start = process_started()
+        command_started = float(self._parameter("command_started")) or process_start
+        wall: dict[str, float] = {}  # in the order of WALL_STAGES
+        if command_started < process_start:
+            wall["command_startup"] = process_start - command_started
+        wall["scenario_startup"] = max(self._ready - process_start, 0.0)
         name = str(self._parameter("experiment"))
         report_dir = str(self._parameter("report_dir")) or default_report_dir(name)
-        wall: dict[str, float] = {}
         experiment = None
         recorder = None
+        ahead = None
+        at = time.monotonic()
         try:
             experiment = load_experiment(name)
         except ExperimentError as exc:
             outcome = RunOutcome(FAILED, str(exc))
         else:
+            wall["experiment"] = time.monotonic() - at
+            limit = experiment.controller.synthesis_timeout + float(
+                self._parameter("synthesis_margin")
+            )
+            ahead = _ReportAhead(experiment, report_dir, limit)
             outcome, recorder = self._run(experiment, wall, report_dir)
-        wall["total"] = time.monotonic() - started
         outcome.wall_time = wall
         outcome.diagnostics = list(self._diagnostics)
         recording = None
         if recorder is not None and recorder.rows > 0:
             recording = recorder.recording(outcome.reason if outcome.status == TRIPPED else None)
-        self.report_path = write_report(report_dir, experiment, recording, outcome, name)
-        if self._tap is not None:
-            self._write_mcap(self.report_path / "run.mcap", recorder)
+        prepared = None
+        try:
+            if ahead is not None and outcome.design is not None:
+                ahead.draw_time_response(report_dir, experiment, recording)
+            mcap = None
+            if self._tap is not None:  # before the report, so that its time is in the report
+                at = time.monotonic()
+                mcap = self._write_mcap(Path(report_dir) / "run.mcap", recorder)
+                wall["mcap"] = time.monotonic() - at
+            if ahead is not None and outcome.design is not None:
+                at = time.monotonic()
+                prepared = ahead.result()
+                wall["figures"] = time.monotonic() - at  # the child's work not overlapped
+            self.report_path = write_report(
+                report_dir, experiment, recording, outcome, name, prepared, command_started
+            )
+        finally:
+            if ahead is not None:
+                ahead.close()
+        if mcap is not None:
+            add_note(self.report_path, mcap)
         if self._spool is not None:  # the report holds what it held
             self._spool.close()
             self._spool.path.unlink(missing_ok=True)
@@ -488,8 +637,10 @@ class ScenarioNode(Node):
         )
         return outcome
 
-    def _write_mcap(self, path: Path, recorder: _Recorder | None) -> None:
+    def _write_mcap(self, path: Path, recorder: _Recorder | None) -> str:
+        """Write the run's MCAP file; returns the report's note about it."""
         tap, self._tap = self._tap, None
+        path.parent.mkdir(parents=True, exist_ok=True)
         streams = sample_rate_messages(recorder, self._layout) if recorder is not None else []
         log = McapLog(path)
         count = 0
@@ -497,27 +648,37 @@ class ScenarioNode(Node):
             log.write(topic, message_type, data, stamp)
             count += 1
         log.close()
-        add_note(
-            path.parent,
+        return (
             f"every topic of the run is in {path.name} ({count} messages, ROS 2 schemas: "
             "PlotJuggler and Foxglove open it, ros2 bag play replays it); the sample-rate "
             f"topics {MEASUREMENT_TOPIC}, {CONTROL_TOPIC} and {STATE_TOPIC} are written from "
             f"the plant's {RECORD_TOPIC} blocks, with the names, values and stamps the plant "
-            "and the controller published, at the wall time the plant applied each sample",
+            "and the controller published, at the wall time the plant applied each sample"
         )
 
     def _run(
         self, experiment: Experiment, wall: dict, report_dir: str
     ) -> tuple[RunOutcome, _Recorder | None]:
         start_timeout = float(self._parameter("start_timeout"))
-        t0 = time.monotonic()
-        for node, values in (
-            (PLANT_NODE, plant_parameters_of(experiment)),
-            (CONTROLLER_NODE, controller_parameters_of(experiment)),
-        ):
-            problem = self._set_parameters(node, values, start_timeout)
-            if problem is not None:
+        t0 = time.monotonic()  # discovery: what remains of the other nodes' start-up
+        for node, client in self._parameter_clients.items():
+            if not self._wait_service(client, start_timeout - (time.monotonic() - t0)):
+                problem = (
+                    f"{client.srv_name} is not available within {start_timeout:g} s "
+                    f"(is {node} running?)"
+                )
                 return RunOutcome(FAILED, self._abort_reason or problem), None
+        wall["discovery"] = time.monotonic() - t0
+        t0 = time.monotonic()
+        problem = self._set_parameters(
+            {
+                PLANT_NODE: plant_parameters_of(experiment),
+                CONTROLLER_NODE: controller_parameters_of(experiment),
+            },
+            start_timeout,
+        )
+        if problem is not None:
+            return RunOutcome(FAILED, self._abort_reason or problem), None
         wall["parameters"] = time.monotonic() - t0
 
         t0 = time.monotonic()
