@@ -306,17 +306,33 @@ def closed_loop(gp: GeneralizedPlant, controller: ct.StateSpace) -> ct.StateSpac
 
 
 def _closed_loop_matrices(b: dict, Ak, Bk, Ck, Dk):
-    # u = Ck xk + Dk y with y = C2 x + D21 w + D22 u  ->  solve for u.
-    gain = np.linalg.inv(np.eye(Dk.shape[0]) - Dk @ b["D22"])
-    Du_x = gain @ Dk @ b["C2"]
-    Du_xk = gain @ Ck
-    Du_w = gain @ Dk @ b["D21"]
-    Cy_x = b["C2"] + b["D22"] @ Du_x
-    Cy_xk = b["D22"] @ Du_xk
-    Dy_w = b["D21"] + b["D22"] @ Du_w
-    A = np.block([[b["A"] + b["B2"] @ Du_x, b["B2"] @ Du_xk], [Bk @ Cy_x, Ak + Bk @ Cy_xk]])
-    B = np.vstack([b["B1"] + b["B2"] @ Du_w, Bk @ Dy_w])
-    C = np.hstack([b["C1"] + b["D12"] @ Du_x, b["D12"] @ Du_xk])
+    # u = Ck xk + Dk y with y = C2 x + D21 w + D22 u  ->  solve for u. Assembled in place: this
+    # runs at every level of the gamma search, where np.block's checks cost more than the
+    # products of these small matrices.
+    n, nk = b["A"].shape[0], Ak.shape[0]
+    A = np.empty((n + nk, n + nk))
+    B = np.empty((n + nk, b["B1"].shape[1]))
+    C = np.empty((b["C1"].shape[0], n + nk))
+    if b["D22"].any():
+        gain = np.linalg.inv(np.eye(Dk.shape[0]) - Dk @ b["D22"])
+        Du_x = gain @ Dk @ b["C2"]
+        Du_xk = gain @ Ck
+        Du_w = gain @ Dk @ b["D21"]
+        A[n:, :n] = Bk @ (b["C2"] + b["D22"] @ Du_x)
+        A[n:, n:] = Ak + Bk @ (b["D22"] @ Du_xk)
+        B[n:] = Bk @ (b["D21"] + b["D22"] @ Du_w)
+    else:  # the usual generalized plant: the measurement does not feed through from u
+        Du_x = Dk @ b["C2"]
+        Du_xk = Ck
+        Du_w = Dk @ b["D21"]
+        A[n:, :n] = Bk @ b["C2"]
+        A[n:, n:] = Ak
+        B[n:] = Bk @ b["D21"]
+    A[:n, :n] = b["A"] + b["B2"] @ Du_x
+    A[:n, n:] = b["B2"] @ Du_xk
+    B[:n] = b["B1"] + b["B2"] @ Du_w
+    C[:, :n] = b["C1"] + b["D12"] @ Du_x
+    C[:, n:] = b["D12"] @ Du_xk
     D = b["D11"] + b["D12"] @ Du_w
     return A, B, C, D
 
