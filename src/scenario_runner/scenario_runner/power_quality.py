@@ -16,6 +16,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from hinf_controller.design import DesignError, design_controller_guarded
 from inverter_plant.serialization import json_safe
@@ -23,7 +24,12 @@ from inverter_plant.thd import thd
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.experiment import Experiment, load_experiment
 from scenario_runner.metrics import experiment_metrics
+from scenario_runner.outcome import ANOMALOUS, FINISHED, RunOutcome
 
+#: THD needs extra in-process runs; runs longer than this (simulated seconds) are not repeated.
+THD_MAX_SIMULATED_S = 2.0
+#: The plant's main current, measured for THD beside the experiment's output.
+MAIN_CURRENT = {"grid_forming": "i", "lcl_grid_following": "i_g"}
 ANALYSIS_CYCLES = 3  # the last three grid cycles of a run: steady state after the last step
 
 
@@ -113,6 +119,127 @@ COLUMNS = (
     "saturated_samples",
     "note",
 )
+
+
+def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=None) -> dict:
+    """THD of the output (and main current) on the averaged and the switched model.
+
+    The recorded run gives its own implementation; an in-process run of the same experiment gives
+    the other. A switched run without a ripple-resolved waveform (a ROS recording) is repeated in
+    process with the waveform recorded.
+
+    Parameters
+    ----------
+    experiment : Experiment
+    recording : Recording
+    design : ControllerDesign
+    ahead : dict, optional
+        Implementation to its :func:`simulated_thd`, computed beforehand (the scenario node's
+        :class:`scenario_runner.report.PreparedReport`); the others are simulated here.
+
+    Returns
+    -------
+    dict
+        ``signals``, ``averaged`` and ``switched`` (signal -> THD figures), ``sources`` (where each
+        implementation's run came from), ``switched_saturated_samples`` and ``notes``.
+    """
+    own = experiment.implementation.implementation
+    result: dict[str, Any] = {
+        "signals": thd_signals(experiment),
+        "sources": {},
+        "averaged": None,
+        "switched": None,
+        "switched_saturated_samples": None,
+        "notes": [],
+    }
+    plant = recording.plant
+    has_waveform = own == "averaged" or bool(getattr(plant, "record_waveform", False))
+    order = (own, *(i for i in ("averaged", "switched") if i != own)) if has_waveform else None
+    for implementation in order or ("averaged", "switched"):
+        if implementation == own and has_waveform:
+            entry = _thd_of_run(experiment, recording, "the recorded run", implementation)
+        elif ahead is not None and implementation in ahead:
+            entry = ahead[implementation]
+        else:
+            entry = simulated_thd(experiment, design, implementation)
+        result["sources"][implementation] = entry["source"]
+        if implementation == "switched":
+            result["switched_saturated_samples"] = entry["saturated"]
+        result["notes"] += entry["notes"]
+        result[implementation] = entry["figures"]
+    saturated = result["switched_saturated_samples"]
+    if saturated:
+        result["notes"].append(f"the switched run saturated the bridge on {saturated} samples")
+    return result
+
+
+def thd_signals(experiment: Experiment) -> list[str]:
+    """The signals whose THD a report gives: the output and the plant's main current."""
+    signals = [experiment.output]
+    current = MAIN_CURRENT.get(experiment.controller.plant)
+    if current and current not in signals:
+        signals.append(current)
+    return signals
+
+
+def simulated_thd(experiment: Experiment, design, implementation: str) -> dict:
+    """The THD figures of an in-process run of the experiment on `implementation`.
+
+    Returns
+    -------
+    dict
+        ``figures`` (signal -> THD figures; None if the run tripped), ``source``,
+        ``saturated`` (switched: samples the bridge saturated) and ``notes``.
+    """
+    variant = experiment.with_implementation(
+        implementation=implementation, record_waveform=implementation == "switched"
+    )
+    return _thd_of_run(variant, simulate(variant, design), "in-process simulation", implementation)
+
+
+def _thd_of_run(variant: Experiment, run: Recording, source: str, implementation: str) -> dict:
+    entry: dict[str, Any] = {"figures": None, "source": source, "saturated": None, "notes": []}
+    if implementation == "switched":
+        entry["saturated"] = int(getattr(run.plant, "saturated_samples", 0))
+    if run.trip_reason is not None:
+        entry["notes"].append(f"the {implementation} run ({source}) tripped: {run.trip_reason}")
+        return entry
+    figures = {}
+    for signal in thd_signals(variant):
+        try:
+            measured = run_thd(run, variant, signal)
+        except ValueError as exc:
+            entry["notes"].append(f"{implementation} THD of {signal}: {exc}")
+            continue
+        figures[signal] = {
+            "thd": measured.thd,
+            "thd_switching": measured.thd_switching,
+            "fundamental": measured.fundamental,
+        }
+    entry["figures"] = figures
+    return entry
+
+
+def thd_if_applicable(
+    experiment: Experiment, recording: Recording | None, outcome: RunOutcome, design, ahead=None
+) -> tuple[dict | None, str]:
+    """The THD comparison, or None and why not ("" for DC runs, where it does not apply)."""
+    if experiment.frequency_hz <= 0:
+        return None, ""
+    if outcome.status not in (FINISHED, ANOMALOUS) or recording is None or recording.trip_reason:
+        return None, f"no THD: the run {outcome.status} before the end of its timeline"
+    simulated = experiment.timeline.end_sample * experiment.sample_time
+    if simulated > THD_MAX_SIMULATED_S:
+        return None, (
+            f"no THD: the run simulates {simulated:g} s, more than the {THD_MAX_SIMULATED_S:g} s "
+            "an in-process repeat on the other implementation is allowed"
+        )
+    if design is None:
+        return None, "no THD: no design to repeat the run with"
+    try:
+        return thd_comparison(experiment, recording, design, ahead), ""
+    except Exception as exc:
+        return None, f"no THD: {type(exc).__name__}: {exc}"
 
 
 def variant_row(experiment: Experiment, variant: str, changes: dict, implementation: str) -> dict:
