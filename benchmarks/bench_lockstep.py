@@ -187,6 +187,12 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=3, help="interleaved repetitions")
     parser.add_argument("--rounds", type=int, default=20000, help="ping-pong round trips")
     parser.add_argument("--all-executors", action="store_true", help="also SingleThreaded")
+    parser.add_argument(
+        "--stacks",
+        default="ring,placed,composed",
+        help="which stacks, with their floors: ring (plant and controller on one CPU), placed "
+        "(--no-pin), composed (default: all three)",
+    )
     parser.add_argument("--pingpong-role", choices=("ping", "pong", "both"), help=argparse.SUPPRESS)
     parser.add_argument("--serialized", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -212,7 +218,8 @@ def main() -> int:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     print(f"experiment {args.experiment}, {args.end_time:g} s simulated, domain "
-          f"{env['ROS_DOMAIN_ID']}, {os.cpu_count()} CPUs, {args.repeat} repetitions")  # fmt: skip
+          f"{env['ROS_DOMAIN_ID']}, {os.cpu_count()} CPUs, {args.repeat} repetitions, "
+          f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
     pinned = cpu_placement() is not None
     stacks = [  # label, run_experiment options, executor
         ("3 processes, ring on one CPU", [], "events"),
@@ -235,6 +242,14 @@ def main() -> int:
     if not pinned:  # one CPU: nothing to pin
         stacks = [s for s in stacks if "one CPU" not in s[0]]
         floors = [f for f in floors if not f[3]]
+    chosen = set(args.stacks.split(","))
+    kinds = {"ring": ("one CPU",), "placed": ("placed",), "composed": ("composed", "1 process")}
+    unknown = chosen - set(kinds)
+    if unknown:
+        parser.error(f"--stacks: unknown {sorted(unknown)}; choose from {sorted(kinds)}")
+    words = [word for kind in chosen for word in kinds[kind]]
+    stacks = [s for s in stacks if any(word in s[0] for word in words)]
+    floors = [f for f in floors if any(word in f[0] for word in words)]
     results: dict[str, list[float]] = {}
     for repetition in range(args.repeat):
         print(f"repetition {repetition + 1}:")
@@ -250,7 +265,8 @@ def main() -> int:
             figures = bench_stack(run_env, experiment, options, label.replace(" ", "_"))
             results.setdefault(label, []).append(figures["samples_per_second"])
             print(
-                f"  {label:38s} {figures['samples_per_second']:10.0f} samples/s "
+                f"  {label:38s} {figures['samples_per_second']:10.0f} samples/s, load "
+                f"{os.getloadavg()[0]:.1f} "
                 f"({figures['samples']} samples, run {figures['run_s']:.2f} s, whole command "
                 f"{figures['command_s']:.1f} s)"
             )

@@ -193,6 +193,12 @@ class GuardedProcess:
             raise ComputationFailed(message, exception_type)
         return payload
 
+    @property
+    def pid(self) -> int | None:
+        """The child's process id while it is alive (e.g. to move it to other CPUs), else None."""
+        process = self._process
+        return process.pid if process is not None and process.is_alive() else None
+
     def kill(self) -> None:
         """End the child now (if there is one) and reap it."""
         if self._process is not None:

@@ -39,6 +39,7 @@ import functools
 import heapq
 import json
 import math
+import os
 import struct
 import sys
 import threading
@@ -352,9 +353,9 @@ class _ReportAhead:
 
     At the start of a run the child re-makes the design and draws its figures and the THD
     repeats (:func:`scenario_runner.report.prepare_report`), while the plant and the
-    controller start, synthesize and run; after the run it draws the time response
-    (:func:`scenario_runner.report.draw_time_response`) while this process writes the MCAP
-    file.
+    controller start, synthesize and run; after the run it may use every CPU (the run's is
+    free) and draws the time response (:func:`scenario_runner.report.draw_time_response`)
+    while this process writes the MCAP file.
     """
 
     def __init__(self, experiment: Experiment, folder: str, timeout: float):
@@ -409,6 +410,17 @@ class _ReportAhead:
         if prepared is not None:
             prepared.notes += self._notes
         return prepared
+
+    def release_cpus(self) -> None:
+        """Let the child use every CPU this command may use (the run is over: the CPU that
+        ``run_experiment`` kept for the plant and the controller is free)."""
+        pid = self._guarded.pid
+        if pid is None:
+            return
+        try:
+            os.sched_setaffinity(pid, os.sched_getaffinity(os.getppid()))
+        except OSError:  # the parent gone, or CPUs this process may not use: stay
+            pass
 
     def close(self) -> None:
         self._guarded.close()
@@ -593,6 +605,7 @@ class ScenarioNode(Node):
             )
             ahead = _ReportAhead(experiment, report_dir, limit)
             outcome, recorder = self._run(experiment, wall, report_dir)
+            ahead.release_cpus()
         outcome.wall_time = wall
         outcome.diagnostics = list(self._diagnostics)
         recording = None
