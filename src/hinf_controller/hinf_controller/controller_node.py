@@ -184,6 +184,8 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._control_pub = self.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
+        # Per sample: the serialized bytes' publish without rclpy's wrapper (see the plant node).
+        self._publish_control_bytes = self._control_pub.handle.publish_raw
         self._synthesis_pub = self.create_publisher(String, SYNTHESIS_TOPIC, LATCHED_QOS)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
@@ -340,7 +342,9 @@ class ControllerNode(Node):
             self._reported = 0
             self._waiting_start = None
         run.expected = sample + 1
-        self._control_pub.publish(run.control.encode_stamped(sample, output, codec.stamp_of(data)))
+        self._publish_control_bytes(
+            run.control.encode_stamped(sample, output, codec.stamp_of(data))
+        )
         self._last_output = output
         self._last_measurement = measurement
         self._last_sample = sample

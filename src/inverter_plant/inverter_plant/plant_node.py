@@ -336,6 +336,10 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._measurement_pub = self.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+        # The per-sample publish of serialized bytes, without rclpy's Publisher.publish around
+        # it (a type check and a hold on the handle against destruction, which happens here
+        # only after spinning stopped).
+        self._publish_measurement_bytes = self._measurement_pub.handle.publish_raw
         self._state_pub = self.create_publisher(JointState, STATE_TOPIC, STREAM_QOS)
         self._record_pub = self.create_publisher(Float64MultiArray, RECORD_TOPIC, RECORD_QOS)
         self._event_pub = self.create_publisher(String, EVENT_TOPIC, EVENT_QOS)
@@ -458,7 +462,7 @@ class PlantNode(Node):
         if not all(map(math.isfinite, measurement)):
             run.loop.trip(f"non-finite measurement at sample {sample}")
             return False
-        self._measurement_pub.publish(
+        self._publish_measurement_bytes(
             run.measurement.encode(sample, measurement, sample, run.sample_time)
         )
         if sample % run.clock_every == 0:
