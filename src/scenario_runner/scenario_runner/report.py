@@ -7,8 +7,10 @@
   summary, the outcome (finished, tripped or failed, with the reason), the sample anomalies
   both nodes reported, and the wall times;
 - ``summary.md``: the same in a few lines;
-- ``figures/``: the time response of the run and the figures of its design (re-made in process:
-  the synthesis is deterministic, so it is the design the controller node made);
+- ``figures/``: the time response of the run and the figures of its design (re-made in a
+  child process: the synthesis is deterministic, so it is the design the controller node made;
+  the scenario node has it made, with its figures and the THD repeats, while the run goes:
+  :func:`prepare_report`);
 - ``report.md``: the page an engineer reads: outcome, parameters, segment metrics (with the rise
   time), design figures, the THD of AC runs on the averaged and the switched model side by side
   (the other implementation is simulated in process), and the figures embedded.
