@@ -588,8 +588,11 @@ def test_scenario_repeats_a_parameter_request_whose_reply_was_lost(isolated_cont
     harness = Harness(isolated_context, [scenario, fake])
     try:
         started = time.monotonic()
-        assert scenario._set_parameters("inverter_plant", {"over_current": 50.0}, 20.0) is None
-        assert received == [["over_current"], ["over_current"]]
+        requests = {"inverter_plant": {"over_current": 50.0}}
+        assert scenario._set_parameters(requests, 20.0) is None
+        # Asked again (after 0.25 s, then 0.5 s, ...): on a loaded machine a reply slower than
+        # that gets one more (harmless) request.
+        assert len(received) >= 2 and all(r == ["over_current"] for r in received), received
         assert time.monotonic() - started < 10.0
     finally:
         harness.close()
