@@ -10,7 +10,9 @@ passed to :meth:`hinf_controller.discrete_controller.DiscreteController.step`. T
 described in ``docs/protocol.md``.
 
 Extra parameter: ``synthesize_on_start`` (bool, default true) designs a controller from the
-start-up parameters as soon as the node spins.
+start-up parameters as soon as the node spins. A service request made while the parameters are
+those of the design in place, or of the one running, is answered with that design (the
+synthesis is deterministic; python-control itself is loaded with the first design).
 
 A new design replaces the running controller between two samples, started with
 ``bumpless_start(last_output, last_measurement)`` so that the control output does not jump;
@@ -43,7 +45,7 @@ import math
 import sys
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -57,7 +59,6 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from hinf_controller.config import ConfigError, ControllerConfig
-from hinf_controller.design import ControllerDesign, DesignError, design_controller_guarded
 from hinf_controller.operating_set import OperatingSet
 from inverter_plant.cdr_codec import MessageError, NamedArray
 from inverter_plant.node_runtime import run_node
@@ -81,6 +82,9 @@ from inverter_plant.ros_names import (
     SYNTHESIZE_SERVICE,
 )
 from inverter_plant.serialization import json_safe
+
+if TYPE_CHECKING:  # python-control loads with the first design, not at start-up
+    from hinf_controller.design import ControllerDesign
 
 #: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
 CONFIG_FIELDS = tuple(
@@ -180,6 +184,8 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._control_pub = self.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
+        # Per sample: the serialized bytes' publish without rclpy's wrapper (see the plant node).
+        self._publish_control_bytes = self._control_pub.handle.publish_raw
         self._synthesis_pub = self.create_publisher(String, SYNTHESIS_TOPIC, LATCHED_QOS)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
@@ -194,6 +200,7 @@ class ControllerNode(Node):
         self._lock = threading.Lock()
         self._active: _Active | None = None
         self._running: Future | None = None
+        self._running_config: ControllerConfig | None = None
         self._queued = False
         self._last_output: np.ndarray | None = None
         self._last_measurement: np.ndarray | None = None
@@ -335,7 +342,9 @@ class ControllerNode(Node):
             self._reported = 0
             self._waiting_start = None
         run.expected = sample + 1
-        self._control_pub.publish(run.control.encode_stamped(sample, output, codec.stamp_of(data)))
+        self._publish_control_bytes(
+            run.control.encode_stamped(sample, output, codec.stamp_of(data))
+        )
         self._last_output = output
         self._last_measurement = measurement
         self._last_sample = sample
@@ -389,11 +398,24 @@ class ControllerNode(Node):
         self.start_synthesis("synthesize_on_start")
 
     def _on_synthesize(self, request, response):
-        """Start a design; answered by `_answer_deferred` once it is in place (or failed)."""
+        """Start a design; answered by `_answer_deferred` once it is in place (or failed).
+
+        When the design in place, or the one running, comes from the current parameters, it
+        is the answer: the synthesis is deterministic, so designing again would only repeat
+        it (the scenario's request right after the start-up design, on the same values).
+        """
+        try:
+            config = self.config
+        except ConfigError:
+            config = None  # start_synthesis answers with the reason
         if self._running is not None:
-            # A design is running (from older parameters, maybe): answer with the next one.
-            self._queued = True
+            if config is None or config != self._running_config:
+                self._queued = True  # from older parameters: answer with the next one
             return _DEFERRED
+        active = self._active
+        if active is not None and config is not None and config == active.config:
+            response.success, response.message = True, _json(active.summary)
+            return response
         future = self.start_synthesis("service")
         if future.done():  # refused at once (invalid parameters)
             response.success, response.message = future.result()
@@ -439,6 +461,7 @@ class ControllerNode(Node):
             future.set_result((False, _json({"error": str(exc)})))
             return future
         self._running = future
+        self._running_config = config
         future.add_done_callback(self._answer_deferred)
         worker = threading.Thread(
             target=self._synthesis_worker,
@@ -450,6 +473,8 @@ class ControllerNode(Node):
         return future
 
     def _synthesis_worker(self, config: ControllerConfig, future: Future, trigger: str) -> None:
+        from hinf_controller.design import DesignError, design_controller_guarded
+
         started = time.monotonic()
         try:
             design: ControllerDesign | str = design_controller_guarded(config)

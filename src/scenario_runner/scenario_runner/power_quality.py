@@ -223,12 +223,21 @@ COLUMNS = (
 )
 
 
-def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict:
+def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=None) -> dict:
     """THD of the output (and main current) on the averaged and the switched model.
 
     The recorded run gives its own implementation; an in-process run of the same experiment gives
     the other. A switched run without a ripple-resolved waveform (a ROS recording) is repeated in
     process with the waveform recorded.
+
+    Parameters
+    ----------
+    experiment : Experiment
+    recording : Recording
+    design : ControllerDesign
+    ahead : dict, optional
+        Implementation to its :func:`simulated_thd`, computed beforehand (the scenario node's
+        :class:`scenario_runner.report.PreparedReport`); the others are simulated here.
 
     Returns
     -------
@@ -238,63 +247,90 @@ def thd_comparison(experiment: Experiment, recording: Recording, design) -> dict
         non-linear load, ``compliance`` (implementation -> :func:`harmonic_compliance` of the
         output).
     """
-    signals = [experiment.output]
-    current = MAIN_CURRENT.get(experiment.controller.plant)
-    if current and current not in signals:
-        signals.append(current)
     own = experiment.implementation.implementation
     result: dict[str, Any] = {
-        "signals": signals,
+        "signals": thd_signals(experiment),
         "sources": {},
         "averaged": None,
         "switched": None,
         "switched_saturated_samples": None,
         "notes": [],
     }
-    runs = {}
     plant = recording.plant
     has_waveform = own == "averaged" or bool(getattr(plant, "record_waveform", False))
-    if has_waveform:
-        runs[own] = (experiment, recording, "the recorded run")
-    for implementation in ("averaged", "switched"):
-        if implementation in runs:
-            continue
-        variant = experiment.with_implementation(
-            implementation=implementation, record_waveform=implementation == "switched"
-        )
-        runs[implementation] = (variant, simulate(variant, design), "in-process simulation")
-    for implementation, (variant, run, source) in runs.items():
-        result["sources"][implementation] = source
+    order = (own, *(i for i in ("averaged", "switched") if i != own)) if has_waveform else None
+    for implementation in order or ("averaged", "switched"):
+        if implementation == own and has_waveform:
+            entry = _thd_of_run(experiment, recording, "the recorded run", implementation)
+        elif ahead is not None and implementation in ahead:
+            entry = ahead[implementation]
+        else:
+            entry = simulated_thd(experiment, design, implementation)
+        result["sources"][implementation] = entry["source"]
         if implementation == "switched":
-            result["switched_saturated_samples"] = int(getattr(run.plant, "saturated_samples", 0))
-        if run.trip_reason is not None:
-            result["notes"].append(
-                f"the {implementation} run ({source}) tripped: {run.trip_reason}"
-            )
-            continue
-        figures = {}
-        for signal in signals:
-            try:
-                measured = run_thd(run, variant, signal)
-            except ValueError as exc:
-                result["notes"].append(f"{implementation} THD of {signal}: {exc}")
-                continue
-            figures[signal] = {
-                "thd": measured.thd,
-                "thd_switching": measured.thd_switching,
-                "fundamental": measured.fundamental,
-            }
-            if signal == experiment.output and experiment.implementation.nonlinear_load != "none":
-                result.setdefault("compliance", {})[implementation] = harmonic_compliance(measured)
-        result[implementation] = figures
+            result["switched_saturated_samples"] = entry["saturated"]
+        result["notes"] += entry["notes"]
+        result[implementation] = entry["figures"]
+        if entry.get("compliance") is not None:
+            result.setdefault("compliance", {})[implementation] = entry["compliance"]
     saturated = result["switched_saturated_samples"]
     if saturated:
         result["notes"].append(f"the switched run saturated the bridge on {saturated} samples")
     return result
 
 
+def thd_signals(experiment: Experiment) -> list[str]:
+    """The signals whose THD a report gives: the output and the plant's main current."""
+    signals = [experiment.output]
+    current = MAIN_CURRENT.get(experiment.controller.plant)
+    if current and current not in signals:
+        signals.append(current)
+    return signals
+
+
+def simulated_thd(experiment: Experiment, design, implementation: str) -> dict:
+    """The THD figures of an in-process run of the experiment on `implementation`.
+
+    Returns
+    -------
+    dict
+        ``figures`` (signal -> THD figures; None if the run tripped), ``source``,
+        ``saturated`` (switched: samples the bridge saturated), ``notes`` and, with a
+        non-linear load, ``compliance`` (:func:`harmonic_compliance` of the output).
+    """
+    variant = experiment.with_implementation(
+        implementation=implementation, record_waveform=implementation == "switched"
+    )
+    return _thd_of_run(variant, simulate(variant, design), "in-process simulation", implementation)
+
+
+def _thd_of_run(variant: Experiment, run: Recording, source: str, implementation: str) -> dict:
+    entry: dict[str, Any] = {"figures": None, "source": source, "saturated": None, "notes": []}
+    if implementation == "switched":
+        entry["saturated"] = int(getattr(run.plant, "saturated_samples", 0))
+    if run.trip_reason is not None:
+        entry["notes"].append(f"the {implementation} run ({source}) tripped: {run.trip_reason}")
+        return entry
+    figures = {}
+    for signal in thd_signals(variant):
+        try:
+            measured = run_thd(run, variant, signal)
+        except ValueError as exc:
+            entry["notes"].append(f"{implementation} THD of {signal}: {exc}")
+            continue
+        figures[signal] = {
+            "thd": measured.thd,
+            "thd_switching": measured.thd_switching,
+            "fundamental": measured.fundamental,
+        }
+        if signal == variant.output and variant.implementation.nonlinear_load != "none":
+            entry["compliance"] = harmonic_compliance(measured)
+    entry["figures"] = figures
+    return entry
+
+
 def thd_if_applicable(
-    experiment: Experiment, recording: Recording | None, outcome: RunOutcome, design
+    experiment: Experiment, recording: Recording | None, outcome: RunOutcome, design, ahead=None
 ) -> tuple[dict | None, str]:
     """The THD comparison, or None and why not ("" for DC runs, where it does not apply)."""
     if experiment.frequency_hz <= 0:
@@ -310,7 +346,7 @@ def thd_if_applicable(
     if design is None:
         return None, "no THD: no design to repeat the run with"
     try:
-        return thd_comparison(experiment, recording, design), ""
+        return thd_comparison(experiment, recording, design, ahead), ""
     except Exception as exc:
         return None, f"no THD: {type(exc).__name__}: {exc}"
 
