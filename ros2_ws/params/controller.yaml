@@ -23,4 +23,13 @@ hinf_controller:
     pi_bandwidth: 628.3185307179587
     icov_omega_i: 12566.370614359172
     icov_omega_v: 1256.6370614359173
+    operating_set:                 # what the robustness analysis covers (OperatingSet)
+      inverter_inductance_tolerance: 0.2   # relative, L_i
+      capacitance_tolerance: 0.2           # relative, C
+      grid_inductance_tolerance: 0.5       # relative, L_g
+      resistance_tolerance: 0.0            # relative, R_i and R_g
+      load_conductance_min: 0.0            # S (0: open circuit)
+      load_conductance_max: 0.2            # S (5 ohm)
+      delay_samples_min: 1
+      delay_samples_max: 1
     synthesize_on_start: true

@@ -1,5 +1,6 @@
-# Parameters of the inverter_plant node (standard --params-file format). The scenario node
-# overwrites the plant, implementation, protection and delay values from the experiment file before each run;
+# Parameters of the inverter_plant node (standard --params-file format): the fields of
+# inverter_plant.config.PlantConfig with its defaults, then the node's own (a test checks both).
+# The scenario node overwrites the PlantConfig values from the experiment file before each run;
 # mode, deadline_policy, real_time_factor, controller_timeout and clock_period are only set here.
 inverter_plant:
   ros__parameters:

@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 from hinf_controller.operating_set import OperatingSet, OperatingSetError
 from hinf_controller.weights import Weight, WeightError, parse_weight
+from inverter_plant.config import parameter_class
 from inverter_plant.models import PLANT_KINDS, make_plant
-from inverter_plant.parameters import LclParameters, LFilterParameters
+from inverter_plant.parameters import LclParameters
 
 if TYPE_CHECKING:
     from hinf_controller.generalized_plant import ProblemWeights
@@ -33,8 +34,7 @@ class ConfigError(ValueError):
 
 def plant_parameters(kind: str, overrides: dict[str, Any] | None = None):
     """The plant parameter object of a plant kind, with overrides applied and validated."""
-    cls = LFilterParameters if kind == "l_filter" else LclParameters
-    return cls.from_mapping(dict(overrides or {}))
+    return parameter_class(kind).from_mapping(dict(overrides or {}))
 
 
 def weight_constants(parameters) -> dict[str, float]:
@@ -249,3 +249,10 @@ class ControllerConfig:
             control=parsed("Wu", self.control_weight),
             disturbance=parsed("Wd", self.disturbance_weight),
         )
+
+
+#: ControllerConfig fields that are ROS parameters of their own (``plant_parameters`` and
+#: ``operating_set`` are split into ``plant_parameters.<name>`` and ``operating_set.<name>``).
+CONFIG_FIELDS = tuple(
+    f.name for f in fields(ControllerConfig) if f.name not in ("plant_parameters", "operating_set")
+)

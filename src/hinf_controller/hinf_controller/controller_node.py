@@ -56,7 +56,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hinf_controller.config import ConfigError, ControllerConfig
+from hinf_controller.config import CONFIG_FIELDS, ConfigError, ControllerConfig
 from hinf_controller.design import ControllerDesign, DesignError, design_controller_guarded
 from hinf_controller.operating_set import OperatingSet
 from inverter_plant.ros_interface import (
@@ -83,13 +83,6 @@ from inverter_plant.ros_interface import (
     short_text,
 )
 from inverter_plant.serialization import json_safe
-
-#: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
-CONFIG_FIELDS = tuple(
-    f.name
-    for f in dataclasses.fields(ControllerConfig)
-    if f.name not in ("plant_parameters", "operating_set")
-)
 
 #: The operating set's fields are the scalar ROS parameters ``operating_set.<field>``.
 OPERATING_SET_PREFIX = "operating_set."

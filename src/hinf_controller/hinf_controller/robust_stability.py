@@ -43,9 +43,9 @@ from hinf_controller.discrete_loop import discrete_closed_loop, discrete_stabili
 from hinf_controller.lft import LinearFractional, radau_zoh_residual, sampled_plant_lft
 from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
+from inverter_plant.config import parameter_class
 from inverter_plant.discrete_plant import zoh_discretize
 from inverter_plant.models import make_plant
-from inverter_plant.parameters import LclParameters, LFilterParameters
 from inverter_plant.serialization import json_safe
 
 __all__ = [
@@ -69,11 +69,8 @@ OPEN_CIRCUIT_RESISTANCE = 1e9
 
 def _plant_parameters(kind: str, values: Mapping[str, float]):
     """The stack's parameter object at physical values (``load_conductance`` -> resistance)."""
-    if kind == "l_filter":
-        return LFilterParameters.from_mapping(
-            {k: v for k, v in values.items() if k in LFilterParameters.parameter_names()}
-        )
-    mapping = {k: v for k, v in values.items() if k in LclParameters.parameter_names()}
+    cls = parameter_class(kind)
+    mapping = {k: v for k, v in values.items() if k in cls.parameter_names()}
     if "load_conductance" in values:
         conductance = values["load_conductance"]
         if conductance < 0:
@@ -83,7 +80,7 @@ def _plant_parameters(kind: str, values: Mapping[str, float]):
             if conductance <= 1.0 / OPEN_CIRCUIT_RESISTANCE
             else 1.0 / conductance
         )
-    return LclParameters.from_mapping(mapping)
+    return cls.from_mapping(mapping)
 
 
 def continuous_loop_matrices(

@@ -7,18 +7,13 @@ simulation bit for bit. The protocol is described in :mod:`inverter_plant.ros_in
 
 Parameters
 ----------
-plant : str
-    Plant kind (``l_filter``, ``lcl_grid_following``, ``grid_forming``).
-formulation : str
-    ``physical`` or ``paper`` (grid-forming only).
+plant, formulation, over_current, over_voltage, computation_delay_samples, implementation, ...
+    The fields of :class:`inverter_plant.config.PlantConfig` (also ``modulation`` and
+    ``switching_frequency_hz``), with its defaults; validated there.
 plant_parameters.<field> : double
     Overrides of the plant's circuit values (the union of the L-filter and LCL fields); NaN
     (the default) keeps the plant's default. A field the chosen plant does not have must be
     NaN.
-over_current, over_voltage : double
-    Protection limits, A and V.
-computation_delay_samples : int
-    Samples between a control's arrival and its application (1: the next PWM period).
 mode : str
     ``lockstep`` (default): the plant waits for the control of each sample; deterministic.
     ``free_running``: a wall-clock timer paces the plant at ``real_time_factor`` times real
@@ -64,12 +59,10 @@ from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from inverter_plant.discrete_plant import DiscretePlant
+from inverter_plant.config import PLANT_CONFIG_FIELDS, PlantConfig
 from inverter_plant.exogenous import Timeline
-from inverter_plant.implementation import PlantImplementation
-from inverter_plant.models import PLANT_KINDS, PlantModel, make_plant
+from inverter_plant.models import PLANT_KINDS
 from inverter_plant.parameters import LclParameters, LFilterParameters
-from inverter_plant.protection import ProtectionLimits
 from inverter_plant.ros_interface import (
     CLOCK_QOS,
     CLOCK_TOPIC,
@@ -113,32 +106,47 @@ _ANOMALY_REPORTS = 50
 
 @dataclass(frozen=True)
 class PlantSettings:
-    """What the plant node runs with, validated by the core."""
+    """What the plant node runs with: the core's plant config and how the node paces it.
 
-    kind: str
-    formulation: str
-    parameters: LFilterParameters | LclParameters
-    limits: ProtectionLimits
-    implementation: PlantImplementation
-    computation_delay_samples: int
+    Mode, deadline policy, timeouts and the clock period are the node's: they decide when a
+    sample is computed on the wall clock, never what it is (a lock-step run and a ``wait``
+    free-running run equal the in-process simulation bit for bit), so they are not part of
+    :class:`inverter_plant.config.PlantConfig`.
+    """
+
+    config: PlantConfig
     mode: str
     deadline_policy: str
     real_time_factor: float
     controller_timeout: float
     clock_period: float
 
-    def model(self) -> PlantModel:
-        """The plant model."""
-        return make_plant(self.kind, self.parameters, self.formulation)
+    @property
+    def parameters(self) -> LFilterParameters | LclParameters:
+        """The circuit values."""
+        return self.config.parameters
 
-    def build_plant(self, model: PlantModel):
-        """The averaged or switched plant object a run steps."""
-        return self.implementation.build(
-            model,
-            self.parameters.sample_time,
-            self.parameters.dc_link_voltage,
-            self.computation_delay_samples,
-        )
+
+#: The node's own parameters and their defaults (see `PlantSettings`).
+NODE_DEFAULTS = {
+    "mode": ("lockstep", "lockstep | free_running"),
+    "deadline_policy": ("wait", "free-running, control late: wait | hold"),
+    "real_time_factor": (0.01, "free-running: sim s per wall s"),
+    "controller_timeout": (2.0, "wall s without a control before a trip"),
+    "clock_period": (1e-3, "sim s between /clock messages"),
+}
+
+#: What each PlantConfig field's ROS parameter says about itself.
+_CONFIG_DESCRIPTIONS = {
+    "plant": "plant kind: " + ", ".join(PLANT_KINDS),
+    "formulation": "physical | paper (grid_forming only)",
+    "over_current": "over-current trip, A",
+    "over_voltage": "over-voltage trip, V",
+    "computation_delay_samples": "control delay, samples",
+    "implementation": "averaged | switched (PWM H-bridge)",
+    "modulation": "switched: bipolar | unipolar",
+    "switching_frequency_hz": "switched: carrier, a multiple of the rate",
+}
 
 
 def _positive(name: str, value: Any) -> float:
@@ -150,7 +158,7 @@ def _positive(name: str, value: Any) -> float:
 
 
 def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
-    """Validate the plant node's parameters through the core.
+    """Validate the plant node's parameters: the plant through the core, then the node's own.
 
     Parameters
     ----------
@@ -166,38 +174,9 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
     ValueError
         Naming the parameter and the reason.
     """
-    kind = values["plant"]
-    if kind not in PLANT_KINDS:
-        raise ValueError(f"plant: must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
-    cls = LFilterParameters if kind == "l_filter" else LclParameters
-    try:
-        parameters = cls.from_mapping(plant_parameter_overrides(values))
-    except ValueError as exc:
-        raise ValueError(f"plant_parameters: {exc}") from None
-    try:
-        model = make_plant(kind, parameters, values["formulation"])
-    except ValueError as exc:
-        raise ValueError(f"formulation: {exc}") from None
-    try:
-        limits = ProtectionLimits.from_mapping(
-            {"over_current": values["over_current"], "over_voltage": values["over_voltage"]}
-        )
-    except ValueError as exc:
-        raise ValueError(f"protection: {exc}") from None
-    delay = values["computation_delay_samples"]
-    try:
-        DiscretePlant(model, parameters.sample_time, delay)
-    except ValueError as exc:
-        raise ValueError(f"computation_delay_samples: {exc}") from None
-    try:
-        implementation = PlantImplementation(
-            implementation=values["implementation"],
-            modulation=values["modulation"],
-            switching_frequency_hz=values["switching_frequency_hz"],
-        )
-        implementation.build(model, parameters.sample_time, parameters.dc_link_voltage, delay)
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"implementation: {exc}") from None
+    mapping = {name: values[name] for name in PLANT_CONFIG_FIELDS}
+    mapping["plant_parameters"] = plant_parameter_overrides(values)
+    config = PlantConfig.from_mapping(mapping)
     mode = values["mode"]
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
@@ -207,12 +186,7 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
             f"deadline_policy: must be one of {', '.join(DEADLINE_POLICIES)}, got {policy!r}"
         )
     return PlantSettings(
-        kind=kind,
-        formulation=values["formulation"],
-        parameters=parameters,
-        limits=limits,
-        implementation=implementation,
-        computation_delay_samples=int(delay),
+        config=config,
         mode=mode,
         deadline_policy=policy,
         real_time_factor=_positive("real_time_factor", values["real_time_factor"]),
@@ -317,24 +291,15 @@ class PlantNode(Node):
     def __init__(self, **node_options):
         super().__init__(PLANT_NODE, **node_options)
         self._parameter_names: list[str] = []
-        limits = ProtectionLimits()
-        self._declare("plant", "grid_forming", "plant kind: " + ", ".join(PLANT_KINDS))
-        self._declare("formulation", "physical", "physical | paper (grid_forming only)")
+        defaults = PlantConfig()
+        for name in PLANT_CONFIG_FIELDS:
+            self._declare(name, getattr(defaults, name), _CONFIG_DESCRIPTIONS[name])
         for field in PLANT_PARAMETER_FIELDS:
             self._declare(
                 PLANT_PARAMETER_PREFIX + field, math.nan, "circuit value (SI); NaN: default"
             )
-        self._declare("over_current", limits.over_current, "over-current trip, A")
-        self._declare("over_voltage", limits.over_voltage, "over-voltage trip, V")
-        self._declare("computation_delay_samples", 1, "control delay, samples")
-        self._declare("implementation", "averaged", "averaged | switched (PWM H-bridge)")
-        self._declare("modulation", "bipolar", "switched: bipolar | unipolar")
-        self._declare("switching_frequency_hz", 20e3, "switched: carrier, a multiple of the rate")
-        self._declare("mode", "lockstep", "lockstep | free_running")
-        self._declare("deadline_policy", "wait", "free-running, control late: wait | hold")
-        self._declare("real_time_factor", 0.01, "free-running: sim s per wall s")
-        self._declare("controller_timeout", 2.0, "wall s without a control before a trip")
-        self._declare("clock_period", 1e-3, "sim s between /clock messages")
+        for name, (default, description) in NODE_DEFAULTS.items():
+            self._declare(name, default, description)
         # Refuses to start on invalid parameters (a params file with a bad value).
         plant_settings(self._parameter_values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -413,13 +378,14 @@ class PlantNode(Node):
                     f"timeline sample time {timeline.sample_time!r} s differs from the plant's "
                     f"{settings.parameters.sample_time!r} s (control_rate_hz)"
                 )
-            model = settings.model()
+            config = settings.config
+            model = config.model()
             loop = SampleLoop(
                 model,
                 timeline,
-                settings.limits,
-                settings.computation_delay_samples,
-                plant=settings.build_plant(model),
+                config.limits,
+                config.computation_delay_samples,
+                plant=config.build_plant(model),
             )
         except (ValueError, KeyError, TypeError) as exc:
             reason = f"refused timeline of run {run_id}: {exc}"

@@ -22,6 +22,7 @@ from typing import Any
 import yaml
 
 from hinf_controller.config import ConfigError, ControllerConfig
+from inverter_plant.config import PlantConfig
 from inverter_plant.exogenous import Timeline
 from inverter_plant.implementation import PlantImplementation
 from inverter_plant.protection import ProtectionLimits
@@ -95,6 +96,22 @@ class Experiment:
             {**self.implementation.as_dict(), **changes}
         )
         return Experiment(**{**self.__dict__, "implementation": implementation})
+
+    def plant_config(self) -> PlantConfig:
+        """The plant node's configuration of this run (validated)."""
+        config = self.controller
+        implementation = self.implementation
+        return PlantConfig(
+            plant=config.plant,
+            formulation=config.formulation,
+            plant_parameters=config.plant_parameters,
+            over_current=self.protection.over_current,
+            over_voltage=self.protection.over_voltage,
+            computation_delay_samples=config.computation_delay_samples,
+            implementation=implementation.implementation,
+            modulation=implementation.modulation,
+            switching_frequency_hz=implementation.switching_frequency_hz,
+        )
 
     def build_plant(self):
         """The plant object the run steps (see :mod:`inverter_plant.implementation`)."""

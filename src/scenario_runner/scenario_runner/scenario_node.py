@@ -51,8 +51,8 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from hinf_controller.config import ControllerConfig
-from hinf_controller.controller_node import CONFIG_FIELDS
+from hinf_controller.config import CONFIG_FIELDS, ControllerConfig
+from inverter_plant.config import PLANT_CONFIG_FIELDS, PlantConfig
 from inverter_plant.ros_interface import (
     CLOCK_QOS,
     CLOCK_TOPIC,
@@ -122,31 +122,24 @@ def type_name(message_type) -> str:
 
 def plant_parameters_of(experiment: Experiment) -> dict[str, Any]:
     """The plant node's parameters for an experiment (every plant field: the file's or NaN)."""
-    config = experiment.controller
-    values: dict[str, Any] = {
-        "plant": config.plant,
-        "formulation": config.formulation,
-        "over_current": float(experiment.protection.over_current),
-        "over_voltage": float(experiment.protection.over_voltage),
-        "computation_delay_samples": int(config.computation_delay_samples),
-        "implementation": experiment.implementation.implementation,
-        "modulation": experiment.implementation.modulation,
-        "switching_frequency_hz": float(experiment.implementation.switching_frequency_hz),
-    }
-    values.update(_plant_fields(config))
+    values = _typed(experiment.plant_config(), PlantConfig(), PLANT_CONFIG_FIELDS)
+    values.update(_plant_fields(experiment.controller))
     return values
 
 
 def controller_parameters_of(experiment: Experiment) -> dict[str, Any]:
     """The controller node's parameters for an experiment (typed as the node declares them)."""
-    config = experiment.controller
-    defaults = ControllerConfig()
+    values = _typed(experiment.controller, ControllerConfig(), CONFIG_FIELDS)
+    values.update(_plant_fields(experiment.controller))
+    return values
+
+
+def _typed(config, defaults, names) -> dict[str, Any]:
+    """A config's fields as the node declares them (floats where the default is a float)."""
     values: dict[str, Any] = {}
-    for name in CONFIG_FIELDS:
+    for name in names:
         value = getattr(config, name)
-        kind = type(getattr(defaults, name))
-        values[name] = float(value) if kind is float else value
-    values.update(_plant_fields(config))
+        values[name] = float(value) if type(getattr(defaults, name)) is float else value
     return values
 
 
