@@ -24,6 +24,7 @@ from inverter_plant.protection import ProtectionLimits
 
 if TYPE_CHECKING:
     from inverter_plant.discrete_plant import DiscretePlant
+    from inverter_plant.exogenous import Timeline
     from inverter_plant.models import PlantModel
     from inverter_plant.switched import SwitchedPlant
 
@@ -188,6 +189,19 @@ class PlantConfig:
     def model(self) -> PlantModel:
         """The plant model."""
         return make_plant(self.plant, self._parameters, self.formulation)
+
+    def step_models(self, timeline: Timeline) -> list[tuple[int, PlantModel]]:
+        """The plant model from each of the timeline's parameter steps on.
+
+        Raises
+        ------
+        ValueError
+            A step this plant cannot take (see
+            :func:`inverter_plant.parameter_events.check_parameter_steps`).
+        """
+        from inverter_plant.parameter_events import step_models  # it imports this module
+
+        return step_models(self.plant, self.formulation, self._parameters, timeline.parameter_steps)
 
     def build_plant(self, model: PlantModel) -> DiscretePlant | SwitchedPlant:
         """The averaged or switched plant object a run steps."""

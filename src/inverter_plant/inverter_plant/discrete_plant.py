@@ -18,7 +18,7 @@ from inverter_plant.computation_delay import ComputationDelay
 
 from .models import PlantModel
 
-__all__ = ["DiscretePlant", "zoh_discretize"]
+__all__ = ["DiscretePlant", "settle_instantaneous_states", "zoh_discretize"]
 
 
 def zoh_discretize(
@@ -60,6 +60,34 @@ def zoh_discretize(
     augmented[:n, n:] = b * sample_time
     exponential = scipy.linalg.expm(augmented)
     return exponential[:n, :n].copy(), exponential[:n, n:].copy()
+
+
+def settle_instantaneous_states(
+    model: PlantModel, ad: np.ndarray, bd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled matrices with the model's instantaneous states set by the held inputs.
+
+    Such a state (`PlantModel.instantaneous_states`) ends every interval at its combination
+    of the inputs held over it, whatever it was at the start, and no other state depends on
+    it: its row of ``Ad`` and its column are zero, its row of ``Bd`` is the combination.
+
+    Parameters
+    ----------
+    model : PlantModel
+    ad, bd : numpy.ndarray
+        ZOH matrices of ``model.system``.
+
+    Returns
+    -------
+    Ad, Bd : numpy.ndarray
+        The same arrays, changed in place (unchanged for a model without such states).
+    """
+    for name, coefficients in model.instantaneous_states:
+        j = model.state_index(name)
+        ad[j, :] = 0.0
+        ad[:, j] = 0.0
+        bd[j, :] = coefficients
+    return ad, bd
 
 
 class DiscretePlant:
@@ -146,7 +174,9 @@ class DiscretePlant:
         self.sample_time = float(sample_time)
         self.computation_delay_samples = delay.samples
         self._delay = delay
-        self.Ad, self.Bd = zoh_discretize(system.A, system.B, self.sample_time)
+        self.Ad, self.Bd = settle_instantaneous_states(
+            model, *zoh_discretize(system.A, system.B, self.sample_time)
+        )
         self.Cd = np.array(system.C, dtype=float)
         self.Dd = feedthrough.copy()
 
@@ -169,6 +199,41 @@ class DiscretePlant:
         self._state_view.flags.writeable = False
         self._next_state = np.zeros(n_states)
         self.sample = 0
+
+    #: What `switch_to` takes from the other plant: everything that depends on the model.
+    _MODEL_ATTRIBUTES = (
+        "model",
+        "Ad",
+        "Bd",
+        "Cd",
+        "Dd",
+        "_state_update",
+        "_outputs",
+        "_measurements",
+    )
+
+    def variant(self, model: PlantModel) -> DiscretePlant:
+        """The same plant (rate, delay) for another model of the same signals.
+
+        Build it when a run starts, and `switch_to` it at its sample: no matrix exponential
+        is then computed while the run goes.
+        """
+        return DiscretePlant(model, self.sample_time, self.computation_delay_samples)
+
+    def switch_to(self, variant: DiscretePlant) -> None:
+        """From this sample on, advance with `variant`'s model (a plant-parameter step).
+
+        The state, the delay line and the sample index stay: the inductor currents and the
+        capacitor voltage are continuous across the step.
+
+        Raises
+        ------
+        ValueError
+            If `variant` is not a plant of this class with the same signals, rate and delay.
+        """
+        _check_variant(self, variant)
+        for name in self._MODEL_ATTRIBUTES:
+            setattr(self, name, getattr(variant, name))
 
     @property
     def state(self) -> np.ndarray:
@@ -293,3 +358,21 @@ class DiscretePlant:
         np.matmul(self._state_update, self._work, out=self._next_state)
         self._state[:] = self._next_state
         self.sample += 1
+
+
+def _check_variant(plant, variant) -> None:
+    """`variant` can replace `plant`'s model mid-run (same class, signals, rate and delay)."""
+    same = (
+        type(variant) is type(plant)
+        and variant.sample_time == plant.sample_time
+        and variant.computation_delay_samples == plant.computation_delay_samples
+        and all(
+            getattr(variant.model, names) == getattr(plant.model, names)
+            for names in ("state_names", "input_names", "output_names", "measurements")
+        )
+    )
+    if not same:
+        raise ValueError(
+            f"a {type(plant).__name__} can only switch to a plant of its class built for the "
+            "same signals, rate and delay (use its variant method)"
+        )

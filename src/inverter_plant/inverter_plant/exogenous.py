@@ -10,6 +10,11 @@ Each step sets the waveform of one signal from its sample on: a DC value (``freq
 0``) or ``amplitude * sin(2 pi frequency_hz t + phase)`` with the absolute time ``t = k Ts``, so
 the phase of an AC signal is continuous across amplitude steps. A signal is 0 until its first
 step.
+
+A timeline also carries the plant-parameter steps of the run
+(:class:`inverter_plant.parameter_events.ParameterStep`, ``{time, parameter, value}`` in an
+experiment file): they travel with it (`to_dict`, `from_dict`) to the plant, which applies
+them at their sample; the exogenous values do not depend on them.
 """
 
 from __future__ import annotations
@@ -23,10 +28,14 @@ from typing import Any
 
 import numpy as np
 
+from inverter_plant.parameter_events import ParameterStep
+
 __all__ = ["SignalStep", "Timeline"]
 
 _STEP_KEYS = ("sample", "signal", "amplitude", "frequency_hz", "phase")
 _EVENT_KEYS = ("time", "signal", "amplitude", "frequency_hz", "phase")
+_PARAMETER_EVENT_KEYS = ("time", "parameter", "value")
+_PARAMETER_STEP_KEYS = ("sample", "parameter", "value")
 
 
 def _finite_float(name: str, value: Any) -> float:
@@ -114,13 +123,17 @@ class Timeline:
         preserved.
     end_sample : int
         Last sample of the experiment; `values` is defined for samples 0..end_sample.
+    parameter_steps : iterable of ParameterStep, optional
+        Plant-parameter steps, kept sorted by sample (stable). Which parameters a plant
+        takes is checked where the plant is known
+        (:func:`inverter_plant.parameter_events.check_parameter_steps`).
 
     Raises
     ------
     ValueError
         If a signal name is unknown or repeated, `sample_time` is not positive and finite, a
-        step lies outside [0, end_sample], two steps set the same signal at the same sample,
-        or a frequency is at or above the Nyquist frequency ``1 / (2 Ts)``.
+        step lies outside [0, end_sample], two steps set the same signal (or parameter) at
+        the same sample, or a frequency is at or above the Nyquist frequency ``1 / (2 Ts)``.
 
     Examples
     --------
@@ -140,6 +153,7 @@ class Timeline:
         sample_time: float,
         steps: Iterable[SignalStep],
         end_sample: int,
+        parameter_steps: Iterable[ParameterStep] = (),
     ) -> None:
         names = tuple(signal_names)
         if not names or not all(isinstance(name, str) and name for name in names):
@@ -177,12 +191,28 @@ class Timeline:
             if (step.signal, step.sample) in seen:
                 raise ValueError(f"two steps set {step.signal!r} at sample {step.sample}; keep one")
             seen.add((step.signal, step.sample))
+        parameter_steps = tuple(parameter_steps)
+        seen_parameters: set[tuple[str, int]] = set()
+        for step in parameter_steps:
+            if not isinstance(step, ParameterStep):
+                raise ValueError(f"parameter_steps must be ParameterStep instances, got {step!r}")
+            if step.sample > end_sample:
+                raise ValueError(
+                    f"step of parameter {step.parameter!r} at sample {step.sample} is after "
+                    f"end_sample {end_sample}"
+                )
+            if (step.parameter, step.sample) in seen_parameters:
+                raise ValueError(
+                    f"two steps set parameter {step.parameter!r} at sample {step.sample}; keep one"
+                )
+            seen_parameters.add((step.parameter, step.sample))
 
         self._signal_names = names
         self._sample_time = sample_time
         self._end_sample = end_sample
         # sorted() is stable: steps at the same sample keep the order they were given in.
         self._steps = tuple(sorted(steps, key=lambda step: step.sample))
+        self._parameter_steps = tuple(sorted(parameter_steps, key=lambda step: step.sample))
         self._build_segments()
 
     def _build_segments(self) -> None:
@@ -236,6 +266,11 @@ class Timeline:
     def steps(self) -> tuple[SignalStep, ...]:
         """The steps, sorted by sample (stable)."""
         return self._steps
+
+    @property
+    def parameter_steps(self) -> tuple[ParameterStep, ...]:
+        """The plant-parameter steps, sorted by sample (stable)."""
+        return self._parameter_steps
 
     def values(self, sample: int) -> np.ndarray:
         """Exogenous vector ``w_k`` at one sample.
@@ -337,7 +372,8 @@ class Timeline:
             Duration of the experiment in s.
         events : iterable of mapping
             ``{"time": s, "signal": name, "amplitude": A}`` with optional ``"frequency_hz"``
-            (default 0, DC) and ``"phase"`` (rad, default 0).
+            (default 0, DC) and ``"phase"`` (rad, default 0), or a plant-parameter step
+            ``{"time": s, "parameter": name, "value": v}`` (SI units).
 
         Returns
         -------
@@ -371,9 +407,25 @@ class Timeline:
         if end_time < 0.0:
             raise ValueError(f"end_time must be >= 0, got {end_time!r}")
         steps = []
+        parameter_steps = []
         for event in events:
             if not isinstance(event, Mapping):
                 raise ValueError(f"each event must be a mapping, got {event!r}")
+            if "parameter" in event:
+                unknown = sorted(set(event) - set(_PARAMETER_EVENT_KEYS))
+                missing = [key for key in _PARAMETER_EVENT_KEYS if key not in event]
+                if unknown or missing:
+                    raise ValueError(
+                        f"parameter event {dict(event)!r}: unknown keys {unknown}, missing keys "
+                        f"{missing}; valid keys are {_PARAMETER_EVENT_KEYS}"
+                    )
+                time = _finite_float("time", event["time"])
+                if time < 0.0:
+                    raise ValueError(f"event time must be >= 0, got {time!r}")
+                parameter_steps.append(
+                    ParameterStep(round(time / sample_time), event["parameter"], event["value"])
+                )
+                continue
             unknown = sorted(set(event) - set(_EVENT_KEYS))
             missing = [key for key in ("time", "signal", "amplitude") if key not in event]
             if unknown or missing:
@@ -393,7 +445,7 @@ class Timeline:
                     phase=event.get("phase", 0.0),
                 )
             )
-        return cls(signal_names, sample_time, steps, round(end_time / sample_time))
+        return cls(signal_names, sample_time, steps, round(end_time / sample_time), parameter_steps)
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-safe dictionary; `from_dict` rebuilds an equal timeline.
@@ -402,15 +454,19 @@ class Timeline:
         -------
         dict
             ``{"signal_names": [...], "sample_time": Ts, "end_sample": N, "steps": [{"sample",
-            "signal", "amplitude", "frequency_hz", "phase"}, ...]}``. All numbers are finite
-            Python ints and floats, which ``json`` round-trips exactly.
+            "signal", "amplitude", "frequency_hz", "phase"}, ...]}``, and, when there are
+            any, ``"parameter_steps": [{"sample", "parameter", "value"}, ...]``. All numbers
+            are finite Python ints and floats, which ``json`` round-trips exactly.
         """
-        return {
+        content = {
             "signal_names": list(self._signal_names),
             "sample_time": self._sample_time,
             "end_sample": self._end_sample,
             "steps": [step.to_dict() for step in self._steps],
         }
+        if self._parameter_steps:
+            content["parameter_steps"] = [step.to_dict() for step in self._parameter_steps]
+        return content
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Timeline:
@@ -431,15 +487,30 @@ class Timeline:
             If keys are missing or unknown, or the content is invalid.
         """
         expected = {"signal_names", "sample_time", "end_sample", "steps"}
-        if not isinstance(data, Mapping) or set(data) != expected:
+        if not isinstance(data, Mapping) or not expected <= set(data) <= {
+            *expected,
+            "parameter_steps",
+        }:
             keys = sorted(data) if isinstance(data, Mapping) else data
-            raise ValueError(f"timeline dictionary must have keys {sorted(expected)}, got {keys}")
+            raise ValueError(
+                f"timeline dictionary must have keys {sorted(expected)} (and optionally "
+                f"'parameter_steps'), got {keys}"
+            )
         steps = []
         for entry in data["steps"]:
             if not isinstance(entry, Mapping) or not set(entry) <= set(_STEP_KEYS):
                 raise ValueError(f"step {entry!r} must be a mapping with keys from {_STEP_KEYS}")
             steps.append(SignalStep(**entry))
-        return cls(data["signal_names"], data["sample_time"], steps, data["end_sample"])
+        parameter_steps = []
+        for entry in data.get("parameter_steps", ()):
+            if not isinstance(entry, Mapping) or set(entry) != set(_PARAMETER_STEP_KEYS):
+                raise ValueError(
+                    f"parameter step {entry!r} must be a mapping with keys {_PARAMETER_STEP_KEYS}"
+                )
+            parameter_steps.append(ParameterStep(**entry))
+        return cls(
+            data["signal_names"], data["sample_time"], steps, data["end_sample"], parameter_steps
+        )
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Timeline):
@@ -449,13 +520,25 @@ class Timeline:
             and self._sample_time == other._sample_time
             and self._end_sample == other._end_sample
             and self._steps == other._steps
+            and self._parameter_steps == other._parameter_steps
         )
 
     def __hash__(self) -> int:
-        return hash((self._signal_names, self._sample_time, self._end_sample, self._steps))
+        return hash(
+            (
+                self._signal_names,
+                self._sample_time,
+                self._end_sample,
+                self._steps,
+                self._parameter_steps,
+            )
+        )
 
     def __repr__(self) -> str:
+        parameters = (
+            f", parameter_steps={list(self._parameter_steps)!r}" if self._parameter_steps else ""
+        )
         return (
             f"Timeline(signal_names={self._signal_names!r}, sample_time={self._sample_time!r}, "
-            f"steps={list(self._steps)!r}, end_sample={self._end_sample!r})"
+            f"steps={list(self._steps)!r}, end_sample={self._end_sample!r}{parameters})"
         )

@@ -73,6 +73,12 @@ class PlantModel:
     formulation : str
         How the control input is defined: ``"physical"`` (the bridge voltage) or ``"paper"``
         (the grid-forming paper's ``u := v_inv - v``).
+    instantaneous_states : tuple of (str, tuple of float)
+        States that follow the inputs at once: over every sample interval the state equals
+        the given combination of the held inputs (in `input_names` order), and the sampled
+        plant ends the interval there. The continuous `system` holds such a state (its row
+        and column of A and its row of B are zero), so nothing else depends on it. The
+        open-circuit load branch of `grid_forming_plant` is the one case (see there).
 
     Raises
     ------
@@ -97,6 +103,7 @@ class PlantModel:
     current_signals: tuple[str, ...] = ()
     voltage_signals: tuple[str, ...] = ()
     formulation: str = "physical"
+    instantaneous_states: tuple[tuple[str, tuple[float, ...]], ...] = ()
 
     def __post_init__(self) -> None:
         import control  # here, not at import: validating an experiment file needs no model
@@ -131,6 +138,20 @@ class PlantModel:
             raise ValueError(
                 f"{self.name}: formulation must be one of {FORMULATIONS}, got {self.formulation!r}"
             )
+        states = tuple(self.system.state_labels)
+        a, b = np.asarray(self.system.A), np.asarray(self.system.B)
+        for name, coefficients in self.instantaneous_states:
+            if name not in states or len(coefficients) != len(inputs):
+                raise ValueError(
+                    f"{self.name}: instantaneous state {name!r} must be a state with one "
+                    f"coefficient per input {list(inputs)}"
+                )
+            j = states.index(name)
+            if np.any(a[j]) or np.any(a[:, j]) or np.any(b[j]) or coefficients[0] != 0.0:
+                raise ValueError(
+                    f"{self.name}: instantaneous state {name!r} must be held by the system "
+                    "(zero row and column of A, zero row of B) and not follow the control"
+                )
 
     @property
     def n_states(self) -> int:
@@ -397,7 +418,9 @@ def lcl_grid_following_plant(params: LclParameters) -> PlantModel:
     )
 
 
-def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> PlantModel:
+def grid_forming_plant(
+    params: LclParameters, formulation: str = "physical", load_conductance: float | None = None
+) -> PlantModel:
     """LCL-filter plant of a grid-forming inverter (capacitor-voltage control).
 
     States exactly as in the paper: inverter current ``i_inv``, load-branch current ``i`` and
@@ -417,6 +440,10 @@ def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> 
         control input is the paper's ``u := v_inv - v``, so ``di_inv/dt = -R_i/L_i i_inv +
         u/L_i`` and the A and B matrices are the printed ones; the output ``v_inv = u + v``
         then has a direct term from ``u``.
+    load_conductance : float, optional
+        The load as a conductance G in S instead of `load_resistance`: ``Z_L = 1 / G`` for
+        G > 0, and G = 0 is the open circuit (see Notes). None (default): ``Z_L =
+        load_resistance``.
 
     Returns
     -------
@@ -439,6 +466,17 @@ def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> 
     holds ``v_inv``, so simulate with ``"physical"``; ``"paper"`` reproduces the printed
     matrices for synthesis, and its controller output must be converted with ``v_inv = u + v``.
 
+    The open circuit (``load_conductance=0``) is the limit G -> 0 of the circuit, which no
+    finite resistance gives exactly: the load branch's time constant ``L_g G / (1 + R_g G)``
+    goes to 0, so the branch current settles at once to the current the load node lets
+    through, ``i = -i_d``, and the capacitor then sees ``C dv/dt = i_inv + i_d``. The model
+    holds ``i`` in the continuous system and declares it an instantaneous state
+    (`PlantModel.instantaneous_states`): the sampled plants carry ``i`` unchanged into the
+    sampling instant (an inductor current is continuous) and end every interval at ``-i_d``
+    of that interval, which is the exact ZOH limit (the transient of ``i`` carries a charge
+    ``(i_k + i_d) L_g G`` into C, 0 in the limit). With ``i_d = 0`` the open load draws no
+    current from the next sample on.
+
     Examples
     --------
     >>> model = grid_forming_plant(LclParameters(), formulation="paper")
@@ -455,6 +493,15 @@ def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> 
     l_i, r_i = params.inverter_inductance, params.inverter_resistance
     l_g, r_g = params.grid_inductance, params.grid_resistance
     cap, z_load = params.capacitance, params.load_resistance
+    if load_conductance is not None:
+        if not load_conductance >= 0.0 or not np.isfinite(load_conductance):
+            raise ValueError(
+                f"load_conductance must be a non-negative finite number in S, got "
+                f"{load_conductance!r}"
+            )
+        if load_conductance == 0.0:
+            return _open_circuit_plant(params, formulation)
+        z_load = 1.0 / load_conductance
     paper = formulation == "paper"
     a = np.array(
         [
@@ -472,6 +519,35 @@ def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> 
             [0.0, 0.0, 0.0],
         ]
     )
+    return _grid_forming_model(a, b, formulation)
+
+
+def _open_circuit_plant(params: LclParameters, formulation: str) -> PlantModel:
+    """The grid-forming plant with its load open (see `grid_forming_plant`, Notes)."""
+    l_i, r_i, cap = params.inverter_inductance, params.inverter_resistance, params.capacitance
+    paper = formulation == "paper"
+    a = np.array(
+        [
+            [-r_i / l_i, 0.0, 0.0 if paper else -1.0 / l_i],
+            [0.0, 0.0, 0.0],  # i is held here and set by the sampled plant
+            [1.0 / cap, 0.0, 0.0],  # C dv/dt = i_inv - i with i = -i_d
+        ]
+    )
+    b = np.array(
+        [
+            [1.0 / l_i, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0 / cap],
+        ]
+    )
+    return _grid_forming_model(a, b, formulation, (("i", (0.0, 0.0, -1.0)),))
+
+
+def _grid_forming_model(
+    a: np.ndarray, b: np.ndarray, formulation: str, instantaneous_states=()
+) -> PlantModel:
+    """The grid-forming PlantModel around its A and B (C and D are those of every load)."""
+    paper = formulation == "paper"
     # Outputs: v_err = v_ref - v, i, i_inv, v, v_inv.
     c = np.array(
         [
@@ -508,6 +584,7 @@ def grid_forming_plant(params: LclParameters, formulation: str = "physical") -> 
         current_signals=("i_inv", "i"),
         voltage_signals=("v",),
         formulation=formulation,
+        instantaneous_states=instantaneous_states,
     )
 
 
@@ -515,6 +592,7 @@ def make_plant(
     kind: str,
     params: LFilterParameters | LclParameters,
     formulation: str = "physical",
+    load_conductance: float | None = None,
 ) -> PlantModel:
     """Build a plant by kind name, e.g. from a ROS parameter.
 
@@ -527,6 +605,9 @@ def make_plant(
     formulation : {"physical", "paper"}, default "physical"
         Control-input formulation. Only the grid-forming plant has a ``"paper"`` formulation;
         the other two plants take the bridge voltage as control input, as in the paper.
+    load_conductance : float, optional
+        Grid-forming only: the load as a conductance (S; 0 is an open circuit), see
+        `grid_forming_plant`.
 
     Returns
     -------
@@ -550,7 +631,9 @@ def make_plant(
             f"unknown plant kind {kind!r}; valid kinds are {', '.join(map(repr, PLANT_KINDS))}"
         )
     if kind == "grid_forming":
-        return grid_forming_plant(params, formulation)
+        return grid_forming_plant(params, formulation, load_conductance)
+    if load_conductance is not None:
+        raise ValueError(f"plant kind {kind!r} has no load conductance")
     if formulation != "physical":
         raise ValueError(
             f"plant kind {kind!r} has only the 'physical' formulation, got {formulation!r}"

@@ -386,6 +386,7 @@ class PlantNode(Node):
                 config.limits,
                 config.computation_delay_samples,
                 plant=config.build_plant(model),
+                step_models=config.step_models(timeline),
             )
         except (ValueError, KeyError, TypeError) as exc:
             reason = f"refused timeline of run {run_id}: {exc}"

@@ -10,6 +10,10 @@ floating-point operations in the same order and agree sample by sample. Per samp
 3. :meth:`SampleLoop.apply`: every output signal at ``k`` (the measured ones as measured in
    step 1, so that the row holds exactly the measurement the controller got), the protection
    check, then the step to ``k + 1``. A trip stops the loop before the step.
+
+A plant-parameter step of the timeline at sample ``k`` switches the plant to the new
+model's matrices before the measurement of ``k`` (prepared when the loop is built, see
+`SampleLoop`); the state is carried over.
 """
 
 from __future__ import annotations
@@ -38,6 +42,10 @@ class SampleLoop:
     plant : DiscretePlant or SwitchedPlant, optional
         The plant implementation; by default the averaged model, exactly discretized. It must
         be built for ``model`` at the timeline's sample time.
+    step_models : sequence of (int, PlantModel), optional
+        The plant model from each sample of the timeline's ``parameter_steps`` on
+        (:func:`inverter_plant.parameter_events.step_models`); required when there are such
+        steps. Their sampled plants (``plant.variant``) are built here, before the run.
 
     Attributes
     ----------
@@ -68,6 +76,7 @@ class SampleLoop:
         limits: ProtectionLimits,
         computation_delay_samples: int = 1,
         plant=None,
+        step_models=(),
     ):
         if tuple(timeline.signal_names) != tuple(model.exogenous_inputs):
             raise ValueError(
@@ -82,6 +91,15 @@ class SampleLoop:
         elif plant.model is not model or plant.sample_time != timeline.sample_time:
             raise ValueError("the plant must be built for this model at the timeline's rate")
         self.plant = plant
+        samples = sorted({step.sample for step in timeline.parameter_steps})
+        if [sample for sample, _ in step_models] != samples:
+            raise ValueError(
+                f"the timeline's parameter steps at samples {samples} need the plant model from "
+                f"each of them on (step_models), got {[sample for sample, _ in step_models]}"
+            )
+        self._switches = [(sample, plant.variant(other)) for sample, other in step_models]
+        self._switches.reverse()  # popped from the end, in sample order
+        self._next_switch = self._switches[-1][0] if self._switches else -1
         self.record_names = (
             ("sample", "time")
             + tuple(model.exogenous_inputs)
@@ -125,6 +143,9 @@ class SampleLoop:
         """
         if self.finished:
             raise RuntimeError("the run is over: no further samples")
+        if self.plant.sample == self._next_switch:
+            self.plant.switch_to(self._switches.pop()[1])
+            self._next_switch = self._switches[-1][0] if self._switches else -1
         self._exogenous = self.timeline.values(self.plant.sample)
         self._measurement = self.plant.measurement(self._exogenous)
         return self.plant.sample, self._measurement

@@ -47,7 +47,7 @@ import scipy.linalg
 
 from inverter_plant.computation_delay import ComputationDelay
 
-from .discrete_plant import zoh_discretize
+from .discrete_plant import _check_variant, settle_instantaneous_states, zoh_discretize
 from .models import PlantModel
 from .pwm import MODULATIONS, carrier_jumps, duty_of, period_jumps
 
@@ -262,6 +262,11 @@ class SwitchedPlant:
             raise ValueError(
                 f"exogenous_hold must be one of {EXOGENOUS_HOLDS}, got {exogenous_hold!r}"
             )
+        if exogenous_hold != "zoh" and model.instantaneous_states:
+            raise ValueError(
+                f"{model.name}: an instantaneous state (an open-circuit load) follows the "
+                "held inputs; exogenous_hold must be 'zoh'"
+            )
         if not isinstance(record_waveform, bool):
             raise ValueError(f"record_waveform must be a bool, got {record_waveform!r}")
         points = _positive_int("waveform_points_per_sample", waveform_points_per_sample)
@@ -303,12 +308,19 @@ class SwitchedPlant:
 
         # The state transition and the exogenous input over one control period are those of
         # the averaged model: only the bridge voltage is switched.
-        self._ad, bd = zoh_discretize(a, b, self.sample_time)
+        self._ad, bd = settle_instantaneous_states(model, *zoh_discretize(a, b, self.sample_time))
         self._bd_w = bd[:, 1:].copy()
+        # Instantaneous states end each interval, and sit within it, at their input
+        # combination (`PlantModel.instantaneous_states`); none in the usual models.
+        self._settled = np.array(
+            [model.state_index(name) for name, _ in model.instantaneous_states], dtype=np.intp
+        )
+        self._settled_w = bd[self._settled, 1:].copy()
         # Response to the per-period ramp (w_k - w_{k-1}) (t - k Ts) / Ts of "ramp".
         self._ramp_w = ramp_response(a, self._b_w, self.sample_time) / self.sample_time
 
         self._expm_cache: dict[float, np.ndarray] = {}
+        self._requested_method = method
         self.method = self._choose_method(method)
 
         # Forcing of the carrier periods of one control period: S_N = sum_{i<N} e^{A Tc i}.
@@ -404,6 +416,76 @@ class SwitchedPlant:
     # --- the modulator --------------------------------------------------------------------
 
     # --- public interface (as DiscretePlant) ------------------------------------------------
+
+    #: What `switch_to` takes from the other plant: everything that depends on the model.
+    _MODEL_ATTRIBUTES = (
+        "model",
+        "_a",
+        "_b_u",
+        "_b_w",
+        "_c",
+        "_d_u",
+        "_d_w",
+        "_c_meas",
+        "_d_meas_w",
+        "_ad",
+        "_bd_w",
+        "_settled",
+        "_settled_w",
+        "_ramp_w",
+        "_expm_cache",
+        "method",
+        "_eigenvalues",
+        "_vectors",
+        "_modal_b_u",
+        "_zero_eigenvalue",
+        "_eigenvalue_divisor",
+        "_carrier_repeat",
+        "_wave_phi",
+        "_wave_gw",
+        "_wave_ramp",
+    )
+
+    def variant(self, model: PlantModel) -> SwitchedPlant:
+        """The same bridge, modulator and options for another model of the same signals.
+
+        Build it when a run starts, and `switch_to` it at its sample: no matrix exponential
+        is then computed while the run goes.
+        """
+        return SwitchedPlant(
+            model,
+            self.sample_time,
+            self.computation_delay_samples,
+            dc_link_voltage=self.dc_link_voltage,
+            modulation=self.modulation,
+            switching_frequency_hz=self.switching_frequency_hz,
+            record_waveform=self.record_waveform,
+            waveform_points_per_sample=self.waveform_points_per_sample,
+            method=self._requested_method,
+            exogenous_hold=self.exogenous_hold,
+        )
+
+    def switch_to(self, variant: SwitchedPlant) -> None:
+        """From this sample on, advance with `variant`'s model (a plant-parameter step).
+
+        The state, the delay line, the duty, the saturation counters and the recorded
+        waveform stay: the inductor currents and the capacitor voltage are continuous.
+
+        Raises
+        ------
+        ValueError
+            If `variant` is not a plant built by `variant` for the same signals.
+        """
+        _check_variant(self, variant)
+        if (variant.dc_link_voltage, variant.modulation, variant.carriers_per_sample) != (
+            self.dc_link_voltage,
+            self.modulation,
+            self.carriers_per_sample,
+        ):
+            raise ValueError("a SwitchedPlant can only switch to a plant of the same bridge")
+        for name in self._MODEL_ATTRIBUTES:
+            if name in variant.__dict__:  # the modal ones exist for the modal method only
+                setattr(self, name, variant.__dict__[name])
 
     @property
     def state(self) -> np.ndarray:
@@ -563,6 +645,8 @@ class SwitchedPlant:
         )
         if ramp is not None:
             next_state += self._ramp_w @ ramp
+        if self._settled.size:  # exactly, not through the modal sums
+            next_state[self._settled] = self._settled_w @ w
         self._state[:] = next_state
         self.sample += 1
 
@@ -579,6 +663,8 @@ class SwitchedPlant:
             + self._wave_gw @ w
             + self.dc_link_voltage * self._forced_response(lags, jumps)
         )
+        if self._settled.size:  # at their value from just after the sampling instant on
+            states[1:, self._settled] = self._settled_w @ w
         exogenous = np.broadcast_to(w, (offsets.size, w.size))
         if ramp is not None:
             states += self._wave_ramp @ ramp

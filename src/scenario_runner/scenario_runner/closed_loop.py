@@ -96,6 +96,7 @@ def simulate(experiment: Experiment, design: ControllerDesign) -> Recording:
         experiment.protection,
         experiment.controller.computation_delay_samples,
         plant=plant,
+        step_models=experiment.step_models(),
     )
     controller = design.discrete_controller()
     rows = np.empty((experiment.timeline.end_sample + 1, len(loop.record_names)))

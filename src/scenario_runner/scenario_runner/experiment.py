@@ -4,7 +4,8 @@ An experiment file has the sections ``plant`` (``kind``, ``formulation``, ``para
 the :class:`inverter_plant.implementation.PlantImplementation` fields), ``controller`` (``law``
 and any other :class:`hinf_controller.config.ControllerConfig` field but the plant ones),
 ``protection`` (over-current and over-voltage limits), ``timeline`` (``end_time`` and the
-``events``: time, signal, amplitude, optional ``frequency_hz`` and ``phase``) and ``metrics``
+``events``: time, signal, amplitude, optional ``frequency_hz`` and ``phase``, or time,
+parameter, value for a plant-parameter step) and ``metrics``
 (which reference and output to compare, and the settling tolerance); ``name`` and
 ``description`` are optional. Every section must be present (none is silently defaulted);
 the keys that may be left out, and their defaults, are in README.md ("Experiment files").
@@ -25,6 +26,7 @@ from hinf_controller.config import ConfigError, ControllerConfig
 from inverter_plant.config import PlantConfig
 from inverter_plant.exogenous import Timeline
 from inverter_plant.implementation import PlantImplementation
+from inverter_plant.parameter_events import check_parameter_steps, parameter_unit
 from inverter_plant.protection import ProtectionLimits
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent / "experiments"
@@ -84,6 +86,9 @@ class Experiment:
         for step in self.timeline.steps:
             label = f"{step.signal} = {step.amplitude:g}"
             starts.setdefault(step.sample, []).append(label)
+        for step in self.timeline.parameter_steps:
+            unit = parameter_unit(self.controller.plant, step.parameter)
+            starts.setdefault(step.sample, []).append(f"{step.parameter} = {step.value:g} {unit}")
         return [(k * self.sample_time, ", ".join(v)) for k, v in sorted(starts.items())]
 
     def with_controller(self, **changes) -> Experiment:
@@ -112,6 +117,11 @@ class Experiment:
             modulation=implementation.modulation,
             switching_frequency_hz=implementation.switching_frequency_hz,
         )
+
+    def step_models(self) -> list:
+        """The plant model from each of the timeline's parameter steps on (see
+        :func:`inverter_plant.parameter_events.step_models`)."""
+        return self.plant_config().step_models(self.timeline)
 
     def build_plant(self):
         """The plant object the run steps (see :mod:`inverter_plant.implementation`)."""
@@ -301,7 +311,10 @@ def experiment_from_mapping(content: Any, origin: str = "<mapping>") -> Experime
     try:
         for index, event in enumerate(events):
             try:
-                Timeline.from_times(model.exogenous_inputs, sample_time, end_time, [event])
+                single = Timeline.from_times(model.exogenous_inputs, sample_time, end_time, [event])
+                check_parameter_steps(
+                    controller.plant, controller.parameters, single.parameter_steps
+                )
             except (TypeError, ValueError) as exc:
                 if "end_time" in str(exc):
                     raise

@@ -238,7 +238,11 @@ def stream_layout(experiment: Experiment, run_id: str) -> _StreamLayout:
     config = experiment.controller
     model = config.plant_model()
     loop = SampleLoop(
-        model, experiment.timeline, experiment.protection, config.computation_delay_samples
+        model,
+        experiment.timeline,
+        experiment.protection,
+        config.computation_delay_samples,
+        step_models=experiment.step_models(),
     )
     return _StreamLayout(
         model.measurements,
