@@ -73,6 +73,15 @@ def switched_short(source: dict) -> None:
         event["time"] = event["time"] / 4.0
 
 
+def load_steps(source: dict) -> None:
+    """The load unplugged at 0.25 s, 20 ohm again at 0.35 s, 5 ohm from 0.4 s."""
+    source["timeline"]["events"] += [
+        {"time": 0.25, "parameter": "load_conductance", "value": 0.0},
+        {"time": 0.35, "parameter": "load_conductance", "value": 0.05},
+        {"time": 0.4, "parameter": "load_conductance", "value": 0.2},
+    ]
+
+
 def reference_run(path: Path):
     """The experiment, its design and the in-process simulation."""
     experiment = load_experiment(path)
@@ -169,11 +178,17 @@ def watcher(ros_context):
         "lcl_grid_following_ideal_sampling",  # the same without delay: runs to its end
         "dc_l_filter_pi",
         "switched",  # grid-forming on the PWM H-bridge model (unipolar), 0.15 s
+        "load_steps",  # the classical ICOV with the load open, then 20 ohm, then 5 ohm
     ],
 )
 def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path, name):
-    edit = {"dc_l_filter_pi": None if FULL else shorten_dc, "switched": switched_short}.get(name)
-    path = experiment_file(tmp_path, "grid_forming_case_iv" if name == "switched" else name, edit)
+    edit = {
+        "dc_l_filter_pi": None if FULL else shorten_dc,
+        "switched": switched_short,
+        "load_steps": load_steps,
+    }.get(name)
+    shipped = {"switched": "grid_forming_case_iv", "load_steps": "grid_forming_classical_icov"}
+    path = experiment_file(tmp_path, shipped.get(name, name), edit)
     experiment, design, reference = reference_run(path)
     report_dir = tmp_path / "report"
     _, _, scenario = run_three_processes(processes, path, report_dir)
@@ -191,6 +206,10 @@ def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path,
     anomalies = {k: v for k, v in metrics["anomalies"].items() if v}
     assert not anomalies, anomalies
     assert_mcap_holds_the_run(report_dir / "run.mcap", ros, experiment, watcher.streams)
+    if experiment.timeline.parameter_steps:  # the report marks them, its segments start there
+        starts = {round(segment["start"], 9) for segment in metrics["segments"]}
+        assert {0.25, 0.35, 0.4} <= starts, starts
+        assert "load_conductance = 0 S" in (report_dir / "report.md").read_text()
     print(f"{name}: {len(ros.data)} samples, {metrics['wall_time']}")
 
 

@@ -572,6 +572,9 @@ def _parameters(experiment: Experiment, design: dict | None) -> list[str]:
         "|---|---|---|---|",
     ]
     for event in (experiment.source.get("timeline") or {}).get("events") or []:
+        if "parameter" in event:  # a plant-parameter step: the plant's value, not a signal
+            lines.append(f"| {event['time']} | plant {event['parameter']} | {event['value']} | |")
+            continue
         lines.append(
             f"| {event.get('time')} | {event.get('signal')} | {event.get('amplitude')} | "
             f"{event.get('frequency_hz', 0)} |"
