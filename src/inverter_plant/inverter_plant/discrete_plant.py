@@ -231,7 +231,7 @@ class DiscretePlant:
         ValueError
             If `variant` is not a plant of this class with the same signals, rate and delay.
         """
-        _check_variant(self, variant)
+        check_variant(self, variant)
         for name in self._MODEL_ATTRIBUTES:
             setattr(self, name, getattr(variant, name))
 
@@ -360,7 +360,7 @@ class DiscretePlant:
         self.sample += 1
 
 
-def _check_variant(plant, variant) -> None:
+def check_variant(plant, variant) -> None:
     """`variant` can replace `plant`'s model mid-run (same class, signals, rate and delay)."""
     same = (
         type(variant) is type(plant)

@@ -47,7 +47,7 @@ import scipy.linalg
 
 from inverter_plant.computation_delay import ComputationDelay
 
-from .discrete_plant import _check_variant, settle_instantaneous_states, zoh_discretize
+from .discrete_plant import check_variant, settle_instantaneous_states, zoh_discretize
 from .models import PlantModel
 from .pwm import MODULATIONS, carrier_jumps, duty_of, period_jumps
 
@@ -476,7 +476,7 @@ class SwitchedPlant:
         ValueError
             If `variant` is not a plant built by `variant` for the same signals.
         """
-        _check_variant(self, variant)
+        check_variant(self, variant)
         if (variant.dc_link_voltage, variant.modulation, variant.carriers_per_sample) != (
             self.dc_link_voltage,
             self.modulation,
