@@ -210,6 +210,12 @@ def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path,
         starts = {round(segment["start"], 9) for segment in metrics["segments"]}
         assert {0.25, 0.35, 0.4} <= starts, starts
         assert "load_conductance = 0 S" in (report_dir / "report.md").read_text()
+        applied = [e for e in watcher.events if e["event"] == "parameter_step"]
+        assert [(e["sample"], e["parameters"]) for e in applied] == [
+            (5000, {"load_conductance": 0.0}),
+            (7000, {"load_conductance": 0.05}),
+            (8000, {"load_conductance": 0.2}),
+        ]
     print(f"{name}: {len(ros.data)} samples, {metrics['wall_time']}")
 
 

@@ -38,6 +38,11 @@ clock_period : double
 
 Every change is checked through the core (a bad one is refused with the reason) and takes
 effect at the next timeline: a run in progress is never changed.
+
+A timeline's plant-parameter steps (:mod:`inverter_plant.parameter_events`) are applied by
+the run's :class:`~inverter_plant.sample_loop.SampleLoop` at their sample; the node then
+publishes a ``parameter_step`` event (``sample``, ``run_id``, ``parameters``: name to value)
+on the events topic, after that sample's measurement. The controller is not told otherwise.
 """
 
 from __future__ import annotations
@@ -435,6 +440,15 @@ class PlantNode(Node):
         if sample % run.clock_every == 0:
             self._clock_message.clock = samples_to_stamp(sample, run.sample_time)
             self._clock_pub.publish(self._clock_message)
+        if run.loop.switched_sample == sample:  # after the measurement: the controller goes on
+            steps = [s for s in run.loop.timeline.parameter_steps if s.sample == sample]
+            content = {
+                "event": "parameter_step",
+                "sample": int(sample),
+                "run_id": run.run_id,
+                "parameters": {step.parameter: step.value for step in steps},
+            }
+            self._event_pub.publish(json_message(json_safe(content)))
         return True
 
     def _apply(self, run: _Run, control: np.ndarray, lockstep: bool) -> None:

@@ -54,6 +54,8 @@ class SampleLoop:
         plant's outputs, then ``command_<control>`` for each control input.
     trip_reason : str or None
         Why the plant tripped, once it has.
+    switched_sample : int
+        The sample at which the plant last took a parameter step's model (-1: none yet).
 
     Examples
     --------
@@ -100,6 +102,7 @@ class SampleLoop:
         self._switches = [(sample, plant.variant(other)) for sample, other in step_models]
         self._switches.reverse()  # popped from the end, in sample order
         self._next_switch = self._switches[-1][0] if self._switches else -1
+        self.switched_sample = -1
         self.record_names = (
             ("sample", "time")
             + tuple(model.exogenous_inputs)
@@ -145,6 +148,7 @@ class SampleLoop:
             raise RuntimeError("the run is over: no further samples")
         if self.plant.sample == self._next_switch:
             self.plant.switch_to(self._switches.pop()[1])
+            self.switched_sample = self.plant.sample
             self._next_switch = self._switches[-1][0] if self._switches else -1
         self._exogenous = self.timeline.values(self.plant.sample)
         self._measurement = self.plant.measurement(self._exogenous)
