@@ -26,7 +26,7 @@ from hinf_controller.config import ConfigError, ControllerConfig
 from inverter_plant.config import PlantConfig
 from inverter_plant.exogenous import Timeline
 from inverter_plant.implementation import PlantImplementation
-from inverter_plant.parameter_events import check_parameter_steps, parameter_unit
+from inverter_plant.parameter_events import check_parameter_steps, parameter_unit, step_models
 from inverter_plant.protection import ProtectionLimits
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent / "experiments"
@@ -121,7 +121,11 @@ class Experiment:
     def step_models(self) -> list:
         """The plant model from each of the timeline's parameter steps on (see
         :func:`inverter_plant.parameter_events.step_models`)."""
-        return self.plant_config().step_models(self.timeline)
+        steps = self.timeline.parameter_steps
+        if not steps:  # a run without them builds nothing more (the sweeps run many)
+            return []
+        config = self.controller
+        return step_models(config.plant, config.formulation, config.parameters, steps)
 
     def build_plant(self):
         """The plant object the run steps (see :mod:`inverter_plant.implementation`)."""
