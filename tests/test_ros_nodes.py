@@ -339,6 +339,34 @@ def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
     assert event["run_id"] == "run-next" and event["reason"].startswith("over-current")
 
 
+def test_plant_applies_a_timelines_parameter_step_at_its_sample_or_refuses_it(plant):
+    from inverter_plant.parameter_events import ParameterStep
+
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    steps = [SignalStep(0, "i_ref", 5.0)]
+    # The L filter has no load: refused with the reason, before the run starts.
+    refused = Timeline(
+        ("i_ref", "v_ac"), 2e-4, steps, 5, [ParameterStep(2, "load_conductance", 0.0)]
+    )
+    start_run(harness, "run-no-load", refused)
+    (event,) = harness.events("tripped", "run-no-load")
+    assert "cannot step on the l_filter plant" in event["reason"]
+    timeline = Timeline(("i_ref", "v_ac"), 2e-4, steps, 5, [ParameterStep(3, "inductance", 4e-3)])
+    start_run(harness, "run-step", timeline)
+    for k in range(6):
+        assert wait_until(lambda k=k: harness.count("measurement") == k + 1, 5)
+        send_control(harness, k, value=10.0, run_id="run-step")
+    assert wait_until(lambda: harness.events("finished", "run-step"), 5)
+    (applied,) = harness.events("parameter_step", "run-step")
+    assert applied["sample"] == 3 and applied["parameters"] == {"inductance": 4e-3}
+    # i_err = 5 - i: the current's slope is 10 V / L, so it halves with L doubled at sample 3.
+    with harness.lock:
+        errors = [values[1] for _, values in harness.received["measurement"]]
+    slopes = np.diff(-np.array(errors))
+    assert slopes[1] > 1.9 * slopes[3] > 0  # a one-sample delay: sample 1 has 10 V on L
+
+
 def test_free_running_plant_applies_each_answer_one_period_later(plant):
     """Measurement k goes out at k Ts / rtf; the control received within that period is the
     one applied to sample k (not the answer to an earlier sample)."""
