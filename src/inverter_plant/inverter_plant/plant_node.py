@@ -114,9 +114,9 @@ class PlantSettings:
     """What the plant node runs with: the core's plant config and how the node paces it.
 
     Mode, deadline policy, timeouts and the clock period are the node's: they decide when a
-    sample is computed on the wall clock, never what it is (a lock-step run and a ``wait``
-    free-running run equal the in-process simulation bit for bit), so they are not part of
-    :class:`inverter_plant.config.PlantConfig`.
+    sample is computed on the wall clock, and (``hold``) which control a late sample gets,
+    never the plant that computes it; the in-process simulation has no wall clock and no use
+    for them. So they are not part of :class:`inverter_plant.config.PlantConfig`.
     """
 
     config: PlantConfig
