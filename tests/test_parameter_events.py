@@ -247,3 +247,26 @@ def test_a_step_the_plant_cannot_take_is_refused_at_load_time(event, source, mes
 def test_make_plant_refuses_a_load_conductance_on_a_plant_without_load():
     with pytest.raises(ValueError, match="no load conductance"):
         make_plant("lcl_grid_following", PARAMETERS, load_conductance=0.1)
+
+
+@pytest.mark.parametrize("implementation", ["averaged", "switched"])
+def test_a_switch_takes_every_attribute_that_depends_on_the_model(implementation):
+    """A model-dependent attribute added to a plant later must be switched too."""
+    one = _plant(grid_forming_plant(PARAMETERS), implementation)
+    other = _plant(grid_forming_plant(PARAMETERS, load_conductance=0.0), implementation)
+
+    def differs(a, b) -> bool:
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            return np.shape(a) != np.shape(b) or not np.array_equal(a, b)
+        return a is not b and a != b
+
+    kept = {"_delay"}  # the delay line: run state (an object compared by identity here)
+    depending = {
+        name
+        for name, value in vars(one).items()
+        if name in vars(other) and name not in kept and differs(value, vars(other)[name])
+    }
+    assert depending, "the models' plants should differ"
+    assert depending <= set(type(one)._MODEL_ATTRIBUTES), depending - set(
+        type(one)._MODEL_ATTRIBUTES
+    )
