@@ -270,3 +270,27 @@ def test_a_switch_takes_every_attribute_that_depends_on_the_model(implementation
     assert depending <= set(type(one)._MODEL_ATTRIBUTES), depending - set(
         type(one)._MODEL_ATTRIBUTES
     )
+
+
+def test_a_grid_inductance_step_of_the_grid_following_plant_is_sample_exact():
+    model = lcl_grid_following_plant(PARAMETERS)
+    timeline = Timeline(
+        model.exogenous_inputs,
+        TS,
+        [SignalStep(0, "v_g", 120.0, 60.0)],
+        END,
+        [ParameterStep(STEP, "grid_inductance", 2e-3)],
+    )
+    models = step_models("lcl_grid_following", "physical", PARAMETERS, timeline.parameter_steps)
+    loop = SampleLoop(model, timeline, LIMITS, 1, step_models=models)
+    controls = _controls(STEP - 1)
+    rows, state = _run(loop, controls, stop=STEP)
+    reference = DiscretePlant(models[0][1], TS, 1)
+    reference.reset(state)
+    expected = []
+    for k in range(STEP, END + 1):
+        w = timeline.values(k)
+        expected.append(reference.signals(w, np.array([controls[k]])))
+        reference.step(np.array([controls[k]]), w)
+    assert np.array_equal(rows[STEP:, 4:9], np.array(expected))
+    assert np.array_equal(loop.plant.state, reference.state)
