@@ -26,6 +26,7 @@ from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import Timeline
 from inverter_plant.models import PlantModel
 from inverter_plant.protection import ProtectionLimits, TripCheck
+from inverter_plant.sampled_plant import SampledPlant
 
 
 class SampleLoop:
@@ -39,9 +40,11 @@ class SampleLoop:
     limits : ProtectionLimits
     computation_delay_samples : int
         See :class:`inverter_plant.discrete_plant.DiscretePlant`.
-    plant : DiscretePlant or SwitchedPlant, optional
-        The plant implementation; by default the averaged model, exactly discretized. It must
-        be built for ``model`` at the timeline's sample time.
+    plant : SampledPlant, optional
+        The plant implementation (`DiscretePlant`, `SwitchedPlant`, or anything else with what
+        :class:`inverter_plant.sampled_plant.SampledPlant` lists); by default the averaged
+        model, exactly discretized. It must be built for ``model`` at the timeline's sample
+        time.
     step_models : sequence of (int, PlantModel), optional
         The plant model from each sample of the timeline's ``parameter_steps`` on
         (:func:`inverter_plant.parameter_events.step_models`); required when there are such
@@ -77,7 +80,7 @@ class SampleLoop:
         timeline: Timeline,
         limits: ProtectionLimits,
         computation_delay_samples: int = 1,
-        plant=None,
+        plant: SampledPlant | None = None,
         step_models=(),
     ):
         if tuple(timeline.signal_names) != tuple(model.exogenous_inputs):
@@ -92,7 +95,7 @@ class SampleLoop:
             plant = DiscretePlant(model, timeline.sample_time, computation_delay_samples)
         elif plant.model is not model or plant.sample_time != timeline.sample_time:
             raise ValueError("the plant must be built for this model at the timeline's rate")
-        self.plant = plant
+        self.plant: SampledPlant = plant
         samples = sorted({step.sample for step in timeline.parameter_steps})
         if [sample for sample, _ in step_models] != samples:
             raise ValueError(
