@@ -164,7 +164,9 @@ class PlantConfig:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-safe copy of every field."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        values["plant_parameters"] = dict(self.plant_parameters)  # the frozen config's own
+        return values
 
     @property
     def parameters(self) -> LFilterParameters | LclParameters:
