@@ -18,7 +18,16 @@ from inverter_plant.switched import SwitchedPlant
 
 PARAMETERS = LclParameters()
 MODEL = lcl_grid_following_plant(PARAMETERS)
-MEMBERS = ("model", "sample_time", "sample", "measurement", "signals", "step")
+MEMBERS = (
+    "model",
+    "sample_time",
+    "sample",
+    "measurement",
+    "signals",
+    "step",
+    "variant",
+    "switch_to",
+)
 
 
 def _plants():
@@ -66,7 +75,7 @@ def test_the_protocol_lists_what_sample_loop_uses():
 def test_both_plants_satisfy_the_protocol_with_its_signatures(kind):
     plant = _plants()[kind]
     assert isinstance(plant, SampledPlant)
-    for name in ("measurement", "signals", "step"):
+    for name in ("measurement", "signals", "step", "variant", "switch_to"):
         expected = list(inspect.signature(getattr(SampledPlant, name)).parameters)
         assert list(inspect.signature(getattr(type(plant), name)).parameters) == expected
 

@@ -58,7 +58,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hinf_controller.config import ConfigError, ControllerConfig
+from hinf_controller.config import CONFIG_FIELDS, ConfigError, ControllerConfig
 from hinf_controller.operating_set import OperatingSet
 from inverter_plant.cdr_codec import MessageError, NamedArray
 from inverter_plant.node_runtime import run_node
@@ -85,13 +85,6 @@ from inverter_plant.serialization import json_safe
 
 if TYPE_CHECKING:  # python-control loads with the first design, not at start-up
     from hinf_controller.design import ControllerDesign
-
-#: ControllerConfig fields that are ROS parameters of their own (plant_parameters is split).
-CONFIG_FIELDS = tuple(
-    f.name
-    for f in dataclasses.fields(ControllerConfig)
-    if f.name not in ("plant_parameters", "operating_set")
-)
 
 #: The operating set's fields are the scalar ROS parameters ``operating_set.<field>``.
 OPERATING_SET_PREFIX = "operating_set."

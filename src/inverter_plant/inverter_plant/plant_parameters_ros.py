@@ -5,21 +5,17 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from inverter_plant.parameters import LclParameters, LFilterParameters
+from inverter_plant.config import PARAMETER_CLASSES
 
 #: Plant parameters are ROS parameters named ``plant_parameters.<field>``.
 PLANT_PARAMETER_PREFIX = "plant_parameters."
 
 
-def _union_fields() -> tuple[str, ...]:
-    names = list(LFilterParameters.parameter_names())
-    names += [n for n in LclParameters.parameter_names() if n not in names]
-    return tuple(names)
-
-
-#: Union of the `LFilterParameters` and `LclParameters` fields; a NaN value means "the plant's
-#: default".
-PLANT_PARAMETER_FIELDS: tuple[str, ...] = _union_fields()
+#: Union of the fields of every plant kind's parameter class (`LFilterParameters`, then
+#: `LclParameters`); a NaN value means "the plant's default".
+PLANT_PARAMETER_FIELDS: tuple[str, ...] = tuple(
+    dict.fromkeys(name for cls in PARAMETER_CLASSES.values() for name in cls.parameter_names())
+)
 
 
 def plant_parameter_overrides(values: Mapping[str, float]) -> dict[str, float]:

@@ -46,6 +46,15 @@ class SampledPlant(Protocol):
         """Apply ``u_k`` (through the computation delay) and advance to ``k + 1``."""
         ...
 
+    def variant(self, model: PlantModel) -> SampledPlant:
+        """The same plant for another model of the same signals (a parameter step's model),
+        built when the run starts."""
+        ...
+
+    def switch_to(self, variant: SampledPlant) -> None:
+        """From this sample on, advance with `variant`'s matrices, the state carried over."""
+        ...
+
 
 def load_state(target: np.ndarray, state, state_names: Sequence[str]) -> None:
     """Write an initial state into `target` in place; zero when `state` is None.
