@@ -90,6 +90,11 @@ class ControllerConfig:
     computation_delay_samples : int
         Samples between measuring and applying the control (1 for a DSP that updates the PWM at
         the next period); used by the discrete stability check and the plant.
+    design_load_resistance : float
+        Load (ohm) of the plant the discrete H-infinity synthesis is built on, in place of the
+        plant's ``load_resistance`` (1e9 stands for an open circuit, the least damped load);
+        0 (default): the plant's own load. The analysis, the stability check and the runs keep
+        the plant's load.
     operating_set : OperatingSet
         Tolerances, load and delay ranges the robustness analysis covers (a mapping of its
         fields is accepted and validated by :class:`hinf_controller.operating_set.OperatingSet`).
@@ -117,6 +122,7 @@ class ControllerConfig:
     reduction_order: int = 0
     fast_mode_limit: float = 0.0
     computation_delay_samples: int = 1
+    design_load_resistance: float = 0.0
     operating_set: OperatingSet = field(default_factory=OperatingSet)
     pi_bandwidth: float = 2 * math.pi * 100
     icov_omega_i: float = 2 * math.pi * 2000
@@ -146,6 +152,8 @@ class ControllerConfig:
                 fail("synthesis_domain", "discrete synthesis is built for the grid_forming plant")
             if not (isinstance(self.noise_weight, int | float) and self.noise_weight > 0):
                 fail("synthesis_domain", "discrete synthesis needs noise_weight > 0")
+        elif self.design_load_resistance:
+            fail("design_load_resistance", "applies to synthesis_domain discrete only")
         if self.law == "pi" and self.plant != "l_filter":
             fail("law", "the inverse-based PI is designed for the l_filter plant only")
         if self.law == "icov" and self.plant != "grid_forming":
@@ -158,7 +166,7 @@ class ControllerConfig:
                 and math.isfinite(value)
             )
 
-        for name in ("noise_weight", "fast_mode_limit"):
+        for name in ("noise_weight", "fast_mode_limit", "design_load_resistance"):
             value = getattr(self, name)
             if not (number(value) and value >= 0):
                 fail(name, f"must be a finite number >= 0, got {value!r}")

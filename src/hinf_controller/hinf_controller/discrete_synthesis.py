@@ -111,6 +111,7 @@ def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
     the commanded control (the delayed one has the same magnitude on the unit circle, and
     weighting the command keeps ``D12`` of full rank). Sensor noise enters every measurement
     with ``noise_weight`` as in :func:`hinf_controller.generalized_plant.build_generalized_plant`.
+    With ``design_load_resistance`` set, the plant is taken at that load instead of its own.
     The state coordinates are balanced (SLICOT TB01ID), which SB10DD needs here: unbalanced,
     its Riccati solutions were wrong by orders of magnitude near the lightly damped ``Ws``
     resonance.
@@ -126,6 +127,9 @@ def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
         raise ValueError("discrete synthesis needs noise_weight > 0 (D21 of full row rank)")
     ts = config.sample_time
     model = config.plant_model()
+    if config.design_load_resistance > 0:  # designed at another load (e.g. an open circuit)
+        load = {"load_resistance": config.design_load_resistance}
+        model = config.replace(plant_parameters={**config.plant_parameters, **load}).plant_model()
     weights = config.weights()
     sys_d = ct.c2d(model.system, ts, "zoh")
     # The physical plant has an input and an output both named v_inv, and interconnect joins

@@ -61,6 +61,8 @@ __all__ = [
     "monte_carlo",
     "disk_margins_at_input",
     "worst_case_performance",
+    "set_verdict",
+    "lower_bound_ceiling",
 ]
 
 #: Load resistance (ohm) standing for an open circuit (conductance 0) in the stack's model.
@@ -1065,3 +1067,48 @@ def analyze_robustness(
         },
     }
     return json_safe(result)
+
+
+def set_verdict(margin_lower: float | None, margin_upper: float | None) -> str:
+    """"Robustly stable over the set" from a margin bracket: ``yes``, ``no`` or ``undecided``.
+
+    ``yes`` when the certified lower bound reaches the set (``margin_lower >= 1``), ``no`` when
+    a destabilizing point was found inside it (``margin_upper < 1``), ``undecided`` otherwise
+    (the bracket straddles 1, or no bound is known).
+
+    Examples
+    --------
+    >>> set_verdict(1.2, None), set_verdict(0.17, 0.34), set_verdict(0.13, 1.8)
+    ('yes', 'no', 'undecided')
+    """
+    if margin_lower is not None and math.isfinite(margin_lower) and margin_lower >= 1.0:
+        return "yes"
+    if margin_upper is not None and margin_upper < 1.0:
+        return "no"
+    return "undecided"
+
+
+def lower_bound_ceiling(config: ControllerConfig) -> float:
+    """The largest margin lower bound any controller can get over ``config``'s set.
+
+    :attr:`MuSweep.margin_lower` is ``1 / max(peak, at_infinity)``, and ``at_infinity`` is the
+    bound on ``Dqw``, the plant LFT's own ``Delta``-to-``Delta`` map (the controller and the
+    delay line act through the loop's state only), so it is the same for every controller.
+
+    Returns
+    -------
+    float
+        ``1 / mu_ub(A)`` of the plant LFT (``inf`` without uncertain parameters).
+    """
+    loop = ImplementedLoop(config, zero_controller(config))
+    if not loop.n_parameters:
+        return math.inf
+    mu, _ = structured_mu_upper_bound(loop.plant_lft.A, loop.plant_lft.index)
+    return 1.0 / mu if mu > 0 else math.inf
+
+
+def zero_controller(config: ControllerConfig) -> ct.StateSpace:
+    """The zero controller (no state, zero gain) on ``config``'s plant, at its control rate."""
+    n_meas = config.plant_model().n_measurements
+    zeros = np.zeros((0, 0)), np.zeros((0, n_meas)), np.zeros((1, 0)), np.zeros((1, n_meas))
+    return ct.ss(*zeros, config.sample_time)
