@@ -1070,7 +1070,7 @@ def analyze_robustness(
 
 
 def set_verdict(margin_lower: float | None, margin_upper: float | None) -> str:
-    """"Robustly stable over the set" from a margin bracket: ``yes``, ``no`` or ``undecided``.
+    """Robustly stable over the set? From a margin bracket: ``yes``, ``no`` or ``undecided``.
 
     ``yes`` when the certified lower bound reaches the set (``margin_lower >= 1``), ``no`` when
     a destabilizing point was found inside it (``margin_upper < 1``), ``undecided`` otherwise
