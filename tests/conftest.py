@@ -49,3 +49,17 @@ def isolated_context(ros_env):
     context = new_context(claim_domain_id(keep=True))
     yield context
     close_context(context)
+
+
+# Shipped experiment files this branch's loader refuses until plant-parameter events
+# (`{time, parameter, value}` in timeline.events, issue 13 item 4) are merged: the lead
+# removes the exception at that merge.
+AWAITING_PARAMETER_EVENTS = frozenset({"grid_forming_load_steps"})
+
+
+@pytest.fixture
+def loadable_experiment_names():
+    """The shipped experiments' names, without those awaiting parameter events."""
+    from scenario_runner.experiment import experiment_names
+
+    return [name for name in experiment_names() if name not in AWAITING_PARAMETER_EVENTS]

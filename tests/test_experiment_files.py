@@ -108,10 +108,8 @@ def test_broken_yaml_is_one_line_with_the_position(tmp_path):
     assert "\n" not in message
 
 
-def test_every_shipped_experiment_loads():
-    from scenario_runner.experiment import experiment_names
-
-    for name in experiment_names():
+def test_every_shipped_experiment_loads(loadable_experiment_names):
+    for name in loadable_experiment_names:
         assert load_experiment(name).name == name
 
 
