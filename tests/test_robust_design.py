@@ -1,0 +1,109 @@
+"""The robust design (issue 13 item 5): its analysis over the default set, the lower bound's
+controller-independent ceiling, the verdict rule, and the load steps in process."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hinf_controller.config import ConfigError, ControllerConfig
+from hinf_controller.design import design_controller
+from hinf_controller.robust_stability import (
+    ImplementedLoop,
+    analyze_robustness,
+    lower_bound_ceiling,
+    mu_sweep,
+    set_verdict,
+    zero_controller,
+)
+from scenario_runner.experiment import load_experiment
+from scenario_runner.load_steps import simulate_load_steps
+
+
+@pytest.fixture(scope="module")
+def robust():
+    experiment = load_experiment("grid_forming_robust")
+    return experiment, design_controller(experiment.controller)
+
+
+@pytest.fixture(scope="module")
+def case_iv():
+    experiment = load_experiment("grid_forming_case_iv")
+    return experiment, design_controller(experiment.controller)
+
+
+def test_design_load_resistance_is_validated_and_changes_the_design():
+    with pytest.raises(ConfigError, match="design_load_resistance: applies to synthesis_domain"):
+        ControllerConfig(design_load_resistance=1e9)
+    with pytest.raises(ConfigError, match="design_load_resistance: must be a finite number"):
+        ControllerConfig(synthesis_domain="discrete", design_load_resistance=-1.0)
+    nominal = design_controller(ControllerConfig(synthesis_domain="discrete"))
+    open_circuit = design_controller(
+        ControllerConfig(synthesis_domain="discrete", design_load_resistance=1e9)
+    )
+    assert not math.isclose(nominal.synthesis.gamma, open_circuit.synthesis.gamma, rel_tol=1e-3)
+
+
+def test_set_verdict_both_ways():
+    assert set_verdict(1.0, None) == "yes"
+    assert set_verdict(1.3, 2.0) == "yes"
+    assert set_verdict(0.17, 0.34) == "no"
+    assert set_verdict(None, 0.999) == "no"
+    assert set_verdict(0.13, 1.8) == "undecided"
+    assert set_verdict(0.99, None) == "undecided"
+    assert set_verdict(0.5, 1.0) == "undecided"  # upper must be below 1 for "no"
+    assert set_verdict(math.nan, None) == "undecided"
+
+
+def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):
+    """At z = infinity the mu bound is the plant LFT's: the same with any controller."""
+    config = case_iv[0].controller
+    ceiling = lower_bound_ceiling(config)
+    assert 0.6 < ceiling < 0.8  # 0.697 over the default set: no controller certifies 1
+    for controller in (zero_controller(config), robust[1].discrete, case_iv[1].discrete):
+        sweep = mu_sweep(ImplementedLoop(config, controller), 1, n_grid=4, n_refine=0)
+        assert sweep.margin_lower <= ceiling * (1 + 1e-6)
+        assert 1.0 / sweep.at_infinity == pytest.approx(ceiling, rel=1e-6)
+    # Without the open circuit and with L_g exact the ceiling is above 1.
+    narrower = config.replace(
+        operating_set={"grid_inductance_tolerance": 0.0, "load_conductance_max": 0.1}
+    )
+    assert lower_bound_ceiling(narrower) > 1.0
+
+
+def test_robust_design_over_the_default_set(robust):
+    """No destabilizing point in the set (case IV has one at 0.34 of it) and a bracket below
+    the ceiling. One analysis: 20-70 s here, the slowest test of this file."""
+    experiment, design = robust
+    result = analyze_robustness(experiment.controller, design.discrete, n_samples=60)
+    assert design.discrete_stable
+    assert result["margin_upper"] is None or result["margin_upper"] > 1.0
+    assert result["monte_carlo"]["unstable_fraction"] == 0.0
+    assert 0.2 < result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
+    assert set_verdict(result["margin_lower"], result["margin_upper"]) == "undecided"
+
+
+def test_robust_design_meets_table_i(robust):
+    from scenario_runner.closed_loop import simulate
+    from scenario_runner.study.evaluation import run_fields
+    from scenario_runner.study.verdicts import works
+
+    experiment, design = robust
+    record = {"status": "ok", "discrete_stable": design.discrete_stable}
+    record.update(run_fields(experiment, simulate(experiment, design)))
+    assert works(record), record
+
+
+def test_load_steps_robust_rides_through_case_iv_diverges(robust, case_iv):
+    result = simulate_load_steps(*robust)
+    assert result["diverged_at"] is None and result["limits_exceeded_at"] is None
+    assert [s["load_conductance"] for s in result["segments"]] == [0.05, 0.0, 0.05, 0.2]
+    assert all(s["spectral_radius"] < 1 for s in result["segments"])
+    assert all(s["last_cycle_error_rms_relative"] < 0.01 for s in result["segments"])
+    assert np.all(np.isfinite(result["v"]))
+    other = simulate_load_steps(*case_iv)
+    open_circuit = other["segments"][1]
+    assert open_circuit["load_conductance"] == 0.0 and open_circuit["spectral_radius"] > 1.0
+    assert 0.25 < other["limits_exceeded_at"] < 0.35  # tripped while the load is off
