@@ -34,6 +34,11 @@ from scenario_runner.outcome import (
     TRIPPED,
     RunOutcome,
 )
+from scenario_runner.report_robustness import (
+    RobustnessJob,
+    robustness_for_report,
+    with_robustness,
+)
 
 #: THD needs extra in-process runs; runs longer than this (simulated seconds) are not repeated.
 THD_MAX_SIMULATED_S = 2.0
@@ -233,6 +238,7 @@ def write_report(
     recording: Recording | None,
     outcome: RunOutcome,
     experiment_name: str = "",
+    robustness=None,
 ) -> Path:
     """Write the report folder.
 
@@ -247,6 +253,9 @@ def write_report(
     outcome : RunOutcome
     experiment_name : str
         Used when `experiment` is None.
+    robustness : RobustnessJob or dict, optional
+        The robustness analysis started beside the run
+        (:mod:`scenario_runner.report_robustness`); None: it is made now.
 
     Returns
     -------
@@ -255,6 +264,8 @@ def write_report(
     """
     folder = Path(directory)
     folder.mkdir(parents=True, exist_ok=True)
+    if robustness is None and experiment is not None:  # overlaps the figures and THD below
+        robustness = RobustnessJob(experiment)
     rows = 0 if recording is None else int(recording.data.shape[0])
     if recording is not None:
         recording.to_csv(folder / "samples.csv")
@@ -302,15 +313,22 @@ def write_report(
         thd, why = _thd_if_applicable(experiment, recording, outcome, design)
         if why:
             notes.append(why)
+    if experiment is not None:  # beside the nominal figures (started beside the run)
+        metrics["robustness"] = robustness_for_report(
+            experiment, robustness, (outcome.design or {}).get("gamma")
+        )
     metrics["figures"] = figure_files
     metrics["thd"] = thd
     metrics["report_notes"] = notes
     with open(folder / "metrics.json", "w") as handle:
         json.dump(json_safe(metrics), handle, indent=2, allow_nan=False)
         handle.write("\n")
-    (folder / "summary.md").write_text(_summary(metrics, experiment))
+    (folder / "summary.md").write_text(
+        with_robustness(_summary(metrics, experiment), metrics.get("robustness"), summary=True)
+    )
     summary = design.summary() if design is not None else None
-    (folder / "report.md").write_text(_page(metrics, experiment, summary))
+    page = with_robustness(_page(metrics, experiment, summary), metrics.get("robustness"))
+    (folder / "report.md").write_text(page)
     return folder
 
 

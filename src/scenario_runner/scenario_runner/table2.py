@@ -5,7 +5,11 @@ For each case (I-IV: ``Wu`` = 1 or ``0.01(s/100+1)/(s/1e6+1)``, ``Wd`` = 1 or
 ``paper``: ``u := v_inv - v``) it synthesizes the controller with a verified gamma, reads its
 ICOV structure, checks continuous and discrete (one-sample delay) stability, and runs the
 paper's Table I experiment in process to answer "does the simulation work?": the run ends
-without a trip and the voltage settles within the tolerance after every step.
+without a trip and the voltage settles within the tolerance after every step. The column
+"robustly stable over the default set" is :func:`hinf_controller.robust_stability.set_verdict`
+of the implemented loop's margin bracket over the default operating set
+(:func:`hinf_controller.robust_stability.analyze_robustness`, :data:`ROBUSTNESS_SAMPLES` Monte
+Carlo points, seed 0).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hinf_controller.design import DesignError, design_controller_guarded
+from hinf_controller.robust_stability import analyze_robustness, set_verdict
 from scenario_runner.closed_loop import simulate
 from scenario_runner.experiment import load_experiment
 from scenario_runner.metrics import experiment_metrics
@@ -64,8 +69,30 @@ COLUMNS = (
     "simulation_works",
     "paper_simulation_works",
     "max_settling_cycles",
+    "margin_lower",
+    "margin_upper",
+    "robustly_stable_over_default_set",
     "note",
 )
+#: Monte Carlo points of each row's robustness analysis (seed 0).
+ROBUSTNESS_SAMPLES = 100
+
+
+def robust_column(margin_lower: float | None, margin_upper: float | None) -> str:
+    """The "robustly stable over the default set" cell: ``yes``, ``no``, or ``undecided``
+    with the bracket (``-``: no destabilizing point found).
+
+    Examples
+    --------
+    >>> robust_column(1.2, None), robust_column(0.17, 0.34), robust_column(0.13, 1.8)
+    ('yes', 'no', 'undecided [0.13, 1.8]')
+    """
+    verdict = set_verdict(margin_lower, margin_upper)
+    if verdict != "undecided":
+        return verdict
+    lower = "-" if margin_lower is None else f"{margin_lower:.3g}"
+    upper = "-" if margin_upper is None else f"{margin_upper:.3g}"
+    return f"undecided [{lower}, {upper}]"
 
 
 def table2_row(case: PaperCase, formulation: str, experiment_name: str) -> dict:
@@ -106,6 +133,20 @@ def table2_row(case: PaperCase, formulation: str, experiment_name: str) -> dict:
         simulation_works=works,
         max_settling_cycles=max(cycles) if cycles else math.nan,
         note=recording.trip_reason or "",
+    )
+    try:
+        robustness = analyze_robustness(
+            experiment.controller, design.discrete, n_samples=ROBUSTNESS_SAMPLES, seed=0
+        )
+    except Exception as exc:  # noqa: BLE001 - the row keeps its other figures, with why
+        row["note"] = f"{row['note']}; robustness analysis failed: {exc}".lstrip("; ")
+        return row
+    row.update(
+        margin_lower=robustness["margin_lower"],
+        margin_upper=robustness["margin_upper"],
+        robustly_stable_over_default_set=robust_column(
+            robustness["margin_lower"], robustness["margin_upper"]
+        ),
     )
     return row
 

@@ -1,0 +1,259 @@
+"""The robustness figures of a run report: margin bracket, worst case, disk margins, verdict.
+
+Every run report (:func:`scenario_runner.report.write_report`) carries, beside the nominal
+figures, the robustness analysis of the experiment's design over its controller's operating
+set (:func:`hinf_controller.robust_stability.analyze_robustness`, with
+:data:`REPORT_SAMPLES` Monte Carlo points, seed 0, and the analysis's default mu grid). It takes
+about 13 s at rest, so the scenario node starts it as soon as it has loaded the experiment
+(:class:`RobustnessJob`: a thread that waits on a child process,
+:func:`hinf_controller.guard.call_with_timeout`), beside the run, and the report collects it.
+The child designs the controller from the same configuration as the controller node (the
+report says so when the two gammas differ).
+
+Where the analysis does not apply (a plant with more than one control input, a nominal loop
+that is unstable, ...) the report says why instead.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
+
+__all__ = [
+    "REPORT_SAMPLES",
+    "REPORT_TIMEOUT",
+    "RobustnessJob",
+    "report_robustness",
+    "robustness_for_report",
+    "robustness_markdown",
+    "robustness_summary_line",
+    "with_robustness",
+]
+
+#: Monte Carlo points of a report's analysis (the ``robust_analysis`` command's default is 300).
+REPORT_SAMPLES = 100
+#: Seed of those points.
+REPORT_SEED = 0
+#: Unit-circle points of the mu sweep (the analysis's default).
+REPORT_MU_GRID = 40
+#: Seconds the child may take (design and analysis) before it is stopped.
+REPORT_TIMEOUT = 240.0
+
+
+def report_robustness(controller: dict[str, Any]) -> dict:
+    """Design the controller of a configuration and analyse it (runs in the child process).
+
+    Parameters
+    ----------
+    controller : dict
+        ``ControllerConfig.as_dict()``.
+
+    Returns
+    -------
+    dict
+        The figures a report shows (see :func:`_compact`), JSON-safe.
+    """
+    from hinf_controller.config import ControllerConfig
+    from hinf_controller.design import design_controller
+    from hinf_controller.robust_stability import analyze_robustness
+
+    config = ControllerConfig.from_mapping(controller)
+    started = time.perf_counter()
+    design = design_controller(config)
+    design_seconds = time.perf_counter() - started
+    result = analyze_robustness(
+        config, design.discrete, n_samples=REPORT_SAMPLES, seed=REPORT_SEED, mu_grid=REPORT_MU_GRID
+    )
+    compact = _compact(result)
+    compact["design_gamma"] = design.summary().get("gamma")
+    compact["seconds"] = {"design": design_seconds, "analysis": result["seconds"]["total"]}
+    return compact
+
+
+def _compact(result: dict) -> dict:
+    from hinf_controller.robust_stability import set_verdict
+
+    mc = result["monte_carlo"]
+    mu = result["mu"] or {}
+    perf = result["performance"]
+    return {
+        "margin_lower": result["margin_lower"],
+        "margin_upper": result["margin_upper"],
+        "margin_upper_searched_to": result["margin_upper_searched_to"],
+        "verdict": set_verdict(result["margin_lower"], result["margin_upper"]),
+        "worst_case": result["worst_case"],
+        "worst_frequency": result["worst_frequency"],
+        "disk_margins": result["disk_margins"],
+        "monte_carlo": {
+            k: mc[k]
+            for k in ("n_samples", "seed", "unstable_fraction", "max_spectral_radius", "max_at")
+        },
+        "mu": {k: mu.get(k) for k in ("bound", "peak", "peak_frequency", "at_infinity")},
+        "performance": {
+            channel: {k: perf[channel].get(k) for k in ("nominal", "worst", "worst_frequency")}
+            for channel in ("tracking", "disturbance")
+        },
+        "operating_set": result["operating_set"],
+        "settings": {
+            "monte_carlo_samples": REPORT_SAMPLES,
+            "seed": REPORT_SEED,
+            "mu_grid": REPORT_MU_GRID,
+            "performance_samples": 24,  # analyze_robustness's default
+        },
+    }
+
+
+class RobustnessJob:
+    """The report's robustness analysis, started now in a child process, collected later.
+
+    Parameters
+    ----------
+    experiment : scenario_runner.experiment.Experiment
+    timeout : float
+        Seconds the child may take.
+    """
+
+    def __init__(self, experiment, timeout: float = REPORT_TIMEOUT):
+        self._controller = experiment.controller.as_dict()
+        self._timeout = timeout
+        self._result: dict | None = None
+        self._started = time.monotonic()
+        self._thread = threading.Thread(target=self._work, name="robustness", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        try:
+            result = call_with_timeout(
+                report_robustness, (self._controller,), timeout=self._timeout
+            )
+        except (ComputationFailed, ComputationTimeout) as exc:
+            result = {"error": f"{type(exc).__name__}: {exc}"}
+        except Exception as exc:  # noqa: BLE001 - the report must be written anyway
+            result = {"error": f"{type(exc).__name__}: {exc}"}
+        result["elapsed_since_start"] = time.monotonic() - self._started
+        self._result = result
+
+    def result(self) -> dict:
+        """Wait for the analysis (at most its timeout and a few seconds) and return it."""
+        waited = time.monotonic()
+        self._thread.join(self._timeout + 10.0)
+        if self._result is None:
+            return {"error": f"no answer within {self._timeout:g} s"}
+        return {**self._result, "waited": time.monotonic() - waited}
+
+
+def robustness_for_report(experiment, job: RobustnessJob | dict | None, gamma=None) -> dict:
+    """The robustness entry of a report: the job's result (started now if there is none),
+    with a note when its design's gamma differs from the run's."""
+    if experiment is None:
+        return {"error": "no experiment: nothing to analyse"}
+    if job is None:
+        job = RobustnessJob(experiment)
+    result = job.result() if isinstance(job, RobustnessJob) else dict(job)
+    remade = result.get("design_gamma")
+    if gamma is not None and remade is not None and not math.isclose(gamma, remade, rel_tol=1e-9):
+        result["note"] = (
+            f"the analysed design has gamma {remade:.6g}, the controller node's {gamma:.6g}"
+        )
+    return result
+
+
+def _n(value, digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}" if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def robustness_summary_line(robustness: dict) -> str:
+    """One line for summary.md."""
+    if "error" in robustness:
+        return f"- robustness over the operating set: not analysed ({robustness['error']})"
+    return (
+        f"- robustly stable over the operating set: **{robustness['verdict']}** (margin "
+        f"[{_n(robustness['margin_lower'], 3)}, {_n(robustness['margin_upper'], 3)}], "
+        f"{100 * robustness['monte_carlo']['unstable_fraction']:.1f} % of "
+        f"{robustness['monte_carlo']['n_samples']} Monte Carlo points unstable)"
+    )
+
+
+def robustness_markdown(robustness: dict) -> str:
+    """The report.md section "Robustness over the operating set"."""
+    lines = ["## Robustness over the operating set", ""]
+    if "error" in robustness:
+        return "\n".join(lines + [f"Not analysed: {robustness['error']}", ""]) + "\n"
+    worst, disk, mc = (
+        robustness["worst_case"],
+        robustness["disk_margins"],
+        robustness["monte_carlo"],
+    )
+    upper = robustness["margin_upper"]
+    lines += [
+        f"Robustly stable over the set: **{robustness['verdict']}** (yes: margin lower bound "
+        ">= 1; no: a destabilizing point inside the set; undecided: the bracket straddles 1).",
+        "",
+        "| | value |",
+        "|---|---|",
+        f"| margin lower bound (1 / complex-mu upper bound) | {_n(robustness['margin_lower'])} |",
+        "| margin upper bound (destabilizing point found) | "
+        + (
+            _n(upper)
+            if upper is not None
+            else f"none found up to {_n(robustness['margin_upper_searched_to'])}"
+        )
+        + " |",
+        f"| worst case: spectral radius | {_n(worst['spectral_radius'], 6)} "
+        f"(at scale {_n(worst['scale'])}, delay {worst['delay_samples']}) |",
+        "| worst case: values | "
+        + ", ".join(f"{k} {_n(v, 3)}" for k, v in worst["values"].items())
+        + " |",
+        f"| worst frequency | {_n(robustness['worst_frequency'])} rad/s |",
+        f"| Monte Carlo over the set | {100 * mc['unstable_fraction']:.1f} % unstable, largest "
+        f"spectral radius {_n(mc['max_spectral_radius'], 6)} |",
+    ]
+    if "error" in disk:
+        lines.append(f"| disk margin at the modulator input | not computed: {disk['error']} |")
+    else:
+        lines.append(
+            f"| disk margin at the modulator input (delta = 0) | {_n(disk['disk_margin'])} "
+            f"(gain {_n(disk['gain_margin_db'], 3)} dB, phase {_n(disk['phase_margin_deg'], 3)}"
+            f" deg) at {_n(disk['frequency'])} rad/s |"
+        )
+    for channel, label in (("tracking", "Ws S"), ("disturbance", "Ws T_ed Wd")):
+        entry = robustness["performance"][channel]
+        lines.append(
+            f"| worst-case {label} (nominal) | {_n(entry['worst'])} ({_n(entry['nominal'])}) |"
+        )
+    settings = robustness["settings"]
+    seconds = robustness.get("seconds", {})
+    lines += [
+        "",
+        f"Settings: the controller's operating set {robustness['operating_set']}; "
+        f"{settings['monte_carlo_samples']} Monte Carlo points (seed {settings['seed']}), "
+        f"{settings['mu_grid']} unit-circle points of the mu sweep, "
+        f"{settings['performance_samples']} points for the weighted norms. Design "
+        f"{_n(seconds.get('design'), 3)} s, analysis {_n(seconds.get('analysis'), 3)} s in a "
+        f"child process; the report waited {_n(robustness.get('waited'), 3)} s for it.",
+    ]
+    if robustness.get("note"):
+        lines.append(f"Note: {robustness['note']}.")
+    return "\n".join(lines) + "\n\n"
+
+
+def with_robustness(page: str, robustness: dict | None, summary: bool = False) -> str:
+    """A report page with the robustness figures: report.md gets the section before its
+    "Harmonic distortion" (or "Notes", or at the end), summary.md a line after its list."""
+    if robustness is None:
+        return page
+    if summary:
+        return page.rstrip("\n") + "\n" + robustness_summary_line(robustness) + "\n"
+    section = robustness_markdown(robustness)
+    for heading in ("## Harmonic distortion", "## Notes", "## Figures"):
+        if f"\n{heading}\n" in page:
+            return page.replace(f"\n{heading}\n", f"\n{section}{heading}\n", 1)
+    return page.rstrip("\n") + "\n\n" + section
