@@ -91,6 +91,7 @@ from scenario_runner.mcap_log import McapLog
 from scenario_runner.outcome import ANOMALOUS, FAILED, FINISHED, TRIPPED, RunOutcome
 from scenario_runner.progress import ProgressLine
 from scenario_runner.report import add_note, write_report
+from scenario_runner.report_robustness import RobustnessJob
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
@@ -462,11 +463,13 @@ class ScenarioNode(Node):
         wall: dict[str, float] = {}
         experiment = None
         recorder = None
+        robustness = None
         try:
             experiment = load_experiment(name)
         except ExperimentError as exc:
             outcome = RunOutcome(FAILED, str(exc))
         else:
+            robustness = RobustnessJob(experiment)  # its ~13 s overlap the run
             outcome, recorder = self._run(experiment, wall, report_dir)
         wall["total"] = time.monotonic() - started
         outcome.wall_time = wall
@@ -474,7 +477,9 @@ class ScenarioNode(Node):
         recording = None
         if recorder is not None and recorder.rows > 0:
             recording = recorder.recording(outcome.reason if outcome.status == TRIPPED else None)
-        self.report_path = write_report(report_dir, experiment, recording, outcome, name)
+        self.report_path = write_report(
+            report_dir, experiment, recording, outcome, name, robustness=robustness
+        )
         if self._tap is not None:
             self._write_mcap(self.report_path / "run.mcap", recorder)
         if self._spool is not None:  # the report holds what it held
