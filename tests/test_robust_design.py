@@ -11,7 +11,7 @@ import pytest
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import design_controller
 from hinf_controller.robust_stability import (
-    ImplementedLoop,
+    SampledLoop,
     analyze_robustness,
     lower_bound_ceiling,
     mu_sweep,
@@ -63,7 +63,7 @@ def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):
     ceiling = lower_bound_ceiling(config)
     assert 0.6 < ceiling < 0.8  # 0.697 over the default set: no controller certifies 1
     for controller in (zero_controller(config), robust[1].discrete, case_iv[1].discrete):
-        sweep = mu_sweep(ImplementedLoop(config, controller), 1, n_grid=4, n_refine=0)
+        sweep = mu_sweep(SampledLoop(config, controller), 1, n_grid=4, n_refine=0)
         assert sweep.margin_lower <= ceiling * (1 + 1e-6)
         assert 1.0 / sweep.at_infinity == pytest.approx(ceiling, rel=1e-6)
     # Without the open circuit and with L_g exact the ceiling is above 1.
