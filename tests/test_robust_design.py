@@ -107,3 +107,50 @@ def test_load_steps_robust_rides_through_case_iv_diverges(robust, case_iv):
     open_circuit = other["segments"][1]
     assert open_circuit["load_conductance"] == 0.0 and open_circuit["spectral_radius"] > 1.0
     assert 0.25 < other["limits_exceeded_at"] < 0.35  # tripped while the load is off
+
+
+def _record(ratio: float, set_radius: float | None, works_nominal: bool = True) -> dict:
+    record = {
+        "status": "ok",
+        "discrete_stable": True,
+        "simulated": True,
+        "trip_reason": None,
+        "tracking_settling_cycles": 1.0 if works_nominal else 3.0,
+        "disturbance_settling_cycles": 1.0,
+        "disturbance_peak_relative": 0.01,
+        "bandwidth_ratio": ratio,
+        "k2_k3_mismatch_below_omega_i": 0.2,
+        "line": "continuous/physical/wd_pole",
+    }
+    if set_radius is not None:
+        record["set_max_spectral_radius"] = set_radius
+    return record
+
+
+def test_study_set_verdict_on_hand_made_records():
+    from types import SimpleNamespace
+
+    from scenario_runner.study.boundaries import smallest_ratio
+    from scenario_runner.study.over_set import over_set_rows
+    from scenario_runner.study.verdicts import Spec, acceptable_over_set, works_over_set
+
+    spec = Spec()
+    assert works_over_set(_record(0.3, 0.99), spec)
+    assert not works_over_set(_record(0.3, 1.01), spec)  # a point of the set is unstable
+    assert not works_over_set(_record(0.3, None), spec)  # no check (an older cache)
+    assert not works_over_set(_record(0.3, 0.5, works_nominal=False), spec)
+    records = [_record(0.1, 1.02), _record(0.2, 1.0), _record(0.4, 0.98), _record(0.8, 0.97)]
+    assert smallest_ratio(records, spec)["bandwidth_ratio"] == 0.1
+    assert smallest_ratio(records, spec, verdict=acceptable_over_set)["bandwidth_ratio"] == 0.4
+    chosen = {
+        "continuous/bandwidth_ratio": records[0],
+        "continuous/bandwidth_ratio/over_set": records[2],
+    }
+    result = SimpleNamespace(
+        lines={"continuous/physical/wd_pole": records}, chosen=chosen, spec=spec
+    )
+    row = over_set_rows(result)[0]
+    assert row["method"] == "continuous"
+    assert (row["smallest_ratio"], row["smallest_ratio_over_set"]) == (0.1, 0.4)
+    assert (row["working"], row["working_over_set"]) == (4, 2)
+    assert math.isnan(over_set_rows(result)[2]["smallest_ratio_over_set"])  # no classical line

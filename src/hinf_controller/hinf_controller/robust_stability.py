@@ -62,6 +62,7 @@ __all__ = [
     "disk_margins_at_input",
     "worst_case_performance",
     "set_verdict",
+    "set_gridding",
     "lower_bound_ceiling",
 ]
 
@@ -1112,3 +1113,34 @@ def zero_controller(config: ControllerConfig) -> ct.StateSpace:
     n_meas = config.plant_model().n_measurements
     zeros = np.zeros((0, 0)), np.zeros((0, n_meas)), np.zeros((1, 0)), np.zeros((1, n_meas))
     return ct.ss(*zeros, config.sample_time)
+
+
+def set_gridding(
+    config: ControllerConfig, controller: ct.StateSpace, n_samples: int = 48, seed: int = 0
+) -> dict:
+    """The cheap set check of a sweep: the sampled loop's spectral radius at the centre, the
+    vertices, the axis points and `n_samples` seeded Monte Carlo points of the operating set,
+    for every delay of it.
+
+    A point with spectral radius >= 1 proves the design is not robustly stable over the set
+    (it is the search side of the bracket, without the local maximization); none found is no
+    certificate. About 0.1-0.5 s for the default grid-forming set (16 vertices).
+
+    Returns
+    -------
+    dict
+        ``set_max_spectral_radius``, ``set_unstable_points``, ``set_points``.
+    """
+    loop = SampledLoop(config, controller)
+    n = loop.n_parameters
+    radii = []
+    for delay in config.operating_set.delays:
+        points = _box_points(n, 1.0)
+        radii += [loop.spectral_radius(p, delay) for p in points]
+        radii += list(monte_carlo(loop, delay, n_samples, seed)[1]) if n else []
+    radii = np.asarray(radii)
+    return {
+        "set_max_spectral_radius": float(radii.max()),
+        "set_unstable_points": int(np.sum(radii >= 1.0)),
+        "set_points": int(radii.size),
+    }

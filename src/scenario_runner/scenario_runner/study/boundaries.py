@@ -215,7 +215,9 @@ def refine_line(
     return refined
 
 
-def smallest_ratio(records: Sequence[dict], spec: Spec, key: str = "bandwidth_ratio"):
-    """The acceptable record with the smallest ratio, or None."""
-    candidates = [r for r in records if acceptable(r, spec) and math.isfinite(_number(r, key))]
+def smallest_ratio(
+    records: Sequence[dict], spec: Spec, key: str = "bandwidth_ratio", verdict=acceptable
+):
+    """The record with the smallest ratio among those `verdict` accepts, or None."""
+    candidates = [r for r in records if verdict(r, spec) and math.isfinite(_number(r, key))]
     return min(candidates, key=lambda r: _number(r, key)) if candidates else None

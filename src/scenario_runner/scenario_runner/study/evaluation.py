@@ -17,6 +17,7 @@ from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
 from hinf_controller.norms import (
     frequency_response_lu,
 )
+from hinf_controller.robust_stability import set_gridding
 from hinf_controller.synthesis import (
     SynthesisOptions,
     synthesize,
@@ -235,6 +236,9 @@ def evaluate_point(point: dict, seed: float | None = None) -> dict:
             raise ValueError(f"unknown method {method!r}")
         record.update(fields)
         record["status"] = "ok"
+        if record.get("discrete_stable") and config.plant == "grid_forming":
+            # The set verdict's input (study.verdicts.works_over_set), about 0.2 s.
+            record.update(set_gridding(config, design.discrete))
         if point.get("simulate"):
             if record.get("discrete_stable"):
                 record.update(_simulation_fields(point, config, design))

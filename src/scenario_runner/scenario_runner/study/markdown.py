@@ -16,6 +16,7 @@ from scenario_runner.study.findings import (
     _differences_text,
     _discrete_text,
 )
+from scenario_runner.study.over_set import over_set_text
 from scenario_runner.study.text import (
     _elapsed_summary,
     _failure,
@@ -255,6 +256,7 @@ def study_markdown(result: StudyResult) -> str:
     # The smallest working ratio -----------------------------------------------------------
     out += ["", "## The smallest working ratio (the paper's promised method)", ""]
     out += _choice_text(result, spec)
+    out += ["", "### Over the whole operating set", "", *over_set_text(result)]
 
     # Classical --------------------------------------------------------------------------
     classical = {n: r for n, r in lines_.items() if n.startswith("classical/")}

@@ -31,6 +31,8 @@ from scenario_runner.study.points import cache_identity
 from scenario_runner.study.runner import StudyRunner
 from scenario_runner.study.verdicts import (
     Spec,
+    acceptable,
+    acceptable_over_set,
     works,
 )
 
@@ -113,6 +115,9 @@ def run_study(
         for key in ("bandwidth_ratio", "impl_bandwidth_ratio"):
             best = smallest_ratio(pool, spec, key)
             chosen[f"{method}/{key}"] = best
+            chosen[f"{method}/{key}/over_set"] = smallest_ratio(
+                pool, spec, key, acceptable_over_set
+            )
         chosen[f"{method}/boundaries"] = [
             {
                 "line": b["line"],
@@ -123,6 +128,11 @@ def run_study(
             for b in boundaries
             if b["method"] == method
         ]
+    classical = [r for n, rs in lines.items() if n.startswith("classical/") for r in rs]
+    for name, verdict in (("", acceptable), ("/over_set", acceptable_over_set)):
+        chosen[f"classical/bandwidth_ratio{name}"] = smallest_ratio(
+            classical, spec, "bandwidth_ratio", verdict
+        )
     validation = []
     if validate:
         mark = time.perf_counter()

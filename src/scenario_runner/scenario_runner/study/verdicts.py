@@ -73,3 +73,19 @@ def icov_like(record: dict, spec: Spec = Spec()) -> bool:
 def acceptable(record: dict, spec: Spec = Spec()) -> bool:
     """Works as implemented and has an ICOV reading: a candidate for the smallest ratio."""
     return works(record, spec) and icov_like(record, spec)
+
+
+def works_over_set(record: dict, spec: Spec = Spec()) -> bool:
+    """Works as implemented at nominal, and no point of the controller's operating set
+    (default: L_i, C +-20 %, L_g +-50 %, open circuit to 5 ohm, one sample of delay) makes the
+    sampled loop unstable: :func:`hinf_controller.robust_stability.set_gridding`'s spectral
+    radius at the centre, the vertices, the axis points and 48 seeded Monte Carlo points stays
+    below 1. A cheap necessary condition (the search side of the margin bracket), not the mu
+    certificate; a record without the check (an older cache) does not pass."""
+    radius = _number(record, "set_max_spectral_radius")
+    return works(record, spec) and math.isfinite(radius) and radius < 1.0
+
+
+def acceptable_over_set(record: dict, spec: Spec = Spec()) -> bool:
+    """:func:`acceptable` with :func:`works_over_set` for :func:`works`."""
+    return works_over_set(record, spec) and icov_like(record, spec)

@@ -1,0 +1,69 @@
+"""The smallest working ratio again, under "works over the whole operating set".
+
+:func:`scenario_runner.study.verdicts.works_over_set` asks, beyond the nominal Table I run,
+that no point of the controller's operating set found by
+:func:`hinf_controller.robust_stability.set_gridding` (centre, vertices, axis points, 48
+seeded Monte Carlo points) makes the sampled loop unstable. The study picks the smallest ratio
+under both verdicts (``chosen["<method>/<key>"]`` and ``chosen["<method>/<key>/over_set"]``,
+``method`` continuous, discrete or classical); this module writes the comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from scenario_runner.study.verdicts import _number, works, works_over_set
+
+if TYPE_CHECKING:
+    from scenario_runner.study.run import StudyResult
+
+METHODS = ("continuous", "discrete", "classical")
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.3g}" if math.isfinite(value) else "-"
+
+
+def over_set_rows(result: StudyResult) -> list[dict]:
+    """Per method: the smallest acceptable ratio at nominal and over the set, and how many of
+    the method's working records also work over the set."""
+    rows = []
+    for method in METHODS:
+        records = [r for n, rs in result.lines.items() if n.startswith(f"{method}/") for r in rs]
+        nominal = result.chosen.get(f"{method}/bandwidth_ratio") or {}
+        robust = result.chosen.get(f"{method}/bandwidth_ratio/over_set") or {}
+        working = [r for r in records if works(r, result.spec)]
+        rows.append(
+            {
+                "method": method,
+                "smallest_ratio": _number(nominal, "bandwidth_ratio"),
+                "smallest_ratio_over_set": _number(robust, "bandwidth_ratio"),
+                "working": len(working),
+                "working_over_set": sum(works_over_set(r, result.spec) for r in working),
+                "max_spectral_radius_of_robust_choice": _number(robust, "set_max_spectral_radius"),
+            }
+        )
+    return rows
+
+
+def over_set_text(result: StudyResult) -> list[str]:
+    """The study.md section's lines."""
+    out = [
+        "Works over the whole set: works at nominal (Table I) and the sampled loop's spectral "
+        "radius stays below 1 at the centre, the vertices, the axis points and 48 seeded Monte "
+        "Carlo points of the controller's default operating set (L_i, C +-20 %, L_g +-50 %, "
+        "open circuit to 5 ohm, one sample of delay); a necessary condition, not the mu "
+        "certificate.",
+        "",
+        "| method | smallest working ICOV-like ratio | over the whole set | working designs | "
+        "of them working over the set |",
+        "|---|---|---|---|---|",
+    ]
+    for row in over_set_rows(result):
+        out.append(
+            f"| {row['method']} | {_fmt(row['smallest_ratio'])} | "
+            f"{_fmt(row['smallest_ratio_over_set'])} | {row['working']} | "
+            f"{row['working_over_set']} |"
+        )
+    return out
