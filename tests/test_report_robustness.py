@@ -121,3 +121,13 @@ def test_a_run_report_has_the_robustness_figures(case_iv_report):
     assert f"{robustness['margin_lower']:.4g}" in page
     summary = (case_iv_report / "summary.md").read_text()
     assert "robustly stable over the operating set: **no**" in summary
+
+
+def test_the_pi_law_gets_the_stability_figures_without_weighted_norms():
+    from scenario_runner.report_robustness import report_robustness
+
+    result = report_robustness(load_experiment("dc_l_filter_pi").controller.as_dict())
+    assert result["verdict"] == "yes"  # the L filter's PI: certified to about 4 times the set
+    assert 1.0 <= result["margin_lower"] <= result["margin_upper"]
+    assert result["performance"] is None
+    assert "not applicable: the law's weights do not apply" in robustness_markdown(result)

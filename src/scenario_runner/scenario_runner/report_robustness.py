@@ -60,15 +60,25 @@ def report_robustness(controller: dict[str, Any]) -> dict:
     from hinf_controller.config import ControllerConfig
     from hinf_controller.design import design_controller
     from hinf_controller.robust_stability import analyze_robustness
+    from hinf_controller.weights import WeightError
 
     config = ControllerConfig.from_mapping(controller)
     started = time.perf_counter()
     design = design_controller(config)
     design_seconds = time.perf_counter() - started
+    weighted = True
+    try:
+        config.weights()
+    except WeightError:  # a PI or ICOV law's unused weights need not parse on its plant
+        weighted = False
+        flat = {"sensitivity_weight": "1", "control_weight": "1", "disturbance_weight": "1"}
+        config = config.replace(**flat)  # only the weighted norms read them
     result = analyze_robustness(
         config, design.discrete, n_samples=REPORT_SAMPLES, seed=REPORT_SEED, mu_grid=REPORT_MU_GRID
     )
     compact = _compact(result)
+    if not weighted:
+        compact["performance"] = None
     compact["design_gamma"] = design.summary().get("gamma")
     compact["seconds"] = {"design": design_seconds, "analysis": result["seconds"]["total"]}
     return compact
@@ -225,6 +235,9 @@ def robustness_markdown(robustness: dict) -> str:
             f" deg) at {_n(disk['frequency'])} rad/s |"
         )
     for channel, label in (("tracking", "Ws S"), ("disturbance", "Ws T_ed Wd")):
+        if robustness["performance"] is None:
+            lines.append(f"| worst-case {label} | not applicable: the law's weights do not apply |")
+            continue
         entry = robustness["performance"][channel]
         lines.append(
             f"| worst-case {label} (nominal) | {_n(entry['worst'])} ({_n(entry['nominal'])}) |"
