@@ -147,12 +147,14 @@ class RobustnessJob:
         result["elapsed_since_start"] = time.monotonic() - self._started
         self._result = result
 
-    def result(self) -> dict:
-        """Wait for the analysis (at most its timeout and a few seconds) and return it."""
+    def result(self, wait: float | None = None) -> dict:
+        """Wait for the analysis (at most `wait` s; None: its timeout and a few seconds) and
+        return it, or an ``error`` saying it was not waited for."""
         waited = time.monotonic()
-        self._thread.join(self._timeout + 10.0)
+        self._thread.join(self._timeout + 10.0 if wait is None else wait)
         if self._result is None:
-            return {"error": f"no answer within {self._timeout:g} s"}
+            limit = self._timeout if wait is None else wait
+            return {"error": f"not finished within the {limit:g} s the report waited"}
         return {**self._result, "waited": time.monotonic() - waited}
 
 

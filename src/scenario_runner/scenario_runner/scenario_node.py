@@ -470,6 +470,8 @@ class ScenarioNode(Node):
         recording = None
         if recorder is not None and recorder.rows > 0:
             recording = recorder.recording(outcome.reason if outcome.status == TRIPPED else None)
+        if robustness is not None and self._abort_reason:  # stopped: the report cannot wait
+            robustness = robustness.result(wait=5.0)
         self.report_path = write_report(
             report_dir, experiment, recording, outcome, name, robustness=robustness
         )
