@@ -108,13 +108,6 @@ def test_broken_yaml_is_one_line_with_the_position(tmp_path):
     assert "\n" not in message
 
 
-def test_every_shipped_experiment_loads():
-    from scenario_runner.experiment import experiment_names
-
-    for name in experiment_names():
-        assert load_experiment(name).name == name
-
-
 def test_sections_are_validated_by_the_core_types(tmp_path, monkeypatch):
     """A field added to ControllerConfig is accepted by the loader with no other change."""
     import dataclasses

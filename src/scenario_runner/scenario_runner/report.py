@@ -35,6 +35,11 @@ from scenario_runner.experiment import Experiment
 from scenario_runner.metrics import run_segments
 from scenario_runner.outcome import ANOMALOUS, FAILED, TRIPPED, RunOutcome
 from scenario_runner.report_markdown import report_page, summary_text
+from scenario_runner.report_robustness import (
+    RobustnessJob,
+    robustness_for_report,
+    with_robustness,
+)
 
 
 def remake_design(experiment: Experiment, outcome: RunOutcome | None, notes: list[str]):
@@ -190,6 +195,7 @@ def write_report(
     experiment_name: str = "",
     prepared: PreparedReport | None = None,
     started: float | None = None,
+    robustness=None,
 ) -> Path:
     """Write the report folder.
 
@@ -210,6 +216,9 @@ def write_report(
     started : float, optional
         Wall time (``time.time()``) the command started: the wall times then end with the
         whole command's ``total``, up to this report written.
+    robustness : RobustnessJob or dict, optional
+        The robustness analysis started beside the run
+        (:mod:`scenario_runner.report_robustness`); None: it is made now.
 
     Returns
     -------
@@ -221,6 +230,8 @@ def write_report(
     began = time.monotonic()
     folder = Path(directory)
     folder.mkdir(parents=True, exist_ok=True)
+    if robustness is None and experiment is not None:  # overlaps the figures and THD below
+        robustness = RobustnessJob(experiment)
     rows = 0 if recording is None else int(recording.data.shape[0])
     if recording is not None:
         recording.to_csv(folder / "samples.csv")
@@ -274,6 +285,13 @@ def write_report(
         apart += wall["thd"]
         if why:
             notes.append(why)
+    if experiment is not None:  # beside the nominal figures (started beside the run)
+        at = time.monotonic()
+        metrics["robustness"] = robustness_for_report(
+            experiment, robustness, (outcome.design or {}).get("gamma")
+        )
+        wall["robustness_wait"] = time.monotonic() - at
+        apart += wall["robustness_wait"]
     # The rest of this report: samples.csv, metrics, the design when re-made here, the text.
     wall["report"] = time.monotonic() - began - apart
     if started is not None:
@@ -284,9 +302,12 @@ def write_report(
     with open(folder / "metrics.json", "w") as handle:
         json.dump(json_safe(metrics), handle, indent=2, allow_nan=False)
         handle.write("\n")
-    (folder / "summary.md").write_text(summary_text(metrics, experiment))
+    (folder / "summary.md").write_text(
+        with_robustness(summary_text(metrics, experiment), metrics.get("robustness"), summary=True)
+    )
     summary = design.summary() if design is not None else None
-    (folder / "report.md").write_text(report_page(metrics, experiment, summary))
+    page = with_robustness(report_page(metrics, experiment, summary), metrics.get("robustness"))
+    (folder / "report.md").write_text(page)
     return folder
 
 

@@ -99,6 +99,7 @@ from scenario_runner.report import (
     prepare_report,
     write_report,
 )
+from scenario_runner.report_robustness import RobustnessJob
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
@@ -591,6 +592,7 @@ class ScenarioNode(Node):
         recorder = None
         ahead = None
         at = time.monotonic()
+        robustness = None
         try:
             experiment = load_experiment(name)
         except ExperimentError as exc:
@@ -601,6 +603,7 @@ class ScenarioNode(Node):
                 self._parameter("synthesis_margin")
             )
             ahead = _ReportAhead(experiment, report_dir, limit)
+            robustness = RobustnessJob(experiment)  # its ~13 s overlap the run
             outcome, recorder = self._run(experiment, wall, report_dir)
             ahead.release_cpus()
         outcome.wall_time = wall
@@ -608,6 +611,8 @@ class ScenarioNode(Node):
         recording = None
         if recorder is not None and recorder.rows > 0:
             recording = recorder.recording(outcome.reason if outcome.status == TRIPPED else None)
+        if robustness is not None and self._abort_reason:  # stopped: the report cannot wait
+            robustness = robustness.result(wait=5.0)
         prepared = None
         try:
             if ahead is not None and outcome.design is not None:
@@ -622,7 +627,14 @@ class ScenarioNode(Node):
                 prepared = ahead.result()
                 wall["figures"] = time.monotonic() - at  # the child's work not overlapped
             self.report_path = write_report(
-                report_dir, experiment, recording, outcome, name, prepared, command_started
+                report_dir,
+                experiment,
+                recording,
+                outcome,
+                name,
+                prepared,
+                command_started,
+                robustness=robustness,
             )
         finally:
             if ahead is not None:
