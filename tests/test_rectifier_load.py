@@ -244,16 +244,6 @@ def test_limits_are_the_iec_61000_2_2_levels_and_the_8_percent_thd():
     assert not compliance["within"]
 
 
-def test_run_experiment_refuses_the_load_before_any_process_starts(capsys):
-    from pathlib import Path
-
-    from scenario_runner.run_experiment import EXIT_USAGE, main
-
-    params = Path(__file__).resolve().parents[1] / "ros2_ws" / "params"
-    assert main(["grid_forming_rectifier_load", "--params-dir", str(params)]) == EXIT_USAGE
-    assert "runs in process only" in capsys.readouterr().err
-
-
 def test_a_run_report_shows_the_output_voltage_against_the_limits(short_run, tmp_path):
     from scenario_runner.outcome import FINISHED, RunOutcome
     from scenario_runner.report import write_report

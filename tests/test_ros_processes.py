@@ -64,13 +64,19 @@ def shorten_dc(source: dict) -> None:
         event["time"] = event["time"] / 10.0
 
 
-def switched_short(source: dict) -> None:
-    """The grid-forming run on the switched PWM model, its steps at a quarter of their times."""
-    source["plant"]["implementation"] = "switched"
-    source["plant"]["modulation"] = "unipolar"
+def quarter_length(source: dict) -> None:
+    """A 0.5 s grid-forming run at a quarter of its length, its steps at a quarter of their
+    times."""
     source["timeline"]["end_time"] = 0.125
     for event in source["timeline"]["events"]:
         event["time"] = event["time"] / 4.0
+
+
+def switched_short(source: dict) -> None:
+    """The grid-forming run on the switched PWM model (unipolar), at a quarter of its length."""
+    source["plant"]["implementation"] = "switched"
+    source["plant"]["modulation"] = "unipolar"
+    quarter_length(source)
 
 
 def load_steps(source: dict) -> None:
@@ -179,6 +185,7 @@ def watcher(ros_context):
         "dc_l_filter_pi",
         "switched",  # grid-forming on the PWM H-bridge model (unipolar), 0.15 s
         "load_steps",  # the classical ICOV with the load open, then 20 ohm, then 5 ohm
+        "rectifier",  # the IEC 62040-3 non-linear load beside the 20 ohm load, 0.125 s
     ],
 )
 def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path, name):
@@ -186,8 +193,13 @@ def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path,
         "dc_l_filter_pi": None if FULL else shorten_dc,
         "switched": switched_short,
         "load_steps": load_steps,
+        "rectifier": quarter_length,
     }.get(name)
-    shipped = {"switched": "grid_forming_case_iv", "load_steps": "grid_forming_classical_icov"}
+    shipped = {
+        "switched": "grid_forming_case_iv",
+        "load_steps": "grid_forming_classical_icov",
+        "rectifier": "grid_forming_rectifier_load",
+    }
     path = experiment_file(tmp_path, shipped.get(name, name), edit)
     experiment, design, reference = reference_run(path)
     report_dir = tmp_path / "report"

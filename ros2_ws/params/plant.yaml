@@ -16,6 +16,12 @@ inverter_plant:
     implementation: averaged       # averaged | switched (sine-triangle PWM H-bridge from Vdc)
     modulation: bipolar            # switched: bipolar | unipolar
     switching_frequency_hz: 20000.0  # switched: carrier, an integer multiple of the rate
+    nonlinear_load: none           # none | iec62040_rectifier (IEC 62040-3 reference load)
+    rectifier_rated_power: 0.0     # VA, sizes the rectifier (required with it)
+    rectifier_rated_voltage_rms: 0.0  # V rms (required with the rectifier)
+    rectifier_frequency_hz: 60.0   # Hz of the sizing
+    rectifier_substeps: 16         # exact sub-steps per control sample
+    rectifier_diode_forward_voltage: 0.0  # V per diode (0: ideal)
     mode: lockstep                 # lockstep (deterministic) | free_running (watch live)
     deadline_policy: wait          # free_running, control late: wait (= lock-step) | hold (DSP-like)
     real_time_factor: 0.01         # free_running: simulated s per wall s

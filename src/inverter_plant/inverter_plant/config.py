@@ -57,6 +57,17 @@ def parameter_class(kind: str) -> type[LFilterParameters] | type[LclParameters]:
         raise ValueError(f"must be one of {', '.join(PLANT_KINDS)}, got {kind!r}") from None
 
 
+#: The non-linear load's fields, passed to PlantImplementation as they are.
+_LOAD_FIELDS = (
+    "nonlinear_load",
+    "rectifier_rated_power",
+    "rectifier_rated_voltage_rms",
+    "rectifier_frequency_hz",
+    "rectifier_substeps",
+    "rectifier_diode_forward_voltage",
+)
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     """What the simulated plant of a run is made from.
@@ -76,6 +87,10 @@ class PlantConfig:
     implementation, modulation, switching_frequency_hz
         Averaged or switched plant
         (:class:`inverter_plant.implementation.PlantImplementation`).
+    nonlinear_load, rectifier_rated_power, rectifier_rated_voltage_rms, rectifier_frequency_hz, \
+rectifier_substeps, rectifier_diode_forward_voltage
+        The IEC 62040-3 non-linear load, if any, and its sizing (the same fields of
+        :class:`~inverter_plant.implementation.PlantImplementation`).
 
     Examples
     --------
@@ -97,6 +112,12 @@ class PlantConfig:
     implementation: str = PlantImplementation.implementation
     modulation: str = PlantImplementation.modulation
     switching_frequency_hz: float = PlantImplementation.switching_frequency_hz
+    nonlinear_load: str = PlantImplementation.nonlinear_load
+    rectifier_rated_power: float = PlantImplementation.rectifier_rated_power
+    rectifier_rated_voltage_rms: float = PlantImplementation.rectifier_rated_voltage_rms
+    rectifier_frequency_hz: float = PlantImplementation.rectifier_frequency_hz
+    rectifier_substeps: int = PlantImplementation.rectifier_substeps
+    rectifier_diode_forward_voltage: float = PlantImplementation.rectifier_diode_forward_voltage
 
     def __post_init__(self) -> None:
         try:
@@ -131,6 +152,7 @@ class PlantConfig:
                 implementation=self.implementation,
                 modulation=self.modulation,
                 switching_frequency_hz=self.switching_frequency_hz,
+                **{name: getattr(self, name) for name in _LOAD_FIELDS},
             )
             implementation.build(model, parameters.sample_time, parameters.dc_link_voltage, delay)
         except (ValueError, TypeError) as exc:
@@ -140,7 +162,10 @@ class PlantConfig:
         object.__setattr__(self, "computation_delay_samples", int(delay))
         object.__setattr__(self, "over_current", limits.over_current)
         object.__setattr__(self, "over_voltage", limits.over_voltage)
-        object.__setattr__(self, "switching_frequency_hz", float(self.switching_frequency_hz))
+        # ROS parameters keep the type of their declared default: ints from YAML become floats.
+        for name in ("switching_frequency_hz", *_LOAD_FIELDS[1:]):
+            kind = int if name == "rectifier_substeps" else float
+            object.__setattr__(self, name, kind(getattr(self, name)))
         object.__setattr__(self, "_parameters", parameters)
         object.__setattr__(self, "_limits", limits)
         object.__setattr__(self, "_implementation", implementation)

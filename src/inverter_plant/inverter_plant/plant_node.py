@@ -147,6 +147,12 @@ _CONFIG_DESCRIPTIONS = {
     "implementation": "averaged | switched (PWM H-bridge)",
     "modulation": "switched: bipolar | unipolar",
     "switching_frequency_hz": "switched: carrier, a multiple of the rate",
+    "nonlinear_load": "none | iec62040_rectifier (IEC 62040-3 reference non-linear load)",
+    "rectifier_rated_power": "rectifier: rated apparent power it is sized for, VA",
+    "rectifier_rated_voltage_rms": "rectifier: rated voltage, V rms",
+    "rectifier_frequency_hz": "rectifier: rated frequency of the sizing, Hz",
+    "rectifier_substeps": "rectifier: exact sub-steps per control sample",
+    "rectifier_diode_forward_voltage": "rectifier: forward drop per diode, V (0: ideal)",
 }
 
 

@@ -116,6 +116,12 @@ class Experiment:
             implementation=implementation.implementation,
             modulation=implementation.modulation,
             switching_frequency_hz=implementation.switching_frequency_hz,
+            nonlinear_load=implementation.nonlinear_load,
+            rectifier_rated_power=implementation.rectifier_rated_power,
+            rectifier_rated_voltage_rms=implementation.rectifier_rated_voltage_rms,
+            rectifier_frequency_hz=implementation.rectifier_frequency_hz,
+            rectifier_substeps=implementation.rectifier_substeps,
+            rectifier_diode_forward_voltage=implementation.rectifier_diode_forward_voltage,
         )
 
     def step_models(self) -> list:

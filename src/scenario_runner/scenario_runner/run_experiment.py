@@ -415,14 +415,6 @@ def main(argv: list[str] | None = None) -> int:
     except ExperimentError as exc:
         print(f"run_experiment: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if loaded.implementation.nonlinear_load != "none":  # the plant node has no such parameter
-        print(
-            f"run_experiment: {args.experiment}: plant: nonlinear_load: "
-            f"{loaded.implementation.nonlinear_load} runs in process only (the plant node does "
-            "not model it yet); see scenario_runner.closed_loop.simulate",
-            file=sys.stderr,
-        )
-        return EXIT_USAGE
     from scenario_runner.scenario_node import default_report_dir
 
     report_dir = str(Path(args.report_dir or default_report_dir(args.experiment)).resolve())
