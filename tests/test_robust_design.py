@@ -154,3 +154,26 @@ def test_study_set_verdict_on_hand_made_records():
     assert (row["smallest_ratio"], row["smallest_ratio_over_set"]) == (0.1, 0.4)
     assert (row["working"], row["working_over_set"]) == (4, 2)
     assert math.isnan(over_set_rows(result)[2]["smallest_ratio_over_set"])  # no classical line
+
+
+def test_study_set_section_does_not_count_unchecked_records_as_failing():
+    from types import SimpleNamespace
+
+    from scenario_runner.study.over_set import over_set_rows, over_set_text
+    from scenario_runner.study.verdicts import Spec
+
+    spec = Spec()
+    records = [_record(0.2, None), _record(0.4, 0.98), _record(0.8, None)]
+    result = SimpleNamespace(lines={"continuous/physical/wd_pole": records}, chosen={}, spec=spec)
+    row = over_set_rows(result)[0]
+    assert (row["working"], row["working_checked"], row["working_over_set"]) == (3, 1, 1)
+    text = "\n".join(over_set_text(result))
+    assert "| continuous | - | - | 3 | 1 of 1 checked |" in text
+    assert "predate the check" in text
+    unchecked = [_record(0.2, None)]
+    result = SimpleNamespace(lines={"continuous/physical/wd_pole": unchecked}, chosen={}, spec=spec)
+    assert "| 1 | not checked |" in "\n".join(over_set_text(result))
+    checked = SimpleNamespace(
+        lines={"continuous/physical/wd_pole": [records[1]]}, chosen={}, spec=spec
+    )
+    assert "predate the check" not in "\n".join(over_set_text(checked))

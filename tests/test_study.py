@@ -135,19 +135,19 @@ def test_bisection_on_a_real_sweep_brackets_the_stability_boundary(tmp_path):
     1e4 rad/s it is not (the continuous design ignores the delay)."""
     runner = study.StudyRunner(PointCache(tmp_path), workers=0)
     records = runner.run_lines(line("wu_corner", (1e3, 1e4)))["test"]
-    assert [study.stable_as_implemented(r) for r in records] == [True, False]
+    assert [study.stable_as_sampled(r) for r in records] == [True, False]
     boundary = study.refine_boundary(
-        runner, records[0], records[0], records[1], study.stable_as_implemented, tolerance=0.05
+        runner, records[0], records[0], records[1], study.stable_as_sampled, tolerance=0.05
     )
     good, bad = boundary["good"], boundary["bad"]
-    assert study.stable_as_implemented(good) and good["discrete_spectral_radius"] < 1
-    assert not study.stable_as_implemented(bad) and bad["discrete_spectral_radius"] >= 1
+    assert study.stable_as_sampled(good) and good["discrete_spectral_radius"] < 1
+    assert not study.stable_as_sampled(bad) and bad["discrete_spectral_radius"] >= 1
     assert 1e3 <= good["value"] < bad["value"] <= 1e4
     assert math.log10(bad["value"] / good["value"]) <= 0.05
     # Every trial on the stable side of the final bracket is stable and vice versa.
     for trial in boundary["evaluations"]:
         expected = trial["value"] <= good["value"]
-        assert study.stable_as_implemented(trial) == expected
+        assert study.stable_as_sampled(trial) == expected
 
 
 @pytest.mark.processes

@@ -47,9 +47,9 @@ def record(point, **fields):
         "norm_peak_frequency": 0.8 * omega_v,
         "k2_k3_mismatch_below_omega_i": 0.3,
         "k3_over_k2_max": 1.2,
-        "impl_omega_i": omega_i,
-        "impl_omega_v": omega_v,
-        "impl_bandwidth_ratio": ratio,
+        "sampled_omega_i": omega_i,
+        "sampled_omega_v": omega_v,
+        "sampled_bandwidth_ratio": ratio,
         "continuous_stable": True,
         "discrete_stable": True,
         "discrete_spectral_radius": 0.98,
@@ -120,7 +120,7 @@ def weight_line(method, parameter, values, fields, formulation="physical", simul
 
 def other_fields(parameter):
     """Wu/Ws lines: omega_v near the LC resonance, omega_i (-K3) rising with the value, the
-    top value unstable as implemented."""
+    top value unstable as sampled."""
     values = {"wu_gain": (1e-3, 1e-2, 0.1, 1.0), "wu_corner": (10.0, 100.0, 1e3, 1e4)}
     values["ws_gain"] = (1.0, 10.0, 100.0, 1e3)
 
@@ -290,9 +290,9 @@ def _small_result():
     ]
     chosen_map = {
         "continuous/bandwidth_ratio": chosen,
-        "continuous/impl_bandwidth_ratio": chosen,
+        "continuous/sampled_bandwidth_ratio": chosen,
         "discrete/bandwidth_ratio": discrete_best,
-        "discrete/impl_bandwidth_ratio": discrete_best,
+        "discrete/sampled_bandwidth_ratio": discrete_best,
         "continuous/boundaries": [],
         "discrete/boundaries": [],
     }
@@ -600,8 +600,8 @@ FLIPS = [
     (
         "failure kinds",
         stable_beyond,
-        "is unstable as implemented: the bandwidths become",
-        "is still stable as implemented and misses the 2-cycle settling",
+        "is unstable as sampled: the bandwidths become",
+        "is still stable as sampled and misses the 2-cycle settling",
     ),
     (
         "same controller",
@@ -689,7 +689,7 @@ def test_the_baseline_text_is_the_one_the_rules_choose(baseline):
         "The LC factor of Ws is not what forces it",
         "K3 dominates K2 (see the Wd = 1 row)",
         "the ratio can be pushed toward 0",
-        "is unstable as implemented: the bandwidths become too high for 20 kHz",
+        "is unstable as sampled: the bandwidths become too high for 20 kHz",
         "end at the same controller",
         "(omega_v alone separates them)",
         "it is the sampled-data cost including the delay",
@@ -783,7 +783,7 @@ def test_a_result_read_back_from_its_data_files_renders_the_same_study_md(tmp_pa
         entry["label"] = point["label"]
         structure.append(entry)
     records = lines["continuous/physical/wd_pole"]
-    chosen = {"continuous/bandwidth_ratio": records[5], "continuous/impl_bandwidth_ratio": None}
+    chosen = {"continuous/bandwidth_ratio": records[5], "continuous/sampled_bandwidth_ratio": None}
     timings = {"total_s": 1.0, "points_computed": 0, "cache_hits": 18}
     result = study.StudyResult(lines, [], structure, chosen, [], study.Spec(), plan, timings)
     study.write_data(result, tmp_path)

@@ -22,7 +22,7 @@ from pathlib import Path
 from inverter_plant.serialization import json_safe
 
 #: Part of every key: bump it when the evaluation of a point changes what it records.
-CACHE_VERSION = 3  # 3: records carry the operating-set check
+CACHE_VERSION = 4  # 3: records carry the operating-set check; 4: sampled_* keys (were impl_*)
 
 
 def point_key(point: dict) -> str:

@@ -7,7 +7,7 @@ ICOV structure, checks continuous and discrete (one-sample delay) stability, and
 paper's Table I experiment in process to answer "does the simulation work?": the run ends
 without a trip and the voltage settles within the tolerance after every step. The column
 "robustly stable over the default set" is :func:`hinf_controller.robust_stability.set_verdict`
-of the implemented loop's margin bracket over the default operating set
+of the sampled loop's margin bracket over the default operating set
 (:func:`hinf_controller.robust_stability.analyze_robustness`, :data:`ROBUSTNESS_SAMPLES` Monte
 Carlo points, seed 0).
 """

@@ -15,7 +15,7 @@ measurement:
   paper's Table I experiment (:func:`scenario_runner.closed_loop.simulate`). A point that fails
   is recorded with its reason; the sweep goes on.
 - **Bisection** along a weight parameter for the boundary of the designs that work as
-  implemented: discrete loop with the delay stable, tracking within two grid cycles after every
+  sampled: discrete loop with the delay stable, tracking within two grid cycles after every
   step, load-current disturbance within the spec (:class:`Spec`).
 - **The classical ICOV loop** (:func:`hinf_controller.classical.classical_icov`) designed
   directly at ratios 1.5 to 20, on the same plant, rate and delay.
@@ -64,7 +64,7 @@ from scenario_runner.study.points import (
 )
 from scenario_runner.study.run import StudyResult, run_study
 from scenario_runner.study.runner import StudyRunner
-from scenario_runner.study.verdicts import Spec, acceptable, stable_as_implemented, works
+from scenario_runner.study.verdicts import Spec, acceptable, stable_as_sampled, works
 
 __all__ = [
     "CHUNK_SIZE",
@@ -90,7 +90,7 @@ __all__ = [
     "run_fields",
     "run_study",
     "smallest_ratio",
-    "stable_as_implemented",
+    "stable_as_sampled",
     "structure_points",
     "study_markdown",
     "weight_lines",

@@ -55,7 +55,7 @@ def _q1_text(lines_, spec, wd, wd_like, ws_rows) -> list[str]:
             f"({_span(ok, 'omega_i_k3')} rad/s) {_trend(rho_i)}; omega_v "
             f"({_span(ok, 'omega_v')} rad/s) {_trend(rho_v)}; K2-reading ratio "
             f"{_span(ok, 'bandwidth_ratio')}. {len(like)} designs are ICOV-like. Works as "
-            f"implemented for {_works_ranges(records, spec)}."
+            f"sampled for {_works_ranges(records, spec)}."
         )
     pinned = [v for v in pinned if math.isfinite(v)]
     if pinned:

@@ -113,7 +113,7 @@ def _sampled_design(config: ControllerConfig, controller: ct.StateSpace, synthes
     for name in ("crossover",):
         fields[f"inner_{name}"] = icov.inner_margins.crossover
         fields[f"outer_{name}"] = icov.outer_margins.crossover
-    fields.update(icov_reading(design.discrete, parameters, prefix="impl_"))
+    fields.update(icov_reading(design.discrete, parameters, prefix="sampled_"))
     return fields, design
 
 
@@ -138,7 +138,7 @@ def _discrete_point(config: ControllerConfig, seed: float | None):
     }
     reading = icov_reading(design.discrete, config.parameters)
     fields.update(reading)
-    fields.update({f"impl_{k}": v for k, v in reading.items()})
+    fields.update({f"sampled_{k}": v for k, v in reading.items()})
     return fields, design
 
 

@@ -62,7 +62,7 @@ def write_figures(result: StudyResult, directory: Path) -> list[Path]:
         ("continuous/physical/wd_pole", "bandwidth_ratio", "physical, K2 reading", "C0", "o"),
         ("continuous/physical/wd_pole", "ratio_k3", "physical, -K3 reading", "C1", "s"),
         ("continuous/paper/wd_pole", "bandwidth_ratio", "paper formulation", "C2", "^"),
-        ("discrete/physical/wd_pole", "impl_bandwidth_ratio", "discrete synthesis", "C3", "D"),
+        ("discrete/physical/wd_pole", "sampled_bandwidth_ratio", "discrete synthesis", "C3", "D"),
     )
     for line, y, label, color, marker in entries:
         if line in result.lines:
@@ -75,7 +75,7 @@ def write_figures(result: StudyResult, directory: Path) -> list[Path]:
     top.set_xscale("log")
     top.set_yscale("log")
     top.set_ylabel("omega_i / omega_v")
-    top.set_title("bandwidth ratio against the pole of Wd (filled: works as implemented)")
+    top.set_title("bandwidth ratio against the pole of Wd (filled: works as sampled)")
     top.legend(fontsize=7, ncol=2)
     bottom.axhline(spec.icov_mismatch, color="0.5", linestyle=":")
     bottom.set_ylabel("|K2+K3| / max(|K2|,|K3|)")
@@ -116,7 +116,7 @@ def write_figures(result: StudyResult, directory: Path) -> list[Path]:
             axis.set_ylabel("rad/s")
             axis.grid(True, which="both", alpha=0.3)
             axis.legend(fontsize=7, loc="best")
-            axis.set_title(f"{name}: red bands do not work as implemented", fontsize=9)
+            axis.set_title(f"{name}: red bands do not work as sampled", fontsize=9)
         save(figure, "bandwidths_vs_weights.png")
 
     # 3. gamma vs ratio
@@ -125,7 +125,7 @@ def write_figures(result: StudyResult, directory: Path) -> list[Path]:
         n for n in result.lines if n.startswith(("continuous/physical/", "discrete/physical/"))
     ):
         records = [r for r in result.lines[name] if r.get("status") == "ok"]
-        key = "bandwidth_ratio" if name.startswith("continuous") else "impl_bandwidth_ratio"
+        key = "bandwidth_ratio" if name.startswith("continuous") else "sampled_bandwidth_ratio"
         xs, _ = _series(records, y=key)
         gs = np.array([_number(r, "gamma") for r in records])
         ok = np.array([works(r, spec) for r in records], dtype=bool)
@@ -137,7 +137,7 @@ def write_figures(result: StudyResult, directory: Path) -> list[Path]:
     axis.set_yscale("log")
     axis.set_xlabel("omega_i / omega_v")
     axis.set_ylabel("gamma (verified)")
-    axis.set_title("gamma against the bandwidth ratio (hollow: fails as implemented)")
+    axis.set_title("gamma against the bandwidth ratio (hollow: fails as sampled)")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(fontsize=6)
     save(figure, "gamma_vs_ratio.png")
@@ -209,7 +209,7 @@ def write_figures(result: StudyResult, directory: Path) -> list[Path]:
             axis.set_xlabel("designed omega_i / omega_v")
             axis.grid(True, which="both", alpha=0.3)
             axis.legend(fontsize=7)
-        left.set_title("classical ICOV: filled = works as implemented", fontsize=9)
+        left.set_title("classical ICOV: filled = works as sampled", fontsize=9)
         save(figure, "classical_icov.png")
 
     # 6. validation runs

@@ -20,7 +20,7 @@ from scenario_runner.study.text import (
     _table,
     _works_ranges,
 )
-from scenario_runner.study.verdicts import Spec, _number, icov_like, stable_as_implemented, works
+from scenario_runner.study.verdicts import Spec, _number, icov_like, stable_as_sampled, works
 
 if TYPE_CHECKING:
     from scenario_runner.study.run import StudyResult
@@ -47,7 +47,7 @@ def _smallest_working_ratio(result: StudyResult, spec: Spec, method: str, key: s
 def _choice_text(result: StudyResult, spec: Spec) -> list[str]:
     text = [
         "Method: every weight line is swept on its grid; where the verdict *works as "
-        "implemented* changes between neighbours, and next to the line's smallest ICOV-like "
+        "sampled* changes between neighbours, and next to the line's smallest ICOV-like "
         "working ratio, the parameter is bisected (in log, two trial points per round on two "
         f"cores) to {result.plan.bisection_tolerance:g} decades. The chosen design is the "
         "working, ICOV-like design with the smallest ratio over all lines and trials.",
@@ -64,9 +64,9 @@ def _choice_text(result: StudyResult, spec: Spec) -> list[str]:
                 bad["value"],
                 good.get("bandwidth_ratio")
                 if b["method"] != "discrete"
-                else good.get("impl_bandwidth_ratio"),
-                good.get("omega_i") if b["method"] != "discrete" else good.get("impl_omega_i"),
-                good.get("omega_v") if b["method"] != "discrete" else good.get("impl_omega_v"),
+                else good.get("sampled_bandwidth_ratio"),
+                good.get("omega_i") if b["method"] != "discrete" else good.get("sampled_omega_i"),
+                good.get("omega_v") if b["method"] != "discrete" else good.get("sampled_omega_v"),
                 good.get("gamma"),
                 _failure(bad, spec),
             ]
@@ -95,7 +95,7 @@ def _choice_text(result: StudyResult, spec: Spec) -> list[str]:
             continue
         text.append(
             f"- **{method}**: smallest working ICOV-like ratio {_fmt(best.get('bandwidth_ratio'))} "
-            f"(implemented reading {_fmt(best.get('impl_bandwidth_ratio'))}, -K3 reading "
+            f"(sampled reading {_fmt(best.get('sampled_bandwidth_ratio'))}, -K3 reading "
             f"{_fmt(best.get('ratio_k3'))}) at {best['parameter']} = {best['value']:.4g} on "
             f"{best['line']}: omega_i {_fmt(best.get('omega_i'))}, omega_v "
             f"{_fmt(best.get('omega_v'))} rad/s, gamma {_fmt(best.get('gamma'))}, K2/K3 mismatch "
@@ -122,15 +122,15 @@ def _choice_text(result: StudyResult, spec: Spec) -> list[str]:
     ]
     if stability:
         ratios = [_number(b["good"], "bandwidth_ratio") for b in stability]
-        unstable = sum(not stable_as_implemented(b["bad"]) for b in stability)
+        unstable = sum(not stable_as_sampled(b["bad"]) for b in stability)
         rate = ControllerConfig().parameters.control_rate_hz
         beyond = {
-            "unstable": "the first failing design beyond each is unstable as implemented: the "
+            "unstable": "the first failing design beyond each is unstable as sampled: the "
             f"bandwidths become too high for {rate / 1e3:g} kHz with one sample of delay.",
-            "slow": "the first failing design beyond each is still stable as implemented and "
+            "slow": "the first failing design beyond each is still stable as sampled and "
             f"misses the {spec.settle_cycles:g}-cycle settling or the disturbance spec.",
             "both": f"beyond {unstable} of them the first failing design is unstable as "
-            f"implemented (too fast for {rate / 1e3:g} kHz with one sample of delay), beyond "
+            f"sampled (too fast for {rate / 1e3:g} kHz with one sample of delay), beyond "
             f"the others it misses the {spec.settle_cycles:g}-cycle settling or the "
             "disturbance spec.",
             "none": "",
@@ -307,7 +307,7 @@ def _discrete_text(result: StudyResult, spec: Spec) -> list[str]:
                 above += _number(rd, "gamma") >= _number(rc, "gamma") * 0.99
             if rc["value"] == rd["value"] and works(rd, spec) and not works(rc, spec):
                 rescued += 1
-                rescued_unstable += not stable_as_implemented(rc)
+                rescued_unstable += not stable_as_sampled(rc)
         rows.append(
             [
                 PARAMETERS[parameter][1],
@@ -315,8 +315,8 @@ def _discrete_text(result: StudyResult, spec: Spec) -> list[str]:
                 _works_ranges(d, spec),
                 _span(_ok(c), "gamma"),
                 _span(_ok(d), "gamma"),
-                _span([r for r in c if works(r, spec)], "impl_bandwidth_ratio"),
-                _span([r for r in d if works(r, spec)], "impl_bandwidth_ratio"),
+                _span([r for r in c if works(r, spec)], "sampled_bandwidth_ratio"),
+                _span([r for r in d if works(r, spec)], "sampled_bandwidth_ratio"),
             ]
         )
     discrete = [r for n, rs in result.lines.items() if n.startswith("discrete/") for r in rs]
@@ -343,36 +343,36 @@ def _discrete_text(result: StudyResult, spec: Spec) -> list[str]:
                 "discrete synthesis works for",
                 "gamma (continuous)",
                 "gamma (discrete)",
-                "implemented ratio, working (continuous)",
-                "implemented ratio, working (discrete)",
+                "sampled ratio, working (continuous)",
+                "sampled ratio, working (discrete)",
             ],
             rows,
         ),
         "",
         f"- {len(verified)} of {len(discrete)} discrete syntheses verified; {len(stable)} of "
-        f"them are stable with the delay in the implemented loop (the plant, not the "
+        f"them are stable with the delay in the sampled loop (the plant, not the "
         "weighted model).",
         f"- At the same weights the discrete gamma is at or above the continuous one in "
         f"{above} of {total} pairs{cost}",
     ]
-    c_best = result.chosen.get("continuous/impl_bandwidth_ratio")
-    d_best = result.chosen.get("discrete/impl_bandwidth_ratio")
+    c_best = result.chosen.get("continuous/sampled_bandwidth_ratio")
+    d_best = result.chosen.get("discrete/sampled_bandwidth_ratio")
     bounds = [
         rules.ratio_lower_bound(
-            _number(best or {}, "impl_bandwidth_ratio"),
-            _smallest_working_ratio(result, spec, method, "impl_bandwidth_ratio"),
+            _number(best or {}, "sampled_bandwidth_ratio"),
+            _smallest_working_ratio(result, spec, method, "sampled_bandwidth_ratio"),
         )
         for method, best in (("continuous", c_best), ("discrete", d_best))
     ]
     sentence = (
-        f"- Smallest working ICOV-like implemented ratio: continuous design discretized "
-        f"afterwards {_fmt(c_best.get('impl_bandwidth_ratio') if c_best else None)}, direct "
-        f"discrete synthesis {_fmt(d_best.get('impl_bandwidth_ratio') if d_best else None)}. "
+        f"- Smallest working ICOV-like sampled ratio: continuous design discretized "
+        f"afterwards {_fmt(c_best.get('sampled_bandwidth_ratio') if c_best else None)}, direct "
+        f"discrete synthesis {_fmt(d_best.get('sampled_bandwidth_ratio') if d_best else None)}. "
         + {
             2: "Neither is bounded below by stability (working designs that are not ICOV-like "
             "go ten times lower); ",
             1: "Only one of them has working designs ten times lower (not ICOV-like); ",
-            0: "No working design of either method has an implemented ratio ten times lower; ",
+            0: "No working design of either method has an sampled ratio ten times lower; ",
         }[bounds.count("unbounded")]
         + "the difference that matters is the range of weights that still works (table): "
     )
@@ -437,7 +437,7 @@ def _differences_text(result: StudyResult, spec: Spec, base: dict) -> list[str]:
     }[rules.below_one(_number(best, "bandwidth_ratio"))]
     bound = {
         "unbounded": " and no stability bound on the ratio itself was found: what limits a "
-        "design as implemented is its absolute bandwidth against the sample rate and the delay.",
+        "design as sampled is its absolute bandwidth against the sample rate and the delay.",
         "bounded": ".",
     }[rules.ratio_lower_bound(_number(best, "bandwidth_ratio"), smallest)]
     text = [

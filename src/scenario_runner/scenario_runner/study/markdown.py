@@ -67,7 +67,7 @@ def study_markdown(result: StudyResult, companions: dict | None = None) -> str:
         "(l_i = K2/(sL_i+R_i), l_v = K1/K2/(sC), -3 dB bandwidths), continuous loop poles, "
         "Tustin discretization at the control rate and the discrete loop with the one-sample "
         "delay, then the Table I run (v* = 150 V, 180 V at 0.1 s, i_d = 5 A at 0.2 s).",
-        f"- *Works as implemented*: discrete loop with the delay stable, no trip, every step "
+        f"- *Works as sampled*: discrete loop with the delay stable, no trip, every step "
         f"settled within {spec.settle_cycles:g} grid cycles (2 % RMS band), and the voltage "
         f"error after the load step below {100 * spec.disturbance_peak:g} % of the reference "
         f"peak. *ICOV-like*: |K2+K3|/max(|K2|,|K3|) <= {spec.icov_mismatch:g} below omega_i "
@@ -193,8 +193,8 @@ def study_markdown(result: StudyResult, companions: dict | None = None) -> str:
     for name, records in lines_.items():
         if not name.startswith(("continuous/physical/", "discrete/physical/")):
             continue
-        key = "bandwidth_ratio" if name.startswith("continuous") else "impl_bandwidth_ratio"
-        prefix = "" if name.startswith("continuous") else "impl_"
+        key = "bandwidth_ratio" if name.startswith("continuous") else "sampled_bandwidth_ratio"
+        prefix = "" if name.startswith("continuous") else "sampled_"
         ok = [r for r in _ok(records) if math.isfinite(_number(r, key))]
         g = [math.log10(_number(r, "gamma")) for r in ok]
         ratio = [math.log10(max(_number(r, key), 1e-300)) for r in ok]

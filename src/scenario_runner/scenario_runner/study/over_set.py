@@ -34,13 +34,16 @@ def over_set_rows(result: StudyResult) -> list[dict]:
         nominal = result.chosen.get(f"{method}/bandwidth_ratio") or {}
         robust = result.chosen.get(f"{method}/bandwidth_ratio/over_set") or {}
         working = [r for r in records if works(r, result.spec)]
+        # Records of a cache older than the check carry no radius: counted apart, not as fails.
+        checked = [r for r in working if math.isfinite(_number(r, "set_max_spectral_radius"))]
         rows.append(
             {
                 "method": method,
                 "smallest_ratio": _number(nominal, "bandwidth_ratio"),
                 "smallest_ratio_over_set": _number(robust, "bandwidth_ratio"),
                 "working": len(working),
-                "working_over_set": sum(works_over_set(r, result.spec) for r in working),
+                "working_checked": len(checked),
+                "working_over_set": sum(works_over_set(r, result.spec) for r in checked),
                 "max_spectral_radius_of_robust_choice": _number(robust, "set_max_spectral_radius"),
             }
         )
@@ -60,10 +63,23 @@ def over_set_text(result: StudyResult) -> list[str]:
         "of them working over the set |",
         "|---|---|---|---|---|",
     ]
+    unchecked = False
     for row in over_set_rows(result):
+        if row["working_checked"] == row["working"]:
+            over = str(row["working_over_set"])
+        elif row["working_checked"] == 0:
+            over, unchecked = "not checked", True
+        else:
+            over, unchecked = f"{row['working_over_set']} of {row['working_checked']} checked", True
         out.append(
             f"| {row['method']} | {_fmt(row['smallest_ratio'])} | "
-            f"{_fmt(row['smallest_ratio_over_set'])} | {row['working']} | "
-            f"{row['working_over_set']} |"
+            f"{_fmt(row['smallest_ratio_over_set'])} | {row['working']} | {over} |"
         )
+    if unchecked:
+        out += [
+            "",
+            "Some working designs' records predate the check over the set (a study cached "
+            "before it): they are neither counted as working over the set nor as failing; "
+            "a new run of the study checks them.",
+        ]
     return out

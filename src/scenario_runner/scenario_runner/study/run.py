@@ -112,7 +112,7 @@ def run_study(
             if b["method"] == method
             for r in (b["good"], b["bad"], *b["evaluations"])
         ]
-        for key in ("bandwidth_ratio", "impl_bandwidth_ratio"):
+        for key in ("bandwidth_ratio", "sampled_bandwidth_ratio"):
             best = smallest_ratio(pool, spec, key)
             chosen[f"{method}/{key}"] = best
             chosen[f"{method}/{key}/over_set"] = smallest_ratio(
@@ -266,7 +266,7 @@ def validate_choice(
                 k: record.get(k)
                 for k in (
                     "bandwidth_ratio",
-                    "impl_bandwidth_ratio",
+                    "sampled_bandwidth_ratio",
                     "gamma",
                     "discrete_stable",
                     "discrete_spectral_radius",

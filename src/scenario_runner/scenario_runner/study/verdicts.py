@@ -1,4 +1,4 @@
-"""The study's verdicts on a point's record: stable as implemented, works, ICOV-like,
+"""The study's verdicts on a point's record: stable as sampled, works, ICOV-like,
 acceptable (a candidate for the smallest ratio), and the spec that defines them.
 
 They apply to stored records, so changing the spec re-judges a study without recomputing it.
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Spec:
-    """What "works as implemented" means (applied to stored records, so it is not cached).
+    """What "works as sampled" means (applied to stored records, so it is not cached).
 
     Attributes
     ----------
@@ -40,7 +40,7 @@ def _number(record: dict, name: str) -> float:
     )
 
 
-def stable_as_implemented(record: dict) -> bool:
+def stable_as_sampled(record: dict) -> bool:
     """Synthesized, continuous loop not unstable, discrete loop with the delay stable."""
     return (
         record.get("status") == "ok"
@@ -50,8 +50,8 @@ def stable_as_implemented(record: dict) -> bool:
 
 
 def works(record: dict, spec: Spec = Spec()) -> bool:
-    """Stable as implemented and the simulated run meets the tracking and disturbance spec."""
-    if not stable_as_implemented(record) or not record.get("simulated"):
+    """Stable as sampled and the simulated run meets the tracking and disturbance spec."""
+    if not stable_as_sampled(record) or not record.get("simulated"):
         return False
     if record.get("trip_reason"):
         return False
@@ -71,12 +71,12 @@ def icov_like(record: dict, spec: Spec = Spec()) -> bool:
 
 
 def acceptable(record: dict, spec: Spec = Spec()) -> bool:
-    """Works as implemented and has an ICOV reading: a candidate for the smallest ratio."""
+    """Works as sampled and has an ICOV reading: a candidate for the smallest ratio."""
     return works(record, spec) and icov_like(record, spec)
 
 
 def works_over_set(record: dict, spec: Spec = Spec()) -> bool:
-    """Works as implemented at nominal, and no point of the controller's operating set
+    """Works as sampled at nominal, and no point of the controller's operating set
     (default: L_i, C +-20 %, L_g +-50 %, open circuit to 5 ohm, one sample of delay) makes the
     sampled loop unstable: :func:`hinf_controller.robust_stability.set_gridding`'s spectral
     radius at the centre, the vertices, the axis points and 48 seeded Monte Carlo points stays
