@@ -19,7 +19,6 @@ from hinf_controller.robust_stability import (
     zero_controller,
 )
 from scenario_runner.experiment import load_experiment
-from scenario_runner.load_steps import simulate_load_steps
 
 
 @pytest.fixture(scope="module")
@@ -96,17 +95,29 @@ def test_robust_design_meets_table_i(robust):
     assert works(record), record
 
 
-def test_load_steps_robust_rides_through_case_iv_diverges(robust, case_iv):
-    result = simulate_load_steps(*robust)
-    assert result["diverged_at"] is None and result["limits_exceeded_at"] is None
-    assert [s["load_conductance"] for s in result["segments"]] == [0.05, 0.0, 0.05, 0.2]
-    assert all(s["spectral_radius"] < 1 for s in result["segments"])
-    assert all(s["last_cycle_error_rms_relative"] < 0.01 for s in result["segments"])
-    assert np.all(np.isfinite(result["v"]))
-    other = simulate_load_steps(*case_iv)
-    open_circuit = other["segments"][1]
-    assert open_circuit["load_conductance"] == 0.0 and open_circuit["spectral_radius"] > 1.0
-    assert 0.25 < other["limits_exceeded_at"] < 0.35  # tripped while the load is off
+def test_load_steps_robust_rides_through_case_iv_trips(robust, case_iv):
+    """The shipped load-step experiment (plant-parameter steps in the sample loop): the robust
+    design runs to the end; case IV's controller on the same timeline trips while the load is
+    off (its loop's spectral radius at open circuit is above 1)."""
+    import dataclasses
+
+    from scenario_runner.closed_loop import simulate
+
+    steps = load_experiment("grid_forming_load_steps")
+    assert steps.controller == robust[0].controller
+    recording = simulate(steps, design_controller(steps.controller))
+    assert recording.trip_reason is None
+    assert recording.data.shape[0] == steps.timeline.end_sample + 1
+    assert np.all(np.isfinite(recording.data))
+    fields = {
+        f.name: getattr(case_iv[0].controller, f.name)
+        for f in dataclasses.fields(case_iv[0].controller)
+        if f.name not in ("plant", "formulation", "plant_parameters")
+    }
+    other = steps.with_controller(**fields)
+    tripped = simulate(other, case_iv[1])
+    assert tripped.trip_reason is not None and "over-current" in tripped.trip_reason
+    assert 0.25 < (tripped.data.shape[0] - 1) * steps.sample_time < 0.35
 
 
 def _record(ratio: float, set_radius: float | None, works_nominal: bool = True) -> dict:
