@@ -332,7 +332,31 @@ class _RectifierTrace:
         self.current.append(coupling.current(augmented))
 
 
-class RectifierLoadedPlant(DiscretePlant):
+class _RectifierState:
+    """What both rectifier-loaded plants add to their base: ``v_dc`` beside the filter state
+    (``_augmented``), its current, and the reset of both."""
+
+    @property
+    def rectifier_dc_voltage(self) -> float:
+        """``v_dc`` at the current sample, V."""
+        return float(self._augmented[-1])
+
+    @property
+    def rectifier_current(self) -> float:
+        """``i_rect`` at the current sample, A."""
+        return self.coupling.current(self._augmented)
+
+    def reset(self, state: np.ndarray | None = None, dc_voltage: float | None = None) -> None:
+        """As the base plant's ``reset``; ``v_dc`` back to `dc_voltage` (the load's initial)."""
+        super().reset(state)
+        if hasattr(self, "coupling"):
+            load = self.coupling.load
+            self._augmented[:-1] = self._state
+            self._augmented[-1] = load.initial_dc_voltage if dc_voltage is None else dc_voltage
+            self.trace.clear()
+
+
+class RectifierLoadedPlant(_RectifierState, DiscretePlant):
     """The averaged plant with the reference non-linear load at its capacitor node.
 
     Stepped like :class:`~inverter_plant.discrete_plant.DiscretePlant` (same delay, same
@@ -388,25 +412,6 @@ class RectifierLoadedPlant(DiscretePlant):
         self.trace = _RectifierTrace()
         self.reset()
 
-    @property
-    def rectifier_dc_voltage(self) -> float:
-        """``v_dc`` at the current sample, V."""
-        return float(self._augmented[-1])
-
-    @property
-    def rectifier_current(self) -> float:
-        """``i_rect`` at the current sample, A."""
-        return self.coupling.current(self._augmented)
-
-    def reset(self, state: np.ndarray | None = None, dc_voltage: float | None = None) -> None:
-        """As :meth:`DiscretePlant.reset`; ``v_dc`` back to `dc_voltage` (the load's initial)."""
-        super().reset(state)
-        if hasattr(self, "coupling"):
-            load = self.coupling.load
-            self._augmented[:-1] = self._state
-            self._augmented[-1] = load.initial_dc_voltage if dc_voltage is None else dc_voltage
-            self.trace.clear()
-
     def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
         """Advance from ``x_k`` to ``x_{k+1}`` through `substeps` mode-wise exact sub-steps."""
         self._set_exogenous(exogenous)
@@ -426,7 +431,7 @@ class RectifierLoadedPlant(DiscretePlant):
         self.sample += 1
 
 
-class RectifierLoadedSwitchedPlant(SwitchedPlant):
+class RectifierLoadedSwitchedPlant(_RectifierState, SwitchedPlant):
     """The switched (PWM) plant with the reference non-linear load at its capacitor node.
 
     As :class:`~inverter_plant.switched.SwitchedPlant`, but each control period is cut into
@@ -482,25 +487,6 @@ class RectifierLoadedSwitchedPlant(SwitchedPlant):
         self._z[-1] = 1.0
         self.trace = _RectifierTrace()
         self.reset()
-
-    @property
-    def rectifier_dc_voltage(self) -> float:
-        """``v_dc`` at the current sample, V."""
-        return float(self._augmented[-1])
-
-    @property
-    def rectifier_current(self) -> float:
-        """``i_rect`` at the current sample, A."""
-        return self.coupling.current(self._augmented)
-
-    def reset(self, state: np.ndarray | None = None, dc_voltage: float | None = None) -> None:
-        """As :meth:`SwitchedPlant.reset`; ``v_dc`` back to `dc_voltage` (the load's initial)."""
-        super().reset(state)
-        if hasattr(self, "coupling"):
-            load = self.coupling.load
-            self._augmented[:-1] = self._state
-            self._augmented[-1] = load.initial_dc_voltage if dc_voltage is None else dc_voltage
-            self.trace.clear()
 
     def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
         """Advance from ``x_k`` to ``x_{k+1}`` piece by piece (sub-steps, switching instants)."""
