@@ -513,7 +513,9 @@ def test_every_shipped_experiment_loads():
         assert experiment.controller.law == content["controller"]["law"]
         ts = experiment.sample_time
         assert experiment.timeline.end_sample == round(content["timeline"]["end_time"] / ts)
-        assert len(experiment.timeline.steps) == len(content["timeline"]["events"])
+        events = content["timeline"]["events"]
+        assert len(experiment.timeline.steps) == sum("signal" in e for e in events)
+        assert len(experiment.timeline.parameter_steps) == sum("parameter" in e for e in events)
         assert experiment.reference == content["metrics"]["reference"]
         assert experiment.output == content["metrics"]["output"]
         # Loading by path gives the same experiment.
