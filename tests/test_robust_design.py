@@ -16,6 +16,7 @@ from hinf_controller.robust_stability import (
     lower_bound_ceiling,
     mu_sweep,
     set_verdict,
+    well_posedness_search,
     zero_controller,
 )
 from scenario_runner.experiment import load_experiment
@@ -57,19 +58,23 @@ def test_set_verdict_both_ways():
 
 
 def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):
-    """At z = infinity the mu bound is the plant LFT's: the same with any controller."""
+    """At z = infinity the real-mu bound is the plant LFT's: the same with any controller, and
+    no larger than the scale of an ill-posed point found by brute force."""
     config = case_iv[0].controller
     ceiling = lower_bound_ceiling(config)
-    assert 0.6 < ceiling < 0.8  # 0.697 over the default set: no controller certifies 1
+    # 2.14 over the default set with the real bound (0.697 with the complex one).
+    assert 1.5 < ceiling < 3.0
+    loop = SampledLoop(config, zero_controller(config))
+    lft = loop.plant_lft
+    scale, delta = well_posedness_search(lft.A, lft.index, loop.n_parameters)
+    # An ill-posed point: the margin (of the LFT model) of every controller is at most its scale.
+    assert abs(np.linalg.det(np.eye(lft.size) - lft.A * delta[lft.index][None, :])) < 1e-8
+    assert ceiling <= scale * (1 + 1e-9)
     for controller in (zero_controller(config), robust[1].discrete, case_iv[1].discrete):
         sweep = mu_sweep(SampledLoop(config, controller), 1, n_grid=4, n_refine=0)
         assert sweep.margin_lower <= ceiling * (1 + 1e-6)
         assert 1.0 / sweep.at_infinity == pytest.approx(ceiling, rel=1e-6)
-    # Without the open circuit and with L_g exact the ceiling is above 1.
-    narrower = config.replace(
-        operating_set={"grid_inductance_tolerance": 0.0, "load_conductance_max": 0.1}
-    )
-    assert lower_bound_ceiling(narrower) > 1.0
+        assert sweep.at_infinity <= sweep.at_infinity_complex * (1 + 1e-12)
 
 
 def test_robust_design_over_the_default_set(robust):

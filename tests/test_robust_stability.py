@@ -16,8 +16,10 @@ from hinf_controller.lft import (
     radau_sampled_plant,
     radau_zoh_residual,
 )
+from hinf_controller.mixed_mu import real_mu_upper_bound
 from hinf_controller.robust_stability import (
     SampledLoop,
+    _pole_angles,
     disk_margins_at_input,
     monte_carlo,
     mu_sweep,
@@ -46,9 +48,20 @@ def _l_filter_loop(gain: float, delay: int, **tolerances) -> SampledLoop:
 
 
 def _bracket(loop: SampledLoop, delay: int):
-    sweep = mu_sweep(loop, delay)
     worst = worst_case_search(loop, delay)
-    return sweep.margin_lower, worst
+    sweep = mu_sweep(loop, delay, extra_theta=_pole_angles(loop, worst, delay))
+    return sweep, worst
+
+
+def _lft_margin(loop: SampledLoop, delay: int, direction) -> float:
+    """Scale of the first crossing of the LFT (Radau) loop along a direction, bisected."""
+    direction = np.asarray(direction, dtype=float)
+
+    def radius(t):
+        return np.max(np.abs(np.linalg.eigvals(loop.lft_closed_loop_matrix(t * direction, delay))))
+
+    high = next(t for t in np.linspace(0.01, 5.0, 500) if radius(t) >= 1.0)
+    return scipy.optimize.brentq(lambda t: radius(t) - 1.0, high - 0.01, high, xtol=1e-12)
 
 
 def test_lft_algebra_matches_the_matrices_it_represents():
@@ -99,10 +112,10 @@ def test_mu_bounds_on_matrices_with_known_mu():
     M = np.diag([0.5, -2.0, 1j])
     assert mu_upper_bound(M)[0] == pytest.approx(2.0, rel=1e-6)
     assert structured_mu_upper_bound(M, np.arange(3))[0] == pytest.approx(2.0, rel=1e-3)
-    assert structured_mu_upper_bound(M, np.arange(3), real=True)[0] == pytest.approx(2.0, rel=1e-3)
+    assert real_mu_upper_bound(M, np.arange(3), upper=2.5).bound == pytest.approx(2.0, rel=1e-3)
     # A purely imaginary scalar is never reached by a real delta: 1 - j m delta != 0; a
     # complex delta reaches it.
-    assert structured_mu_upper_bound(np.array([[3j]]), np.array([0]), real=True)[0] < 0.05
+    assert real_mu_upper_bound(np.array([[3j]]), np.array([0]), upper=3.0).bound < 0.05
     assert structured_mu_upper_bound(np.array([[3j]]), np.array([0]))[0] == pytest.approx(3.0)
 
 
@@ -118,11 +131,20 @@ def test_first_order_loop_with_one_uncertain_gain():
     critical = scipy.optimize.brentq(lambda x: pole(x) + 1.0, 1e-4, L0)
     exact = (1 - critical / L0) / tolerance
     loop = _l_filter_loop(gain, 0, inverter_inductance_tolerance=tolerance)
-    lower, worst = _bracket(loop, 0)
+    sweep, worst = _bracket(loop, 0)
+    lower = sweep.margin_lower
     assert worst.unstable
-    assert lower <= exact <= worst.scale * (1 + 1e-9)
+    assert exact <= worst.scale * (1 + 1e-9)
     assert worst.scale == pytest.approx(exact, rel=2e-3)
-    assert lower >= 0.9 * exact  # the pole crosses at z = -1, where the bound is tight
+    # The real bound is the LFT model's margin (the pole crosses z = -1) to the bisection's
+    # 1 %; the complex bound is below it.
+    lft_exact = _lft_margin(loop, 0, worst.delta / worst.scale)
+    # (1e-6: the crossing angle is known to the bisection's accuracy, and real mu falls to 0
+    # beside it; at the angle evaluated the bound is valid, the peak is missed by 1e-8.)
+    assert lower <= lft_exact * (1 + 1e-6)
+    assert lft_exact == pytest.approx(exact, rel=1e-4)  # the Radau model against the ZOH one
+    assert lower == pytest.approx(lft_exact, rel=1.5e-2)
+    assert sweep.margin_lower_complex <= lower * (1 + 1e-9)
     assert loop.values(worst.delta)["inductance"] == pytest.approx(critical, rel=1e-3)
     # Disk margin at the plant input: 1 / max |(S - T)/2| with L = k Gamma / (z - Phi).
     margins = disk_margins_at_input(loop, np.zeros(1), 0)
@@ -142,11 +164,20 @@ def test_second_order_loop_with_uncertain_damping():
     gain = critical / (1 - math.exp(-critical * TS / L0))  # k Gamma(R*) = 1
     exact = (1 - critical / R0) / tolerance
     loop = _l_filter_loop(gain, 1, resistance_tolerance=tolerance)
-    lower, worst = _bracket(loop, 1)
+    sweep, worst = _bracket(loop, 1)
+    lower = sweep.margin_lower
     assert worst.unstable
-    assert lower <= exact <= worst.scale * (1 + 1e-9)
+    assert exact <= worst.scale * (1 + 1e-9)
     assert worst.scale == pytest.approx(exact, rel=2e-3)
-    assert lower >= 0.5 * exact
+    # The poles cross at an angle the worst case's ray gives (real mu is 0 elsewhere: one real
+    # parameter); there the real bound is the LFT model's margin, the complex one is lower.
+    lft_exact = _lft_margin(loop, 1, worst.delta / worst.scale)
+    # (1e-6: the crossing angle is known to the bisection's accuracy, and real mu falls to 0
+    # beside it; at the angle evaluated the bound is valid, the peak is missed by 1e-8.)
+    assert lower <= lft_exact * (1 + 1e-6)
+    assert lft_exact == pytest.approx(exact, rel=1e-4)  # the Radau model against the ZOH one
+    assert lower == pytest.approx(lft_exact, rel=1.5e-2)
+    assert sweep.margin_lower_complex < 0.9 * lower
     assert loop.values(worst.delta)["resistance"] == pytest.approx(critical, rel=5e-3)
 
 

@@ -7,16 +7,27 @@ controller, and the computation delay in samples, in positive feedback ``u = K y
 robust-stability margin (MATLAB robstab's sense) is the largest factor ``k`` such that the loop
 is stable for every ``|delta_i| <= k``. It is bracketed:
 
-* **Lower bound**: ``1 / mu_ub`` with ``mu_ub`` the largest, over the unit circle, D-scaled
-  upper bound of the structured singular value of the loop's LFT (:mod:`hinf_controller.lft`),
-  with the parameters as repeated scalar blocks. It is the **complex**-mu bound (full-block
-  D-scalings over each parameter's repeated rows, no G-scalings): valid for real parameters,
-  and conservative. Real mu (G-scalings) is zero but at the isolated frequencies where a pole
-  crosses the unit circle, so a grid would miss its peaks; the complex bound is continuous in
-  frequency. It bounds the margin
-  of the Radau-sampled LFT model; the report gives that model's measured distance to the ZOH
-  model. The unit-circle grid is refined around its peaks: the bound holds at the grid points
-  and the refined peaks; between grid points it is not certified.
+* **Lower bound**: ``1 / mu_ub`` with ``mu_ub`` the largest real-mu upper bound (D-G
+  scalings, :mod:`hinf_controller.mixed_mu`, each bound verified) of the loop's LFT
+  (:mod:`hinf_controller.lft`) over the unit circle, the parameters as repeated real scalars.
+  Why the unit circle suffices for real ``Delta`` (``A0`` stable, ``M(z) = Dqw + Cq (zI -
+  A0)^-1 Bw``): ``q_t(z) = det(zI - A0) det(I - M(z) t Delta)`` is a polynomial in ``z`` of
+  degree at most ``n`` whose leading coefficient is ``det(I - Dqw t Delta)``, and equals
+  ``det(I - Dqw t Delta) det(zI - A(t Delta))`` where the loop is well-posed. If no ``t`` in
+  [0, 1] and no ``theta`` give ``det(I - M(e^{j theta}) t Delta) = 0``, the number of roots of
+  ``q_t`` inside the circle (its winding number on the circle) stays ``n`` from ``t = 0``, so
+  ``q_t`` keeps degree ``n`` (the loop stays well-posed) and all its roots inside (stable).
+  So the margin is at least ``1 / sup_theta mu_R(M(e^{j theta}))``; the well-posedness term
+  ``mu_R(Dqw)`` (``at_infinity``) is implied, and is also a ceiling no controller passes (a
+  real ``Delta`` making ``I - Dqw Delta`` singular is in no stable box): it is computed
+  (real bound, one matrix, no grid) and kept in the ``max``, where it can only lower the
+  figure. The real bound is the one the parameters need; the complex bound (G = 0) is
+  reported beside it. Real mu can be discontinuous in frequency (with one real parameter it
+  is zero but where a pole crosses the circle), so the grid is seeded with the crossing
+  angles of the worst case found on the LFT model, and refined around its peak: the bound
+  holds at the points evaluated; between them it is not certified. It bounds the margin of
+  the Radau-sampled LFT model; the report gives that model's measured distance to the ZOH
+  model.
 * **Upper bound**: a destabilizing parameter combination actually found on the stack's own
   ZOH loop (spectral radius >= 1), by a worst-case search: the vertices, a Monte Carlo sample,
   rays through the worst points, then bisection on the scale with a local maximization of the
@@ -29,6 +40,7 @@ The load conductance ``G = 0`` (open circuit) is the stack's model with a 1e9 oh
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -41,6 +53,7 @@ import scipy.optimize
 from hinf_controller.config import ControllerConfig
 from hinf_controller.discrete_loop import discrete_closed_loop, discrete_stability
 from hinf_controller.lft import LinearFractional, radau_zoh_residual, sampled_plant_lft
+from hinf_controller.mixed_mu import real_mu_upper_bound, verified_real_mu_bound
 from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
 from inverter_plant.config import parameter_class
@@ -64,6 +77,8 @@ __all__ = [
     "set_verdict",
     "set_gridding",
     "lower_bound_ceiling",
+    "well_posedness_bounds",
+    "well_posedness_search",
 ]
 
 #: Load resistance (ohm) standing for an open circuit (conductance 0) in the stack's model.
@@ -376,25 +391,19 @@ def structured_mu_upper_bound(
     index: np.ndarray,
     start: np.ndarray | None = None,
     iterations: int = 40,
-    real: bool = False,
 ) -> tuple[float, np.ndarray]:
-    """Upper bound of mu for repeated scalar blocks: full-block D-scalings, and G-scalings
-    for real scalars when `real`.
+    """Complex-mu upper bound for repeated scalar blocks with full-block D-scalings.
 
-    With ``real=False`` (G = 0) it is the complex-mu bound ``min_D sigma_max(D^1/2 M
-    D^-1/2)``, valid for real scalars too; it is continuous in frequency, so a refined grid
-    finds its peaks. With ``real=True`` it is the real-mu bound of Fan, Tits and Doyle
-    (1991), tighter at each frequency, but real mu is discontinuous: with one real parameter it
-    is zero but at the isolated frequency where a pole crosses the unit circle, and a grid
-    misses it (the second-order test shows it). The analysis uses ``real=False``.
+    ``min_D sigma_max(D^1/2 M D^-1/2)`` over Hermitian ``D > 0`` commuting with ``Delta``
+    (full blocks over each parameter's repeated rows): valid for real and complex scalars,
+    continuous in ``M``. The real-parameter bound (G-scalings too) is
+    :func:`hinf_controller.mixed_mu.real_mu_upper_bound`; this one is its starting point and
+    the sweep's cheap screen.
 
-    The bound: if ``M^H D M + j (G M - M^H G) <= beta^2 D`` for
-    some ``D > 0`` and Hermitian ``G``, both commuting with ``Delta`` (here: full blocks over
-    each parameter's repeated rows), then ``mu(M) <= beta``. ``beta^2`` is minimized as the
-    largest eigenvalue of ``S^-H (M^H D M + j(G M - M^H G)) S^-1`` with ``D = S^H S``, by BFGS
-    on a log-sum-exp smoothing of the eigenvalues (L-BFGS-B, at most ``2 iterations``
-    evaluations: the time budget of one design's analysis, not convergence, sets the effort).
-    Any ``(D, G)`` reached gives a valid bound; the optimization only tightens it.
+    ``beta^2`` is minimized as the largest eigenvalue of ``S^-H M^H D M S^-1`` with
+    ``D = S^H S``, by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (at most
+    ``2 iterations`` evaluations: the time budget of one design's analysis, not convergence,
+    sets the effort). Any ``D`` reached gives a valid bound; the optimization only tightens it.
 
     Parameters
     ----------
@@ -403,24 +412,20 @@ def structured_mu_upper_bound(
     index : numpy.ndarray of int
         Parameter of each row.
     start : numpy.ndarray, optional
-        Packed ``(S, P)`` from a previous call (a neighbouring frequency).
+        Packed scalings from a previous call (a neighbouring frequency).
     iterations : int
         L-BFGS-B iterations.
-    real : bool
-        Also use G-scalings (the parameters are real).
 
     Returns
     -------
     bound : float
     scalings : numpy.ndarray
-        Packed ``(S, P)`` reached, for warm starts.
+        Packed scalings reached, for warm starts.
 
     Examples
     --------
-    >>> M = np.array([[1j]])  # 1 - j delta has no real root: mu = 0 for a real delta
-    >>> structured_mu_upper_bound(M, np.array([0]), real=True)[0] < 1e-3
-    True
-    >>> round(structured_mu_upper_bound(M, np.array([0]))[0], 6)  # but 1 for a complex one
+    >>> M = np.array([[1j]])  # 1 - j delta = 0 at delta = -j: complex mu 1 (real mu is 0)
+    >>> round(structured_mu_upper_bound(M, np.array([0]))[0], 6)
     1.0
     """
     n = M.shape[0]
@@ -438,8 +443,8 @@ def structured_mu_upper_bound(
         if warm < best:
             p, best = start, warm
     best_p = p
-    # Without G-scalings their gradient is held at zero, so P stays 0.
-    mask = np.ones(p.size) if real else _pack(np.ones((n, n)), np.zeros((n, n)), blocks).real
+    # The G part of the packing is held at zero (its gradient masked).
+    mask = _pack(np.ones((n, n)), np.zeros((n, n)), blocks).real
     for relative in (0.01,):
         temperature = relative * max(abs(best), 1e-12)
         result = scipy.optimize.minimize(
@@ -458,82 +463,136 @@ def structured_mu_upper_bound(
 
 @dataclass(frozen=True)
 class MuSweep:
-    """The mu upper bound over the unit circle.
+    """The real-mu upper bound over the unit circle, beside the complex one.
 
     Attributes
     ----------
     theta : numpy.ndarray
-        Angles ``omega T`` in [0, pi], sorted (grid and refined points).
+        Angles ``omega T`` in [0, pi], sorted (grid, added and refined points).
     mu : numpy.ndarray
-        Upper bound at each angle.
+        Real-mu upper bound (D-G scalings, verified) at each angle. Where a point cannot raise
+        the maximum it is the first verified bound found below it (an upper bound there, not
+        the tightest one).
+    mu_complex : numpy.ndarray
+        Complex-mu upper bound (D-scalings) at each angle.
     peak, peak_theta : float
-        Largest bound and where.
-    at_infinity : float
-        Bound on ``Dqw`` (well-posedness; ``z -> infinity``).
+        Largest real bound and where.
+    peak_complex : float
+        Largest complex bound.
+    at_infinity, at_infinity_complex : float
+        Real and complex bounds of ``Dqw`` (well-posedness, ``z -> infinity``).
     nominal_radius : float
         Spectral radius of the nominal (``delta = 0``) LFT loop.
     lft_size : int
         Rows of ``Delta``.
+    lmi_solves : int
+        Semidefinite programs solved for the real bounds (``at_infinity`` included).
     """
 
     theta: np.ndarray
     mu: np.ndarray
+    mu_complex: np.ndarray
     peak: float
     peak_theta: float
+    peak_complex: float
     at_infinity: float
+    at_infinity_complex: float
     nominal_radius: float
     lft_size: int
+    lmi_solves: int
 
     @property
     def margin_lower(self) -> float:
-        """``1 / max(peak, at_infinity)``; 0 if the nominal loop is unstable."""
-        if not self.nominal_radius < 1.0:
-            return 0.0
-        worst = max(self.peak, self.at_infinity)
-        return math.inf if worst == 0 else 1.0 / worst
+        """``1 / max(peak, at_infinity)`` with the real bounds; 0 if the nominal loop is
+        unstable."""
+        return _margin(self.nominal_radius, max(self.peak, self.at_infinity))
+
+    @property
+    def margin_lower_complex(self) -> float:
+        """The same with the complex bounds (for comparison)."""
+        return _margin(self.nominal_radius, max(self.peak_complex, self.at_infinity_complex))
+
+
+def _margin(nominal_radius: float, worst: float) -> float:
+    if not nominal_radius < 1.0:
+        return 0.0
+    return math.inf if worst == 0 else 1.0 / worst
+
+
+@functools.lru_cache(maxsize=32)
+def _well_posedness_bounds(matrix: bytes, shape: tuple[int, int], index: bytes):
+    """Complex and real bound of the plant LFT's ``Delta``-to-``Delta`` matrix (cached: it
+    is the same for every controller over one set)."""
+    Dqw = np.frombuffer(matrix).reshape(shape)
+    rows = np.frombuffer(index, dtype=int)
+    complex_bound = structured_mu_upper_bound(Dqw, rows)[0]
+    real = real_mu_upper_bound(Dqw, rows, upper=complex_bound, rtol=1e-3)
+    return complex_bound, real.bound, real.solves
+
+
+def well_posedness_bounds(Dqw: np.ndarray, index: np.ndarray) -> tuple[float, float, int]:
+    """``(complex bound, real bound, LMI solves)`` of ``mu(Dqw)`` for ``diag(delta[index])``."""
+    Dqw = np.ascontiguousarray(Dqw, dtype=float)
+    index = np.ascontiguousarray(index, dtype=int)
+    if not index.size:
+        return 0.0, 0.0, 0
+    return _well_posedness_bounds(Dqw.tobytes(), Dqw.shape, index.tobytes())
 
 
 def mu_sweep(
-    loop: SampledLoop, delay: int, n_grid: int = 40, n_refine: int = 2, real: bool = False
+    loop: SampledLoop,
+    delay: int,
+    n_grid: int = 40,
+    n_refine: int = 2,
+    extra_theta: Sequence[float] = (),
+    rtol: float = 1e-2,
 ) -> MuSweep:
-    """The mu upper bound of the loop's LFT over ``z = exp(j theta)``, theta in [0, pi].
+    """Real- and complex-mu upper bounds of the loop's LFT over ``z = exp(j theta)``.
 
-    By default the complex-mu bound with full-block D-scalings (see
-    :func:`structured_mu_upper_bound`; ``real=True`` adds G-scalings, which a grid cannot
-    certify).
-
-    The grid is logarithmic in theta from 1e-3 to pi (``n_grid`` points), with points added
-    around the angles of the lightly damped nominal closed-loop poles (``|p| > 0.9``), where
-    the sharpest peaks are; the ``n_refine`` largest local maxima are then refined by a bounded
-    scalar search. Real systems give the same bound at ``-theta``. The bound is certified at
-    the points evaluated only.
+    The grid is logarithmic in theta from 1e-3 to pi (``n_grid`` points) with 0 and pi, with
+    points around the angles of the lightly damped nominal closed-loop poles (``|p| > 0.9``)
+    and the given `extra_theta` (the analysis adds the pole angles of the worst case found:
+    where a real perturbation puts a pole on the circle, real mu has a peak that may be
+    isolated). The complex bound (cheap) is computed everywhere and its ``n_refine`` largest
+    local maxima refined by a bounded scalar search. The real bound (D-G scalings,
+    :func:`hinf_controller.mixed_mu.real_mu_upper_bound`, an LMI bisection to `rtol`) is
+    never above the complex one, so the points are taken in descending complex bound, and a
+    point whose complex bound is at most the largest real bound found so far is skipped (its
+    real bound is its complex one, no larger than that maximum); a point is first tried with
+    the scalings of the points already solved (one eigenvalue problem each) and solved only if
+    none proves it below the maximum. The result is the grid maximum of the real bound, to
+    `rtol`. The two neighbours of the real peak are then bisected twice (4 more points).
+    Real systems give the same bounds at ``-theta``. Certified at the points evaluated only.
     """
     A0, Bw, Cq, Dqw, index = loop.mu_interconnection(delay)
     size = index.size
     poles = np.linalg.eigvals(A0)
     nominal_radius = float(np.max(np.abs(poles))) if poles.size else 0.0
-    at_infinity = structured_mu_upper_bound(Dqw, index, real=real)[0] if size else 0.0
-    pieces = [np.geomspace(1e-3, math.pi, n_grid), [math.pi]]
+    at_infinity_complex, at_infinity, solves = well_posedness_bounds(Dqw, index)
+    pieces = [np.geomspace(1e-3, math.pi, n_grid), [0.0, math.pi]]
     for pole in poles:
         if abs(pole) > 0.9 and pole.imag >= 0:
             distance = max(1.0 - abs(pole), 1e-4)
-            pieces.append(np.clip(np.angle(pole) + distance * np.linspace(-2, 2, 5), 1e-3, math.pi))
+            pieces.append(np.clip(np.angle(pole) + distance * np.linspace(-2, 2, 5), 0.0, math.pi))
+    pieces.append(np.clip(np.abs(np.asarray(extra_theta, dtype=float)), 0.0, math.pi))
     theta = np.unique(np.concatenate(pieces))
     identity = np.eye(A0.shape[0])
     starts: dict[float, np.ndarray] = {}
 
-    def bound(angle: float, start=None) -> float:
-        M = Cq @ np.linalg.solve(np.exp(1j * angle) * identity - A0, Bw) + Dqw
-        value, scalings = structured_mu_upper_bound(M, index, start, real=real)
+    def matrix(angle: float) -> np.ndarray:
+        return Cq @ np.linalg.solve(np.exp(1j * angle) * identity - A0, Bw) + Dqw
+
+    def complex_bound(angle: float, start=None) -> float:
+        value, scalings = structured_mu_upper_bound(matrix(angle), index, start)
         starts[angle] = scalings
         return value
 
     values = np.empty(theta.size)
     previous = None
     for k, angle in enumerate(theta):
-        values[k] = bound(angle, previous)
+        values[k] = complex_bound(angle, previous)
         previous = starts[angle]
-    extra_theta, extra_values = [], []
+    extra_theta_found, extra_values = [], []
     local_maxima = [
         k
         for k in range(theta.size)
@@ -545,26 +604,80 @@ def mu_sweep(
             continue
         warm = starts[theta[k]]
         found = scipy.optimize.minimize_scalar(
-            lambda a, warm=warm: -bound(a, warm),
+            lambda a, warm=warm: -complex_bound(a, warm),
             bounds=(low, high),
             method="bounded",
             options={"xatol": 1e-4 * (high - low), "maxiter": 12},
         )
-        extra_theta.append(float(found.x))
+        extra_theta_found.append(float(found.x))
         extra_values.append(-float(found.fun))
-    theta = np.concatenate([theta, extra_theta])
-    values = np.concatenate([values, extra_values])
+    theta = np.concatenate([theta, extra_theta_found])
+    complex_values = np.concatenate([values, extra_values])
     order = np.argsort(theta)
-    theta, values = theta[order], values[order]
-    peak_at = int(np.argmax(values))
+    theta, complex_values = theta[order], complex_values[order]
+
+    # Real bound: descending complex bound, screened by the largest real bound so far.
+    real_values = complex_values.copy()
+    proofs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    best = 0.0
+
+    def real_bound(angle: float, complex_value: float) -> float:
+        nonlocal best, solves
+        if complex_value <= best:
+            return complex_value
+        M = matrix(angle)
+        # The scalings of the nearest solved angles, verified here, often prove enough.
+        upper = complex_value
+        for near in sorted(proofs, key=lambda a: abs(a - angle))[:2]:
+            upper = min(upper, verified_real_mu_bound(M, *proofs[near]))
+            if upper <= best:
+                return upper
+        result = real_mu_upper_bound(M, index, upper=upper, below=best, rtol=rtol)
+        solves += result.solves
+        if result.D.size:
+            proofs[angle] = (result.D, result.G)
+        best = max(best, result.bound)
+        return result.bound
+
+    for k in np.argsort(-complex_values):
+        real_values[k] = real_bound(theta[k], complex_values[k])
+    refined_theta, refined_real, refined_complex = [], [], []
+    peak_at = int(np.argmax(real_values))
+    left, right = theta[max(peak_at - 1, 0)], theta[min(peak_at + 1, theta.size - 1)]
+    centre, centre_value = theta[peak_at], real_values[peak_at]
+    for _ in range(2):
+        halves = [0.5 * (left + centre), 0.5 * (centre + right)]
+        found = []
+        for angle in halves:
+            value = complex_bound(angle)
+            refined_theta.append(angle)
+            refined_complex.append(value)
+            refined_real.append(real_bound(angle, value))
+            found.append(refined_real[-1])
+        if found[0] > max(centre_value, found[1]):
+            right, centre, centre_value = centre, halves[0], found[0]
+        elif found[1] > centre_value:
+            left, centre, centre_value = centre, halves[1], found[1]
+        else:
+            left, right = halves
+    theta = np.concatenate([theta, refined_theta])
+    real_values = np.concatenate([real_values, refined_real])
+    complex_values = np.concatenate([complex_values, refined_complex])
+    order = np.argsort(theta)
+    theta, real_values, complex_values = theta[order], real_values[order], complex_values[order]
+    peak_at = int(np.argmax(real_values))
     return MuSweep(
         theta=theta,
-        mu=values,
-        peak=float(values[peak_at]),
+        mu=real_values,
+        mu_complex=complex_values,
+        peak=float(real_values[peak_at]),
         peak_theta=float(theta[peak_at]),
+        peak_complex=float(np.max(complex_values)),
         at_infinity=float(at_infinity),
+        at_infinity_complex=float(at_infinity_complex),
         nominal_radius=nominal_radius,
         lft_size=int(size),
+        lmi_solves=int(solves),
     )
 
 
@@ -709,6 +822,35 @@ def worst_case_search(
         if best_scale - low <= tolerance * best_scale:
             break
     return _finish(loop, delay, best_found, True, limit, count)
+
+
+def _pole_angles(loop: SampledLoop, worst: WorstCase, delay: int) -> list[float]:
+    """Angles where the LFT model's loop has a pole on the unit circle along the worst case's
+    ray (its first crossing, bisected), or of its poles near the circle (``|p| > 0.9``) at the
+    worst case if that ray does not cross."""
+    if not np.size(worst.delta) or worst.scale == 0:
+        return []
+    direction = worst.delta / worst.scale
+
+    def radius(t: float) -> float:
+        try:
+            return float(
+                np.max(np.abs(np.linalg.eigvals(loop.lft_closed_loop_matrix(t * direction, delay))))
+            )
+        except np.linalg.LinAlgError:
+            return math.inf
+
+    scales = np.linspace(0.0, 1.5 * worst.scale, 61)[1:]
+    crossing = next((t for t in scales if radius(t) >= 1.0), None)
+    if crossing is None:
+        poles = np.linalg.eigvals(loop.closed_loop_matrix(worst.delta, delay))
+        return [float(abs(np.angle(p))) for p in poles if abs(p) > 0.9]
+    low, high = crossing - scales[0], crossing
+    while high - low > 1e-12 * high:
+        middle = 0.5 * (low + high)
+        low, high = (low, middle) if radius(middle) >= 1.0 else (middle, high)
+    poles = np.linalg.eigvals(loop.lft_closed_loop_matrix(high * direction, delay))
+    return [float(abs(np.angle(p))) for p in poles if abs(abs(p) - 1.0) < 1e-6]
 
 
 def _finish(loop, delay, delta, unstable, searched_to, count) -> WorstCase:
@@ -929,12 +1071,19 @@ def analyze_robustness(
     started = time.perf_counter()
     for delay in config.operating_set.delays:
         clock = time.perf_counter()
-        sweep = mu_sweep(loop, delay, n_grid=mu_grid) if n else None
-        mu_seconds = time.perf_counter() - clock
-        clock = time.perf_counter()
         points, radii = monte_carlo(loop, delay, n_samples, seed)
         worst = worst_case_search(loop, delay, samples=points)
         search_seconds = time.perf_counter() - clock
+        clock, cpu_clock = time.perf_counter(), time.process_time()
+        # The worst case's pole angles: where a real perturbation puts a pole on the circle,
+        # real mu peaks (possibly at that angle only), so the sweep evaluates them.
+        sweep = (
+            mu_sweep(loop, delay, n_grid=mu_grid, extra_theta=_pole_angles(loop, worst, delay))
+            if n
+            else None
+        )
+        mu_seconds = time.perf_counter() - clock
+        mu_cpu_seconds = time.process_time() - cpu_clock
         lower = sweep.margin_lower if sweep is not None else math.inf
         # Cross-check of the lower bound: no unstable point inside the box it certifies.
         check_scale = min(lower, worst.searched_to) if math.isfinite(lower) else worst.searched_to
@@ -949,13 +1098,20 @@ def analyze_robustness(
                 "radii": radii,
                 "check_scale": check_scale,
                 "inside_radii": inside_radii,
-                "seconds": {"mu": mu_seconds, "search_and_monte_carlo": search_seconds},
+                "seconds": {
+                    "mu": mu_seconds,
+                    "mu_cpu": mu_cpu_seconds,
+                    "search_and_monte_carlo": search_seconds,
+                },
             }
         )
     governing = min(per_delay, key=lambda d: d["worst"].scale if d["worst"].unstable else math.inf)
     worst: WorstCase = governing["worst"]
     delay = governing["delay"]
     margin_lower = min(d["lower"] for d in per_delay)
+    margin_lower_complex = min(
+        d["sweep"].margin_lower_complex if d["sweep"] is not None else math.inf for d in per_delay
+    )
     unstable_found = [d["worst"] for d in per_delay if d["worst"].unstable]
     margin_upper = min(w.scale for w in unstable_found) if unstable_found else None
     nominal = np.zeros(n)
@@ -980,6 +1136,9 @@ def analyze_robustness(
         disk = {"error": f"{type(exc).__name__}: {exc}"}
     result = {
         "margin_lower": margin_lower,
+        "lower_bound_method": "1 / real-mu upper bound (D-G scalings, LMI, verified) over the "
+        "unit-circle grid and the pole angles of the worst case",
+        "margin_lower_complex": margin_lower_complex,
         "margin_upper": margin_upper,
         "margin_upper_searched_to": worst.searched_to,
         "robustly_stable_over_set": bool(margin_lower > 1.0),
@@ -1016,11 +1175,14 @@ def analyze_robustness(
         "mu": None
         if governing["sweep"] is None
         else {
-            "bound": "complex-mu upper bound (valid for the real parameters, conservative), "
-            "full-block D-scalings over each parameter's repeated rows, no G-scalings",
+            "bound": "real-mu upper bound: D-G scalings (full blocks over each parameter's "
+            "repeated rows), an LMI bisection, each bound verified by an eigenvalue check",
             "peak": governing["sweep"].peak,
             "peak_frequency": governing["sweep"].peak_theta / loop.sample_time,
             "at_infinity": governing["sweep"].at_infinity,
+            "complex_peak": governing["sweep"].peak_complex,
+            "complex_at_infinity": governing["sweep"].at_infinity_complex,
+            "lmi_solves": governing["sweep"].lmi_solves,
             "lft_size": governing["sweep"].lft_size,
             "frequency_points": int(governing["sweep"].theta.size),
             "nominal_spectral_radius": governing["sweep"].nominal_radius,
@@ -1059,6 +1221,9 @@ def analyze_robustness(
             if governing["sweep"] is None
             else (governing["sweep"].theta / loop.sample_time).tolist(),
             "mu": [] if governing["sweep"] is None else governing["sweep"].mu.tolist(),
+            "mu_complex": []
+            if governing["sweep"] is None
+            else governing["sweep"].mu_complex.tolist(),
             "monte_carlo_radii": radii.tolist(),
             "ray_scales": ray_scales.tolist(),
             "ray_spectral_radius": ray,
@@ -1090,19 +1255,61 @@ def lower_bound_ceiling(config: ControllerConfig) -> float:
     """The largest margin lower bound any controller can get over ``config``'s set.
 
     :attr:`MuSweep.margin_lower` is ``1 / max(peak, at_infinity)``, and ``at_infinity`` is the
-    bound on ``Dqw``, the plant LFT's own ``Delta``-to-``Delta`` map (the controller and the
-    delay line act through the loop's state only), so it is the same for every controller.
+    real-mu bound on ``Dqw``, the plant LFT's own ``Delta``-to-``Delta`` map (the controller
+    and the delay line act through the loop's state only), so it is the same for every
+    controller. It is also what the margin itself cannot pass: a real ``Delta`` with
+    ``det(I - Dqw Delta) = 0`` makes the LFT model ill-posed, and a loop stable over a box is
+    well-posed over it (module notes), so the margin of the LFT model is at most
+    ``1 / mu(Dqw)``; :func:`well_posedness_search` gives such a point from below.
 
     Returns
     -------
     float
-        ``1 / mu_ub(A)`` of the plant LFT (``inf`` without uncertain parameters).
+        ``1 / mu_ub(Dqw)`` with the real (D-G) bound (``inf`` without uncertain parameters).
     """
     loop = SampledLoop(config, zero_controller(config))
     if not loop.n_parameters:
         return math.inf
-    mu, _ = structured_mu_upper_bound(loop.plant_lft.A, loop.plant_lft.index)
+    mu = well_posedness_bounds(loop.plant_lft.A, loop.plant_lft.index)[1]
     return 1.0 / mu if mu > 0 else math.inf
+
+
+def well_posedness_search(
+    matrix: np.ndarray,
+    index: np.ndarray,
+    n_parameters: int,
+    n_directions: int = 4000,
+    seed: int = 0,
+) -> tuple[float, np.ndarray]:
+    """Smallest scale of a real ``Delta = diag(delta[index])`` found with ``det(I - matrix Delta)
+    = 0``: a lower bound of real mu (``1 / scale``) by brute force.
+
+    Along a direction ``v`` (``max |v_i| = 1``) the singular scales are ``1 / lambda`` for the
+    real positive eigenvalues ``lambda`` of ``matrix diag(v[index])``; the vertices of the box
+    and `n_directions` seeded random directions on its surface are tried.
+
+    Returns
+    -------
+    scale : float
+        ``inf`` if no direction has a real positive eigenvalue.
+    delta : numpy.ndarray
+    """
+    generator = np.random.default_rng(seed)
+    directions = list(_box_points(n_parameters, 1.0)[1 : 1 + 2**n_parameters])
+    for _ in range(n_directions):
+        v = generator.uniform(-1.0, 1.0, n_parameters)
+        v[generator.integers(n_parameters)] = generator.choice([-1.0, 1.0])
+        directions.append(v)
+    best, best_delta = math.inf, np.zeros(n_parameters)
+    for v in directions:
+        eigenvalues = np.linalg.eigvals(matrix * v[index][None, :])
+        real = eigenvalues[
+            (np.abs(eigenvalues.imag) <= 1e-9 * np.abs(eigenvalues)) & (eigenvalues.real > 0)
+        ]
+        if real.size and 1.0 / real.real.max() < best:
+            best = 1.0 / float(real.real.max())
+            best_delta = best * np.asarray(v)
+    return best, best_delta
 
 
 def zero_controller(config: ControllerConfig) -> ct.StateSpace:
