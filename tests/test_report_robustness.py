@@ -66,7 +66,7 @@ def hand_made(lower=0.17, upper=0.34, verdict="no") -> dict:
 def test_section_shows_the_bracket_worst_case_disk_margin_and_verdict():
     text = robustness_markdown(hand_made())
     assert "Robustly stable over the set: **no**" in text
-    assert "| margin lower bound (1 / complex-mu upper bound) | 0.17 |" in text
+    assert "| margin lower bound (1 / real-mu upper bound) | 0.17 |" in text
     assert "| margin upper bound (destabilizing point found) | 0.34 |" in text
     assert "7958 rad/s" in text and "inverter_inductance 0.0014" in text
     assert "0.353 (gain 3.1 dB, phase 20 deg) at 8193 rad/s" in text

@@ -183,8 +183,8 @@ class _Program:
         # A dense supernodal factorization: the PSD blocks make the KKT system dense.
         settings.direct_solve_method = "faer"
         # The bisection needs the sign of t, and the result is verified anyway.
-        settings.tol_gap_abs = settings.tol_gap_rel = 1e-6
-        settings.tol_feas = 1e-7
+        settings.tol_gap_abs = settings.tol_gap_rel = 1e-5
+        settings.tol_feas = 1e-6
         try:
             solution = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
         except Exception:  # a solver failure is no bound; the bisection treats it as infeasible
@@ -217,8 +217,8 @@ def real_mu_upper_bound(
         A valid upper bound to start the bisection from (the complex-mu bound: ``G = 0``);
         returned as it is if no solve does better.
     below : float, optional
-        Stop as soon as a bound at most `below` is verified (a sweep needs only to know that
-        a frequency does not raise its maximum).
+        Stop as soon as a bound at most ``below (1 + rtol)`` is verified (a sweep needs only
+        to know that a frequency does not raise its maximum by more than `rtol`).
     rtol : float
         Relative width of the bisection's final bracket.
     max_solves : int
@@ -259,8 +259,9 @@ def real_mu_upper_bound(
         verified = math.inf if found is None else verified_real_mu_bound(balanced, *found)
         if verified < best:
             best, (best_D, best_G) = verified, found
-        if verified <= beta * (1 + 1e-9):
-            if below is not None and best <= below:
+        if verified <= beta * (1 + rtol):
+            # Within rtol of `below` is enough: the caller keeps the verified figure.
+            if below is not None and best <= below * (1 + rtol):
                 break
         else:
             low = beta

@@ -639,7 +639,11 @@ def mu_sweep(
         best = max(best, result.bound)
         return result.bound
 
-    for k in np.argsort(-complex_values):
+    # The crossing angles first (where the real peak usually is: a high maximum early lets
+    # most points stop at their first solve), then by descending complex bound.
+    seeded = {float(a) for a in np.clip(np.abs(np.asarray(extra_theta, dtype=float)), 0, math.pi)}
+    first = [k for k in range(theta.size) if float(theta[k]) in seeded]
+    for k in first + [k for k in np.argsort(-complex_values) if k not in first]:
         real_values[k] = real_bound(theta[k], complex_values[k])
     refined_theta, refined_real, refined_complex = [], [], []
     peak_at = int(np.argmax(real_values))

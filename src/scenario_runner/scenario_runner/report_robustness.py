@@ -92,6 +92,7 @@ def _compact(result: dict) -> dict:
     perf = result["performance"]
     return {
         "margin_lower": result["margin_lower"],
+        "lower_bound_method": result.get("lower_bound_method"),
         "margin_upper": result["margin_upper"],
         "margin_upper_searched_to": result["margin_upper_searched_to"],
         "verdict": set_verdict(result["margin_lower"], result["margin_upper"]),
@@ -211,7 +212,7 @@ def robustness_markdown(robustness: dict) -> str:
         "",
         "| | value |",
         "|---|---|",
-        f"| margin lower bound (1 / complex-mu upper bound) | {_n(robustness['margin_lower'])} |",
+        f"| margin lower bound (1 / real-mu upper bound) | {_n(robustness['margin_lower'])} |",
         "| margin upper bound (destabilizing point found) | "
         + (
             _n(upper)

@@ -118,7 +118,15 @@ def _figures(result: dict, folder: Path) -> list[str]:
     lower, upper = result["margin_lower"], result["margin_upper"]
     if curves["mu"]:
         fig, ax = plt.subplots(figsize=(7, 3.5))
-        ax.loglog(curves["mu_frequency"], curves["mu"], ".-", label="complex-mu upper bound")
+        ax.loglog(curves["mu_frequency"], curves["mu"], ".-", label="real-mu upper bound (D-G)")
+        if curves.get("mu_complex"):
+            ax.loglog(
+                curves["mu_frequency"],
+                curves["mu_complex"],
+                ".-",
+                alpha=0.5,
+                label="complex-mu upper bound (D)",
+            )
         ax.axhline(1.0, color="k", lw=0.8, label="1 (the declared set)")
         ax.set_xlabel("frequency (rad/s)")
         ax.set_ylabel("mu upper bound")
@@ -191,7 +199,9 @@ def _markdown(result: dict, figures: list[str]) -> str:
         "",
         "| | value |",
         "|---|---|",
-        f"| margin lower bound (1 / complex-mu upper bound) | {_fmt(lower)} |",
+        f"| margin lower bound (1 / real-mu upper bound, D-G scalings) | {_fmt(lower)} |",
+        f"| for comparison: 1 / complex-mu upper bound (D-scalings) | "
+        f"{_fmt(result.get('margin_lower_complex'))} |",
         f"| margin upper bound (destabilizing point found) | {_fmt(upper)} |",
         f"| worst-case spectral radius (stack's loop) | {_fmt(worst['spectral_radius'], 6)} |",
         f"| frequency of the destabilizing pole | {_fmt(result['worst_frequency'])} rad/s "
