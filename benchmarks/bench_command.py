@@ -9,10 +9,12 @@ to it):
   process's whole wall time;
 - the command: ``run_experiment [EXPERIMENT]`` (the three node processes, the default
   experiment unless given) from launch to exit, and the stages its ``summary.md`` reports
-  (each process's start-up, discovery, parameters, synthesis, run, report, figures, MCAP).
+  (each process's start-up, discovery, parameters, synthesis, run, report, figures, MCAP),
+  twice: cold (an empty robustness cache, so the report computes its robustness analysis)
+  and warm (the cache the cold run filled: the analysis is read from it, the report says so).
 
-Prints each repetition, then the minimum and the median of the command, of the import and of
-their ratio (the issue's goal: at most 4x), with the 1-minute load average beside each row.
+Prints each repetition, then a table of the minimum and the median of each command, of the
+import and of their ratios (the issue's goal: at most 4x), and the 1-minute load average.
 Usage::
 
     .venv/bin/python benchmarks/bench_command.py [--repeat N] [--composed] [EXPERIMENT]
@@ -30,6 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from scenario_runner.report_robustness import CACHE_ENV
+
 IMPORTS = "rclpy, control, scipy.signal, matplotlib"
 _IMPORT_SCRIPT = (
     f"import time\nt = time.perf_counter()\nimport {IMPORTS}\nprint(time.perf_counter() - t)\n"
@@ -46,8 +50,11 @@ def import_time() -> tuple[float, float]:
     return float(out.stdout.strip().splitlines()[-1]), wall
 
 
-def command_time(experiment: str | None, composed: bool) -> tuple[float, int, dict]:
-    """``(wall s, exit code, the report's wall_time stages)`` of one ``run_experiment``."""
+def command_time(
+    experiment: str | None, composed: bool, cache: str
+) -> tuple[float, int, dict, dict]:
+    """``(wall s, exit code, the report's wall_time stages, its robustness entry)`` of one
+    ``run_experiment`` with the robustness cache in folder `cache`."""
     command = [str(Path(sys.executable).parent / "run_experiment")]
     if experiment:
         command.append(experiment)
@@ -61,15 +68,18 @@ def command_time(experiment: str | None, composed: bool) -> tuple[float, int, di
             capture_output=True,
             text=True,
             timeout=900,
+            env={**os.environ, CACHE_ENV: cache},
         )
         wall = time.perf_counter() - start
-        stages = {}
+        stages, robustness = {}, {}
         metrics = report / "metrics.json"
         if metrics.is_file():
-            stages = json.loads(metrics.read_text()).get("wall_time") or {}
+            content = json.loads(metrics.read_text())
+            stages = content.get("wall_time") or {}
+            robustness = content.get("robustness") or {}
         if done.returncode not in (0, 3):
             print(done.stderr[-2000:], file=sys.stderr)
-    return wall, done.returncode, stages
+    return wall, done.returncode, stages, robustness
 
 
 def main() -> None:
@@ -81,31 +91,43 @@ def main() -> None:
     os.environ.pop("ROS_DOMAIN_ID", None)  # run_experiment claims a free one per run
     print(
         f"run_experiment {args.experiment or '(default)'}{' --composed' if args.composed else ''}"
-        f" against `import {IMPORTS}`; {len(os.sched_getaffinity(0))} cores"
+        f" against `import {IMPORTS}`; {len(os.sched_getaffinity(0))} cores, load "
+        f"{os.getloadavg()[0]:.1f}"
     )
     rows = []
     for repetition in range(args.repeat):
         imports, import_wall = import_time()
-        wall, code, stages = command_time(args.experiment, args.composed)
-        load = os.getloadavg()[0]
-        rows.append((wall, imports, import_wall, load))
-        shown = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "samples_per_second")
-        print(
-            f"[{repetition + 1}] command {wall:6.2f} s (exit {code}), import {imports:.2f} s "
-            f"(process {import_wall:.2f} s), ratio {wall / imports:.2f}, load {load:.1f}\n"
-            f"    stages (s, from the report): {shown}"
-        )
-    print(f"{'':<24} {'min':>7} {'median':>7}")
-    columns = {
-        "command s": [r[0] for r in rows],
-        "import s": [r[1] for r in rows],
-        "import process s": [r[2] for r in rows],
-        "command / import": [r[0] / r[1] for r in rows],
-        "load average (1 min)": [r[3] for r in rows],
-    }
-    for name, values in columns.items():
-        print(f"{name:<24} {min(values):7.2f} {statistics.median(values):7.2f}")
+        row = {"import s": imports, "import process s": import_wall}
+        with tempfile.TemporaryDirectory(prefix="bench_command_cache_") as cache:
+            for kind in ("cold", "warm"):
+                wall, code, stages, robustness = command_time(args.experiment, args.composed, cache)
+                row[f"{kind} command s"] = wall
+                row[f"{kind} / import"] = wall / imports
+                seconds = robustness.get("seconds") or {}
+                print(
+                    f"[{repetition + 1}] {kind}: command {wall:6.2f} s (exit {code}), import "
+                    f"{imports:.2f} s (process {import_wall:.2f} s), ratio {wall / imports:.2f}, "
+                    f"load {os.getloadavg()[0]:.1f}; robustness analysis "
+                    f"{'read from the cache' if robustness.get('cached') else 'computed'} "
+                    f"({seconds.get('analysis', float('nan')):.2f} s when computed)\n"
+                    f"    stages (s, from the report): "
+                    + ", ".join(f"{k} {v:.3g}" for k, v in stages.items() if not _rate(k))
+                    + "\n    loop: "
+                    + ", ".join(f"{k} {v:.4g}" for k, v in stages.items() if _rate(k))
+                )
+        row["load average (1 min)"] = os.getloadavg()[0]
+        rows.append(row)
+    print(f"\n{'':<24} {'min':>7} {'median':>7}  repetitions")
+    for name in rows[0]:
+        values = [r[name] for r in rows]
+        each = ", ".join(f"{v:.2f}" for v in values)
+        print(f"{name:<24} {min(values):7.2f} {statistics.median(values):7.2f}  {each}")
     print("goal: command / import at most 4")
+
+
+def _rate(stage: str) -> bool:
+    """The loop's figures among the report's stages (not seconds of a stage)."""
+    return stage.startswith("samples_per_second") or stage == "cpu_per_sample"
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import argparse
 import copy
 import functools
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -34,6 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from scenario_runner.report_robustness import CACHE_ENV
 from scenario_runner.run_experiment import claim_domain_id, cpu_placement
 
 REPO = Path(__file__).resolve().parents[1]
@@ -152,10 +154,13 @@ def bench_stack(env: dict, experiment: Path, options: list[str], label: str) -> 
     if result.returncode != 0 or not metrics_path.is_file():
         raise RuntimeError(f"{label} failed ({result.returncode}):\n{result.stderr[-2000:]}")
     metrics = json.loads(metrics_path.read_text())
+    wall_time = metrics["wall_time"]
     return {
         "samples": metrics["samples_recorded"],
-        "samples_per_second": metrics["wall_time"]["samples_per_second"],
-        "run_s": metrics["wall_time"]["run"],
+        "samples_per_second": wall_time["samples_per_second"],
+        "median_period_rate": wall_time.get("samples_per_second_median_period", math.nan),
+        "cpu_per_sample": wall_time.get("cpu_per_sample", math.nan),
+        "run_s": wall_time["run"],
         "command_s": wall,
     }
 
@@ -217,6 +222,9 @@ def main() -> int:
     env["ROS_DOMAIN_ID"] = str(claim_domain_id())
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # Every stack run computes its report's robustness analysis (no cache), as a first run
+    # does: the composed run shares its CPUs with that child and the report's.
+    env[CACHE_ENV] = "none"
     print(f"experiment {args.experiment}, {args.end_time:g} s simulated, domain "
           f"{env['ROS_DOMAIN_ID']}, {os.cpu_count()} CPUs, {args.repeat} repetitions, "
           f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
@@ -251,6 +259,8 @@ def main() -> int:
     stacks = [s for s in stacks if any(word in s[0] for word in words)]
     floors = [f for f in floors if any(word in f[0] for word in words)]
     results: dict[str, list[float]] = {}
+    cpu_us: dict[str, list[float]] = {}
+    loads: list[float] = []
     for repetition in range(args.repeat):
         print(f"repetition {repetition + 1}:")
         rate = bench_in_process(experiment)
@@ -264,15 +274,34 @@ def main() -> int:
             run_env = {**env, "INVERTER_EXECUTOR": executor}
             figures = bench_stack(run_env, experiment, options, label.replace(" ", "_"))
             results.setdefault(label, []).append(figures["samples_per_second"])
+            results.setdefault(f"{label}, at the median period", []).append(
+                figures["median_period_rate"]
+            )
+            cpu_us.setdefault(label, []).append(1e6 * figures["cpu_per_sample"])
             print(
-                f"  {label:38s} {figures['samples_per_second']:10.0f} samples/s, load "
+                f"  {label:38s} {figures['samples_per_second']:10.0f} samples/s "
+                f"({figures['median_period_rate']:.0f} at the median sample period; the "
+                f"plant's thread {1e6 * figures['cpu_per_sample']:.1f} us CPU a sample), load "
                 f"{os.getloadavg()[0]:.1f} "
                 f"({figures['samples']} samples, run {figures['run_s']:.2f} s, whole command "
                 f"{figures['command_s']:.1f} s)"
             )
-    print("median over the repetitions:")
+        loads.append(os.getloadavg()[0])
+    print("summary (per second; median, min, max, then each repetition):")
     for label, values in results.items():
-        print(f"  {label:38s} {_summary(values)}")
+        each = ", ".join(f"{v:.0f}" for v in values)
+        print(f"  {label:52s} {_summary(values)}  [{each}]")
+    for label, values in cpu_us.items():
+        each = ", ".join(f"{v:.1f}" for v in values)
+        print(f"  {label + ', plant thread us CPU a sample':52s} [{each}]")
+    shown = ", ".join(f"{v:.1f}" for v in loads)
+    print(f"  load average (1 min) at each repetition's end: {shown}")
+    if "composed" in results:
+        low = min(results["composed"])
+        print(
+            f"  composed: {low:.0f} samples/s in its slowest repetition (goal: at least 20 000 "
+            f"in every one: {'met' if low >= 20000 else 'not met'})"
+        )
     print("the stack against the floor measured beside it (median of the per-repetition ratios):")
     for stack, floor in (
         ("3 processes, ring on one CPU", "ping-pong 2 processes one CPU, msg"),

@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import pytest
 from ros_helpers import Processes, close_context, new_context
 
+from scenario_runner.report_robustness import CACHE_ENV
 from scenario_runner.run_experiment import claim_domain_id
+
+# The reports' robustness analyses are cached (the user's cache folder by default): a test
+# session computes each one again, in a folder of its own, and leaves the user's alone.
+if not os.environ.get(CACHE_ENV):
+    os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="test-robustness-cache-")
+    atexit.register(shutil.rmtree, os.environ[CACHE_ENV], True)
 
 
 @pytest.fixture(scope="session")

@@ -23,7 +23,12 @@ import yaml
 from hinf_controller import guard
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import DesignError, design_controller, design_controller_guarded
-from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
+from hinf_controller.guard import (
+    ComputationFailed,
+    ComputationTimeout,
+    GuardedProcess,
+    call_with_timeout,
+)
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.experiment import (
     EXPERIMENTS_DIR,
@@ -445,6 +450,21 @@ def test_timeout_kills_the_child_and_leaves_no_process(started_processes):
     assert sleeper.exitcode is not None and sleeper.exitcode < 0  # killed by a signal
     assert process_gone(sleeper.pid)
     assert len(multiprocessing.active_children()) == children_before
+
+
+def test_a_niced_child_runs_niced_until_released():
+    niceness = (os.PRIO_PROCESS, 0)
+    base = os.getpriority(*niceness)
+    with GuardedProcess(niceness=base + 7) as guarded:
+        assert guarded.call(os.getpriority, niceness, timeout=30) == base + 7
+        guarded.release()  # back to this process's nice value where the system allows it
+        lowered = guarded.call(os.getpriority, niceness, timeout=30)
+        may_lower = os.geteuid() == 0
+        assert lowered == (base if may_lower else base + 7)
+        guarded.release({sorted(os.sched_getaffinity(0))[0]})
+        assert guarded.call(os.sched_getaffinity, (0,), timeout=30) == {
+            sorted(os.sched_getaffinity(0))[0]
+        }
 
 
 def test_an_exception_in_the_child_becomes_computation_failed_with_its_type():

@@ -131,3 +131,31 @@ def test_the_pi_law_gets_the_stability_figures_without_weighted_norms():
     assert 1.0 <= result["margin_lower"] <= result["margin_upper"]
     assert result["performance"] is None
     assert "not applicable: the law's weights do not apply" in robustness_markdown(result)
+
+
+def test_a_second_analysis_of_the_same_design_is_read_from_the_cache(tmp_path, monkeypatch):
+    from scenario_runner.report_robustness import (
+        CACHE_ENV,
+        analysis_key,
+        report_robustness,
+        robustness_cache_dir,
+    )
+
+    controller = load_experiment("dc_l_filter_pi").controller.as_dict()
+    first = report_robustness(controller, str(tmp_path))
+    (stored,) = tmp_path.glob("*.pickle")
+    again = report_robustness(controller, str(tmp_path))
+    assert "cached" not in first and again["cached"]["key"] == stored.stem
+    same = {k: v for k, v in again.items() if k not in ("cached", "seconds")}
+    assert same == {k: v for k, v in first.items() if k != "seconds"}
+    assert again["seconds"]["analysis"] == first["seconds"]["analysis"]  # the time it had taken
+    assert "read from the cache" in robustness_markdown({**hand_made(), "cached": again["cached"]})
+    # Another controller is another key; without a cache folder nothing is kept.
+    design = design_controller(load_experiment("dc_l_filter_pi").controller)
+    other = design_controller(load_experiment("dc_l_filter_hinf_first_order").controller)
+    assert analysis_key(controller, design.discrete) == stored.stem
+    assert analysis_key(controller, other.discrete) != stored.stem
+    monkeypatch.setenv(CACHE_ENV, "none")
+    assert robustness_cache_dir() is None
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "elsewhere"))
+    assert robustness_cache_dir() == tmp_path / "elsewhere"

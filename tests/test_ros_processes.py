@@ -305,6 +305,11 @@ def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):
         assert f"report: {report_dir}" in runner.log()
         metrics, _, results[mode] = report(report_dir)
         assert_same_run(results[mode], reference)
+        wall = metrics["wall_time"]
+        # The loop's figures: CPU per sample of the plant's thread, the rate at the median
+        # sample period (at least the overall rate: stalls stretch a few samples, not most).
+        assert 0 < wall["cpu_per_sample"] < wall["run"] / len(reference.data), wall
+        assert wall["samples_per_second_median_period"] >= 0.9 * wall["samples_per_second"]
         if mode == "processes" and len(os.sched_getaffinity(0)) > 1:  # the ring on one CPU
             (note,) = [n for n in metrics.get("notes", []) if "ran on CPU" in n]
             assert f"CPU {max(os.sched_getaffinity(0))}, the scenario" in note, note

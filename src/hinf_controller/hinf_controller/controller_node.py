@@ -277,7 +277,7 @@ class ControllerNode(Node):
             self._anomaly("mislabelled_measurements", f"refused measurement {exc}")
             return
         measurement = row[1:]  # a view of the received bytes, which are immutable
-        if not all(map(math.isfinite, measurement)):
+        if not all(map(math.isfinite, measurement.tolist())):  # floats: 4x numpy scalars
             self._anomaly(
                 "refused_measurements",
                 f"refused measurement {sample}: not finite (controller not advanced, nothing "

@@ -68,8 +68,10 @@ class ComputationFailed(RuntimeError):
         self.exception_type = exception_type
 
 
-def _serve(connection) -> None:
+def _serve(connection, niceness: int = 0) -> None:
     """The child: run the calls that arrive until told to stop or the caller has gone."""
+    if niceness > os.getpriority(os.PRIO_PROCESS, 0):  # raising it needs no privilege
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
     while True:
         try:
             message = connection.recv()
@@ -115,6 +117,10 @@ class GuardedProcess:
         Further modules for the forkserver to import when this process starts it (it starts
         once per process, with the modules asked for then; the called function's module and
         :data:`PRELOAD` are always among them).
+    niceness : int
+        The child's nice value when it starts, if above this process's (background work that
+        must not take a CPU from this process's own: up to 19); :meth:`set_niceness` changes
+        it later.
 
     Examples
     --------
@@ -124,8 +130,9 @@ class GuardedProcess:
     (4.0, 3.0)
     """
 
-    def __init__(self, preload: Sequence[str] = ()):
+    def __init__(self, preload: Sequence[str] = (), niceness: int = 0):
         self.preload = tuple(preload)
+        self.niceness = int(niceness)
         self._process = None
         self._connection = None
 
@@ -148,7 +155,7 @@ class GuardedProcess:
         modules = [*PRELOAD, *([module] if module and module != "__main__" else []), *self.preload]
         context.set_forkserver_preload(list(dict.fromkeys(modules)))
         parent, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child,))
+        self._process = context.Process(target=_serve, args=(child, self.niceness))
         self._process.start()
         child.close()
         self._connection = parent
@@ -198,6 +205,31 @@ class GuardedProcess:
         """The child's process id while it is alive (e.g. to move it to other CPUs), else None."""
         process = self._process
         return process.pid if process is not None and process.is_alive() else None
+
+    def set_niceness(self, niceness: int) -> bool:
+        """Set the running child's nice value (and that of a child started later); False if
+        the system refused (lowering it needs ``CAP_SYS_NICE``) or there is no child."""
+        self.niceness = int(niceness)
+        pid = self.pid
+        if pid is None:
+            return False
+        try:
+            os.setpriority(os.PRIO_PROCESS, pid, self.niceness)
+        except OSError:
+            return False
+        return True
+
+    def release(self, cpus: set[int] | None = None) -> None:
+        """Let the child run as this process does: at its nice value (when the system allows
+        lowering it) and, given `cpus`, on those CPUs; no child: a later one starts so."""
+        self.set_niceness(os.getpriority(os.PRIO_PROCESS, 0))
+        pid = self.pid
+        if pid is None or cpus is None:
+            return
+        try:
+            os.sched_setaffinity(pid, cpus)
+        except OSError:  # gone, or CPUs this process may not use: stay
+            pass
 
     def kill(self) -> None:
         """End the child now (if there is one) and reap it."""

@@ -202,7 +202,7 @@ class NamedArray:
         """
         if len(row) == 0:
             raise MessageError("empty message: no sample index")
-        index = float(row[0])
+        index = float(row[0]) if type(row) is not np.ndarray else row.item(0)  # no np.float64
         if not (0 <= index <= MAX_SAMPLE_INDEX and index == int(index)):
             raise MessageError(
                 f"sample index {index:.6g} is not an integer in [0, 2**53]"

@@ -260,6 +260,7 @@ class _Run:
         self.expected = 0
         self.rows = 0
         self.created = time.monotonic()
+        self.thread_cpu_start = math.nan  # time.thread_time() of the executor at the start
         self.pending_since = self.created
         self.wall_start = self.created
         self.last_control_wall = self.created
@@ -421,6 +422,7 @@ class PlantNode(Node):
         self._state_watched = self._state_pub.get_subscription_count() > 0
         now = time.monotonic()
         run.wall_start = run.pending_since = run.last_control_wall = now
+        run.thread_cpu_start = time.thread_time()
         self._publish_event("started", 0, "", run.run_id, 0, {})
         if run.settings.mode == "lockstep":
             if not self._publish_measurement(run):
@@ -437,7 +439,7 @@ class PlantNode(Node):
         same way in both (rather than by the controller refusing it and timing out).
         """
         sample, measurement = run.loop.measurement()
-        if not all(map(math.isfinite, measurement)):
+        if not all(map(math.isfinite, measurement.tolist())):  # floats: 4x numpy scalars
             run.loop.trip(f"non-finite measurement at sample {sample}")
             return False
         self._publish_measurement_bytes(
@@ -671,7 +673,12 @@ class PlantNode(Node):
             run.timer = None
         self._flush_record(run, time.time())  # every row is out before the final event
         deadlines = None if run.deadlines is None else run.deadlines.as_dict()
-        self._publish_event(event, sample, reason, run.run_id, run.rows, run.anomalies, deadlines)
+        # CPU seconds of the executor thread over the run: the plant's callbacks (composed
+        # mode: every node's), a figure the machine's load does not set as it sets wall time.
+        cpu = time.thread_time() - run.thread_cpu_start
+        self._publish_event(
+            event, sample, reason, run.run_id, run.rows, run.anomalies, deadlines, cpu
+        )
         level = "ok" if event == "finished" else "error"
         text = f"run {run.run_id} {event} at sample {sample}" + (f": {reason}" if reason else "")
         values = {"run_id": run.run_id, "rows": run.rows, **run.anomalies}
@@ -697,6 +704,7 @@ class PlantNode(Node):
         rows: int,
         anomalies: dict,
         deadlines: dict | None = None,
+        thread_cpu: float | None = None,
     ) -> None:
         content = {
             "event": event,
@@ -708,6 +716,8 @@ class PlantNode(Node):
         }
         if deadlines is not None:
             content["deadlines"] = deadlines
+        if thread_cpu is not None and math.isfinite(thread_cpu):
+            content["thread_cpu_seconds"] = thread_cpu
         self._event_pub.publish(json_message(json_safe(content)))
 
     def _anomaly(self, run: _Run, text: str) -> None:

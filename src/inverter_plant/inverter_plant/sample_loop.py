@@ -182,7 +182,7 @@ class SampleLoop:
         row[self._exogenous_columns] = self._exogenous
         row[self._signal_columns] = signals
         row[self._control_columns] = control
-        if not all(map(math.isfinite, control)):
+        if not all(map(math.isfinite, control.tolist())):  # floats: 4x numpy scalars
             self.trip_reason = f"non-finite control at sample {k}: {control.tolist()}"
         else:
             self.trip_reason = self._trip_check(signals)

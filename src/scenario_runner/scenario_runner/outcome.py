@@ -44,7 +44,9 @@ class RunOutcome:
     wall_time : dict
         Seconds spent on each phase (``parameters``, ``synthesis``, ``run``, ``total``), and
         ``samples_per_second`` (rows per wall second between the first and the last row,
-        on the plant's clock).
+        on the plant's clock), ``samples_per_second_median_period`` (the inverse of the
+        median time between rows) and ``cpu_per_sample`` (CPU seconds of the plant's executor
+        thread per row; composed, every node's callbacks run on it).
     end_sample : int or None
         The last sample the plant reported (event ``sample``).
     deadlines : dict or None

@@ -65,10 +65,16 @@ def summary_text(metrics: dict, experiment: Experiment | None) -> str:
     )
     wall = dict(metrics["wall_time"] or {})
     rate = wall.pop("samples_per_second", None)
+    cpu = wall.pop("cpu_per_sample", None)
+    typical = wall.pop("samples_per_second_median_period", None)
     if wall:
         lines.append("- wall time: " + ", ".join(f"{k} {_number(v, 3)} s" for k, v in wall.items()))
     if rate is not None:
-        lines.append(f"- lock-step rate: {rate:.0f} samples per wall second")
+        lines.append(
+            f"- lock-step rate: {rate:.0f} samples per wall second"
+            + ("" if typical is None else f" ({typical:.0f} at the median sample period)")
+            + ("" if cpu is None else f"; the plant's executor thread {1e6 * cpu:.1f} us CPU each")
+        )
     if metrics["segments"]:
         lines += [
             "",

@@ -6,9 +6,17 @@ set (:func:`hinf_controller.robust_stability.analyze_robustness`, with
 :data:`REPORT_SAMPLES` Monte Carlo points, seed 0, and the analysis's default mu grid). It takes
 about 13 s at rest, so the scenario node starts it as soon as it has loaded the experiment
 (:class:`RobustnessJob`: a thread that waits on a child process,
-:func:`hinf_controller.guard.call_with_timeout`), beside the run, and the report collects it.
+:class:`hinf_controller.guard.GuardedProcess`), beside the run, and the report collects it.
+The scenario node starts that child niced, so that a composed run keeps its CPU, and lets it
+have every CPU once the run is over.
 The child designs the controller from the same configuration as the controller node (the
 report says so when the two gammas differ).
+
+The analysis is kept in a cache (:func:`robustness_cache_dir`: the user's cache folder, another
+folder, or none), keyed by the configuration, the designed controller's matrices, the
+analysis's settings and the source of the packages that compute it
+(:func:`analysis_key`): a second run of the same experiment reads it instead of computing
+it again, and its report says so (``cached`` in the result).
 
 Where the analysis does not apply (a plant with more than one control input, a nominal loop
 that is unstable, ...) the report says why instead.
@@ -16,19 +24,34 @@ that is unstable, ...) the report says why instead.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
+import pickle
+import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
-from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
+import numpy as np
+
+from hinf_controller.guard import (
+    ComputationFailed,
+    ComputationTimeout,
+    GuardedProcess,
+)
 
 __all__ = [
+    "CACHE_ENV",
     "REPORT_SAMPLES",
     "REPORT_TIMEOUT",
     "RobustnessJob",
+    "analysis_key",
     "report_robustness",
     "robustness_for_report",
+    "robustness_cache_dir",
     "robustness_markdown",
     "robustness_summary_line",
     "with_robustness",
@@ -42,20 +65,98 @@ REPORT_SEED = 0
 REPORT_MU_GRID = 40
 #: Seconds the child may take (design and analysis) before it is stopped.
 REPORT_TIMEOUT = 240.0
+#: The environment variable naming the analyses' cache folder; ``none``: no cache (every
+#: report computes its analysis); unset or empty: :func:`robustness_cache_dir`'s default.
+CACHE_ENV = "INVERTER_ROBUSTNESS_CACHE"
 
 
-def report_robustness(controller: dict[str, Any]) -> dict:
+def robustness_cache_dir() -> Path | None:
+    """The folder of cached analyses: :data:`CACHE_ENV`'s, else
+    ``$XDG_CACHE_HOME/inverter_hinf/report_robustness`` (``~/.cache`` without it); None when
+    :data:`CACHE_ENV` is ``none``."""
+    value = os.environ.get(CACHE_ENV, "")
+    if value.lower() == "none":
+        return None
+    if value:
+        return Path(value)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "inverter_hinf" / "report_robustness"
+
+
+def _source_digest() -> bytes:
+    """SHA-256 of the source of every module the analysis may run: the plant, the controller
+    and this module (a changed computation never reads an older result)."""
+    import control
+    import numpy
+    import scipy
+
+    import hinf_controller
+    import inverter_plant
+
+    digest = hashlib.sha256()
+    for version in (control.__version__, numpy.__version__, scipy.__version__):
+        digest.update(version.encode() + b"\0")
+    files = [Path(__file__)]
+    for package in (hinf_controller, inverter_plant):
+        files += sorted(Path(package.__file__).parent.glob("*.py"))
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.digest()
+
+
+def analysis_key(controller: dict[str, Any], discrete) -> str:
+    """The cache key of a report's analysis: SHA-256 of the configuration, the discrete
+    controller's matrices and sample time, the settings and the computing source."""
+    digest = hashlib.sha256(_source_digest())
+    settings = {"samples": REPORT_SAMPLES, "seed": REPORT_SEED, "mu_grid": REPORT_MU_GRID}
+    text = json.dumps({"controller": controller, "settings": settings}, sort_keys=True, default=str)
+    digest.update(text.encode())
+    for matrix in (discrete.A, discrete.B, discrete.C, discrete.D):
+        values = np.ascontiguousarray(matrix, dtype=float)
+        digest.update(repr(values.shape).encode() + values.tobytes())
+    digest.update(repr(float(discrete.dt)).encode())
+    return digest.hexdigest()
+
+
+def _cached(folder: Path | None, key: str) -> dict | None:
+    if folder is None:
+        return None
+    try:
+        with open(folder / f"{key}.pickle", "rb") as stream:
+            return pickle.load(stream)
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
+        return None  # absent, or written by something else: computed again
+
+
+def _store(folder: Path | None, key: str, result: dict) -> None:
+    """Keep a result (written to a temporary file, then renamed: never half-written)."""
+    if folder is None:
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(handle, "wb") as stream:
+            pickle.dump(result, stream)
+        os.replace(temporary, folder / f"{key}.pickle")
+    except OSError:  # a read-only or full disk: the report does without the cache
+        pass
+
+
+def report_robustness(controller: dict[str, Any], cache: str | None = None) -> dict:
     """Design the controller of a configuration and analyse it (runs in the child process).
 
     Parameters
     ----------
     controller : dict
         ``ControllerConfig.as_dict()``.
+    cache : str, optional
+        The folder of cached analyses (see :func:`robustness_cache_dir`); None: no cache.
 
     Returns
     -------
     dict
-        The figures a report shows (see :func:`_compact`), JSON-safe.
+        The figures a report shows (see :func:`_compact`), JSON-safe; read from the cache,
+        it has ``cached`` (the key and the folder) and the seconds the analysis had taken.
     """
     from hinf_controller.config import ControllerConfig
     from hinf_controller.design import design_controller
@@ -66,6 +167,12 @@ def report_robustness(controller: dict[str, Any]) -> dict:
     started = time.perf_counter()
     design = design_controller(config)
     design_seconds = time.perf_counter() - started
+    folder = None if cache is None else Path(cache)
+    key = analysis_key(controller, design.discrete)
+    stored = _cached(folder, key)
+    if stored is not None:
+        seconds = {**stored["seconds"], "design": design_seconds}
+        return {**stored, "seconds": seconds, "cached": {"key": key, "folder": str(folder)}}
     weighted = True
     try:
         config.weights()
@@ -81,6 +188,7 @@ def report_robustness(controller: dict[str, Any]) -> dict:
         compact["performance"] = None
     compact["design_gamma"] = design.summary().get("gamma")
     compact["seconds"] = {"design": design_seconds, "analysis": result["seconds"]["total"]}
+    _store(folder, key, compact)
     return compact
 
 
@@ -120,32 +228,46 @@ def _compact(result: dict) -> dict:
 class RobustnessJob:
     """The report's robustness analysis, started now in a child process, collected later.
 
+    The child runs at nice `niceness` (the run beside it keeps its CPU) until
+    :meth:`release` (the run is over: the child may take every CPU this process may use).
+
     Parameters
     ----------
     experiment : scenario_runner.experiment.Experiment
     timeout : float
         Seconds the child may take.
+    niceness : int
+        The child's nice value until :meth:`release` (0: as this process).
     """
 
-    def __init__(self, experiment, timeout: float = REPORT_TIMEOUT):
+    def __init__(self, experiment, timeout: float = REPORT_TIMEOUT, niceness: int = 0):
         self._controller = experiment.controller.as_dict()
+        folder = robustness_cache_dir()
+        self._cache = None if folder is None else str(folder)
         self._timeout = timeout
         self._result: dict | None = None
         self._started = time.monotonic()
+        self._guarded = GuardedProcess(niceness=niceness)
         self._thread = threading.Thread(target=self._work, name="robustness", daemon=True)
         self._thread.start()
 
     def _work(self) -> None:
         try:
-            result = call_with_timeout(
-                report_robustness, (self._controller,), timeout=self._timeout
-            )
+            with self._guarded:
+                result = self._guarded.call(
+                    report_robustness, (self._controller, self._cache), timeout=self._timeout
+                )
         except (ComputationFailed, ComputationTimeout) as exc:
             result = {"error": f"{type(exc).__name__}: {exc}"}
         except Exception as exc:  # noqa: BLE001 - the report must be written anyway
             result = {"error": f"{type(exc).__name__}: {exc}"}
         result["elapsed_since_start"] = time.monotonic() - self._started
         self._result = result
+
+    def release(self, cpus: set[int] | None = None) -> None:
+        """The run is over: the child runs at this process's nice value (on `cpus` if
+        given)."""
+        self._guarded.release(cpus)
 
     def result(self, wait: float | None = None) -> dict:
         """Wait for the analysis (at most `wait` s; None: its timeout and a few seconds) and
@@ -190,7 +312,9 @@ def robustness_summary_line(robustness: dict) -> str:
         f"- robustly stable over the operating set: **{robustness['verdict']}** (margin "
         f"[{_n(robustness['margin_lower'], 3)}, {_n(robustness['margin_upper'], 3)}], "
         f"{100 * robustness['monte_carlo']['unstable_fraction']:.1f} % of "
-        f"{robustness['monte_carlo']['n_samples']} Monte Carlo points unstable)"
+        f"{robustness['monte_carlo']['n_samples']} Monte Carlo points unstable"
+        + ("; read from the cache" if robustness.get("cached") else "")
+        + ")"
     )
 
 
@@ -255,6 +379,14 @@ def robustness_markdown(robustness: dict) -> str:
         f"{_n(seconds.get('design'), 3)} s, analysis {_n(seconds.get('analysis'), 3)} s in a "
         f"child process; the report waited {_n(robustness.get('waited'), 3)} s for it.",
     ]
+    cached = robustness.get("cached")
+    if cached:
+        lines.append(
+            f"The analysis was read from the cache ({cached['folder']}, key "
+            f"{cached['key'][:16]}...): an earlier run computed it, in the time above, for the "
+            f"same configuration, controller matrices, settings and source; "
+            f"`{CACHE_ENV}=none` computes it again."
+        )
     if robustness.get("note"):
         lines.append(f"Note: {robustness['note']}.")
     return "\n".join(lines) + "\n\n"

@@ -128,6 +128,10 @@ WALL_STAGES = (
     "report",
     "total",
 )
+#: The nice value of the report's children (its figures, its robustness analysis) while the
+#: run goes: a composed run shares this process's CPUs with them, and keeps its CPU so
+#: (nice 19 gets about 1.5 % of a CPU beside a nice-0 thread that wants it).
+BACKGROUND_NICENESS = 19
 #: Wall seconds to wait for the last record rows once the plant's final event has arrived.
 _ROWS_GRACE = 10.0
 #: Wall seconds to wait for the controller's counters once the plant's final event has arrived.
@@ -359,7 +363,9 @@ class _ReportAhead:
     def __init__(self, experiment: Experiment, folder: str, timeout: float):
         from hinf_controller.guard import GuardedProcess
 
-        self._guarded = GuardedProcess(preload=("scenario_runner.figures",))
+        self._guarded = GuardedProcess(
+            preload=("scenario_runner.figures",), niceness=BACKGROUND_NICENESS
+        )
         self._timeout = timeout
         self._prepared: PreparedReport | None = None
         self._notes: list[str] = []
@@ -409,16 +415,9 @@ class _ReportAhead:
             prepared.notes += self._notes
         return prepared
 
-    def release_cpus(self) -> None:
-        """Let the child use every CPU this command may use (the run is over: the CPU that
-        ``run_experiment`` kept for the plant and the controller is free)."""
-        pid = self._guarded.pid
-        if pid is None:
-            return
-        try:
-            os.sched_setaffinity(pid, os.sched_getaffinity(os.getppid()))
-        except OSError:  # the parent gone, or CPUs this process may not use: stay
-            pass
+    def release_cpus(self, cpus: set[int] | None) -> None:
+        """Let the child run at this process's nice value, on `cpus` (the run is over)."""
+        self._guarded.release(cpus)
 
     def close(self) -> None:
         self._guarded.close()
@@ -603,9 +602,12 @@ class ScenarioNode(Node):
                 self._parameter("synthesis_margin")
             )
             ahead = _ReportAhead(experiment, report_dir, limit)
-            robustness = RobustnessJob(experiment)  # its ~13 s overlap the run
+            # its ~13 s overlap the run
+            robustness = RobustnessJob(experiment, niceness=BACKGROUND_NICENESS)
             outcome, recorder = self._run(experiment, wall, report_dir)
-            ahead.release_cpus()
+            cpus = _command_cpus()
+            ahead.release_cpus(cpus)
+            robustness.release(cpus)
         outcome.wall_time = wall
         outcome.diagnostics = list(self._diagnostics)
         recording = None
@@ -789,6 +791,14 @@ class ScenarioNode(Node):
         applied = recorder.wall_time[np.isfinite(recorder.wall_time)]
         if len(applied) > 1 and applied[-1] > applied[0]:
             wall["samples_per_second"] = (len(applied) - 1) / (applied[-1] - applied[0])
+            # The same from the median time between rows: what a sample takes when nothing
+            # preempts the loop (other work on the CPUs stretches some samples, not most).
+            period = float(np.median(np.diff(applied)))
+            if period > 0:
+                wall["samples_per_second_median_period"] = 1.0 / period
+        if final is not None and recorder.valid and "thread_cpu_seconds" in final:
+            # CPU seconds per row of the plant's executor thread (composed: every node's).
+            wall["cpu_per_sample"] = float(final["thread_cpu_seconds"]) / recorder.valid
         outcome.anomalies.update({f"recorder_{k}": v for k, v in recorder.anomalies.items()})
         outcome.anomalies.update(self._controller_anomalies())
         if final is not None and self._controller_final is None:
@@ -850,6 +860,18 @@ class ScenarioNode(Node):
                     except ValueError:
                         pass
         return latest
+
+
+def _command_cpus() -> set[int] | None:
+    """The CPUs the command may use (its process's, the parent of this one); None if unknown.
+
+    ``run_experiment`` keeps one CPU for the plant and the controller and gives the scenario
+    the others; once the run is over the report's children may use that one too.
+    """
+    try:
+        return os.sched_getaffinity(os.getppid())
+    except OSError:
+        return None
 
 
 def report_from_spool(
