@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenario_runner.report_robustness import CACHE_ENV
+from scenario_runner.report_cache import CACHE_ENV
 
 IMPORTS = "rclpy, control, scipy.signal, matplotlib"
 _IMPORT_SCRIPT = (

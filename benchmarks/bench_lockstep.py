@@ -35,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenario_runner.report_robustness import CACHE_ENV
+from scenario_runner.report_cache import CACHE_ENV
 from scenario_runner.run_experiment import claim_domain_id, cpu_placement
 
 REPO = Path(__file__).resolve().parents[1]

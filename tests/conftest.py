@@ -10,13 +10,13 @@ import tempfile
 import pytest
 from ros_helpers import Processes, close_context, new_context
 
-from scenario_runner.report_robustness import CACHE_ENV
+from scenario_runner.report_cache import CACHE_ENV
 from scenario_runner.run_experiment import claim_domain_id
 
-# The reports' robustness analyses are cached (the user's cache folder by default): a test
-# session computes each one again, in a folder of its own, and leaves the user's alone.
+# The reports' robustness analyses and preparations are cached (by default in the user's
+# cache folder): a test session makes each one again, in a folder of its own.
 if not os.environ.get(CACHE_ENV):
-    os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="test-robustness-cache-")
+    os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="test-report-cache-")
     atexit.register(shutil.rmtree, os.environ[CACHE_ENV], True)
 
 

@@ -134,12 +134,8 @@ def test_the_pi_law_gets_the_stability_figures_without_weighted_norms():
 
 
 def test_a_second_analysis_of_the_same_design_is_read_from_the_cache(tmp_path, monkeypatch):
-    from scenario_runner.report_robustness import (
-        CACHE_ENV,
-        analysis_key,
-        report_robustness,
-        robustness_cache_dir,
-    )
+    from scenario_runner.report_cache import CACHE_ENV, cache_dir
+    from scenario_runner.report_robustness import analysis_key, report_robustness
 
     controller = load_experiment("dc_l_filter_pi").controller.as_dict()
     first = report_robustness(controller, str(tmp_path))
@@ -156,6 +152,26 @@ def test_a_second_analysis_of_the_same_design_is_read_from_the_cache(tmp_path, m
     assert analysis_key(controller, design.discrete) == stored.stem
     assert analysis_key(controller, other.discrete) != stored.stem
     monkeypatch.setenv(CACHE_ENV, "none")
-    assert robustness_cache_dir() is None
+    assert cache_dir() is None
     monkeypatch.setenv(CACHE_ENV, str(tmp_path / "elsewhere"))
-    assert robustness_cache_dir() == tmp_path / "elsewhere"
+    assert cache_dir() == tmp_path / "elsewhere"
+
+
+def test_a_second_preparation_of_the_same_experiment_is_read_from_the_cache(tmp_path):
+    from scenario_runner.report import prepare_report, prepared_key
+
+    experiment = load_experiment("dc_l_filter_hinf_first_order")
+    cache = tmp_path / "cache"
+    first = prepare_report(experiment, tmp_path / "first", str(cache))
+    assert first.figures and (cache / f"{prepared_key(experiment)}.pickle").is_file()
+    again = prepare_report(experiment, tmp_path / "again", str(cache))
+    assert again.figures == first.figures
+    for name in first.figures:  # the same files, written into the new report's folder
+        assert (tmp_path / "again" / name).read_bytes() == (tmp_path / "first" / name).read_bytes()
+    assert again.design.summary() == first.design.summary()
+    assert any("read from the reports' cache" in note for note in again.notes)
+    assert not any("cache" in note for note in first.notes)
+    other = experiment.with_controller(
+        synthesis_timeout=experiment.controller.synthesis_timeout + 1
+    )
+    assert prepared_key(other) != prepared_key(experiment)

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from inverter_plant.serialization import json_safe
+from scenario_runner import report_cache
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment
 from scenario_runner.metrics import run_segments
@@ -97,18 +98,62 @@ class PreparedReport:
     wall_time: dict = field(default_factory=dict)
 
 
-def prepare_report(experiment: Experiment, directory: str | Path) -> PreparedReport:
+def prepare_report(
+    experiment: Experiment, directory: str | Path, cache: str | None = None
+) -> PreparedReport:
     """The design, its figures and the THD repeats of a report, before the run's samples.
 
     The design is made here (call this in a child process: :mod:`hinf_controller.guard`); the
     figures are written in ``directory/figures``. The THD repeats are the implementations a
     recording of the ROS nodes does not hold a waveform of (all but an averaged run's own),
     when the experiment is AC and short enough (``THD_MAX_SIMULATED_S``).
+
+    With a `cache` folder (:mod:`scenario_runner.report_cache`) all of it is read from there
+    when an earlier report of the same experiment made it (key: :func:`prepared_key`), and
+    kept there otherwise; a note then says it was read.
     """
+    folder = Path(directory)
+    key = prepared_key(experiment)
+    at = time.monotonic()
+    stored = report_cache.read(cache, key)
+    if stored is not None:
+        prepared, files = stored
+        for name, content in files.items():
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
+            (folder / name).write_bytes(content)
+        prepared.notes.append(
+            f"the design, its figures and the THD repeats were read from the reports' cache "
+            f"({cache}, key {key[:16]}...), made by an earlier report of the same experiment "
+            f"with the same source; `{report_cache.CACHE_ENV}=none` makes them again"
+        )
+        prepared.wall_time = {"cache": time.monotonic() - at}
+        return prepared
+    prepared = _prepare(experiment, folder)
+    if prepared.design is not None:
+        files = {name: (folder / name).read_bytes() for name in prepared.figures}
+        report_cache.write(cache, key, (prepared, files))
+    return prepared
+
+
+def prepared_key(experiment: Experiment) -> str:
+    """The cache key of a report's preparation: everything the experiment says (its file,
+    its controller, implementation, protection and timeline as loaded)."""
+    content = {
+        "source": experiment.source,
+        "controller": experiment.controller.as_dict(),
+        "implementation": experiment.implementation.as_dict(),
+        "protection": repr(experiment.protection),
+        "timeline": experiment.timeline.to_dict(),
+        "metrics": [experiment.reference, experiment.output, experiment.frequency_hz],
+        "tolerance": experiment.tolerance,
+    }
+    return report_cache.content_key("prepare_report", content)
+
+
+def _prepare(experiment: Experiment, folder: Path) -> PreparedReport:
     from hinf_controller.design import DesignError, design_controller
     from scenario_runner.power_quality import THD_MAX_SIMULATED_S, simulated_thd
 
-    folder = Path(directory)
     prepared = PreparedReport()
     at = time.monotonic()
     try:

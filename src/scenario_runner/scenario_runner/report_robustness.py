@@ -12,11 +12,10 @@ have every CPU once the run is over.
 The child designs the controller from the same configuration as the controller node (the
 report says so when the two gammas differ).
 
-The analysis is kept in a cache (:func:`robustness_cache_dir`: the user's cache folder, another
-folder, or none), keyed by the configuration, the designed controller's matrices, the
-analysis's settings and the source of the packages that compute it
-(:func:`analysis_key`): a second run of the same experiment reads it instead of computing
-it again, and its report says so (``cached`` in the result).
+The analysis is kept in the reports' cache (:mod:`scenario_runner.report_cache`), keyed by
+the configuration, the designed controller's matrices, the analysis's settings and the source
+that computes it (:func:`analysis_key`): a second run of the same experiment reads it instead
+of computing it again, and its report says so (``cached`` in the result).
 
 Where the analysis does not apply (a plant with more than one control input, a nominal loop
 that is unstable, ...) the report says why instead.
@@ -24,34 +23,25 @@ that is unstable, ...) the report says why instead.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
-import pickle
-import tempfile
 import threading
 import time
-from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from hinf_controller.guard import (
     ComputationFailed,
     ComputationTimeout,
     GuardedProcess,
 )
+from scenario_runner import report_cache
 
 __all__ = [
-    "CACHE_ENV",
     "REPORT_SAMPLES",
     "REPORT_TIMEOUT",
     "RobustnessJob",
     "analysis_key",
     "report_robustness",
     "robustness_for_report",
-    "robustness_cache_dir",
     "robustness_markdown",
     "robustness_summary_line",
     "with_robustness",
@@ -65,81 +55,15 @@ REPORT_SEED = 0
 REPORT_MU_GRID = 40
 #: Seconds the child may take (design and analysis) before it is stopped.
 REPORT_TIMEOUT = 240.0
-#: The environment variable naming the analyses' cache folder; ``none``: no cache (every
-#: report computes its analysis); unset or empty: :func:`robustness_cache_dir`'s default.
-CACHE_ENV = "INVERTER_ROBUSTNESS_CACHE"
-
-
-def robustness_cache_dir() -> Path | None:
-    """The folder of cached analyses: :data:`CACHE_ENV`'s, else
-    ``$XDG_CACHE_HOME/inverter_hinf/report_robustness`` (``~/.cache`` without it); None when
-    :data:`CACHE_ENV` is ``none``."""
-    value = os.environ.get(CACHE_ENV, "")
-    if value.lower() == "none":
-        return None
-    if value:
-        return Path(value)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "inverter_hinf" / "report_robustness"
-
-
-def _source_digest() -> bytes:
-    """SHA-256 of the source of every module the analysis may run: the plant, the controller
-    and this module (a changed computation never reads an older result)."""
-    import control
-    import numpy
-    import scipy
-
-    import hinf_controller
-    import inverter_plant
-
-    digest = hashlib.sha256()
-    for version in (control.__version__, numpy.__version__, scipy.__version__):
-        digest.update(version.encode() + b"\0")
-    files = [Path(__file__)]
-    for package in (hinf_controller, inverter_plant):
-        files += sorted(Path(package.__file__).parent.glob("*.py"))
-    for path in files:
-        digest.update(path.name.encode() + b"\0" + path.read_bytes())
-    return digest.digest()
 
 
 def analysis_key(controller: dict[str, Any], discrete) -> str:
-    """The cache key of a report's analysis: SHA-256 of the configuration, the discrete
-    controller's matrices and sample time, the settings and the computing source."""
-    digest = hashlib.sha256(_source_digest())
+    """The cache key of a report's analysis: the configuration, the settings, the discrete
+    controller's matrices and sample time (:func:`scenario_runner.report_cache.content_key`)."""
     settings = {"samples": REPORT_SAMPLES, "seed": REPORT_SEED, "mu_grid": REPORT_MU_GRID}
-    text = json.dumps({"controller": controller, "settings": settings}, sort_keys=True, default=str)
-    digest.update(text.encode())
-    for matrix in (discrete.A, discrete.B, discrete.C, discrete.D):
-        values = np.ascontiguousarray(matrix, dtype=float)
-        digest.update(repr(values.shape).encode() + values.tobytes())
-    digest.update(repr(float(discrete.dt)).encode())
-    return digest.hexdigest()
-
-
-def _cached(folder: Path | None, key: str) -> dict | None:
-    if folder is None:
-        return None
-    try:
-        with open(folder / f"{key}.pickle", "rb") as stream:
-            return pickle.load(stream)
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
-        return None  # absent, or written by something else: computed again
-
-
-def _store(folder: Path | None, key: str, result: dict) -> None:
-    """Keep a result (written to a temporary file, then renamed: never half-written)."""
-    if folder is None:
-        return
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(handle, "wb") as stream:
-            pickle.dump(result, stream)
-        os.replace(temporary, folder / f"{key}.pickle")
-    except OSError:  # a read-only or full disk: the report does without the cache
-        pass
+    content = {"controller": controller, "settings": settings, "dt": float(discrete.dt)}
+    matrices = (discrete.A, discrete.B, discrete.C, discrete.D)
+    return report_cache.content_key("report_robustness", content, matrices)
 
 
 def report_robustness(controller: dict[str, Any], cache: str | None = None) -> dict:
@@ -150,7 +74,8 @@ def report_robustness(controller: dict[str, Any], cache: str | None = None) -> d
     controller : dict
         ``ControllerConfig.as_dict()``.
     cache : str, optional
-        The folder of cached analyses (see :func:`robustness_cache_dir`); None: no cache.
+        The reports' cache folder (:func:`scenario_runner.report_cache.cache_dir`); None: no
+        cache.
 
     Returns
     -------
@@ -167,12 +92,11 @@ def report_robustness(controller: dict[str, Any], cache: str | None = None) -> d
     started = time.perf_counter()
     design = design_controller(config)
     design_seconds = time.perf_counter() - started
-    folder = None if cache is None else Path(cache)
     key = analysis_key(controller, design.discrete)
-    stored = _cached(folder, key)
+    stored = report_cache.read(cache, key)
     if stored is not None:
         seconds = {**stored["seconds"], "design": design_seconds}
-        return {**stored, "seconds": seconds, "cached": {"key": key, "folder": str(folder)}}
+        return {**stored, "seconds": seconds, "cached": {"key": key, "folder": str(cache)}}
     weighted = True
     try:
         config.weights()
@@ -188,7 +112,7 @@ def report_robustness(controller: dict[str, Any], cache: str | None = None) -> d
         compact["performance"] = None
     compact["design_gamma"] = design.summary().get("gamma")
     compact["seconds"] = {"design": design_seconds, "analysis": result["seconds"]["total"]}
-    _store(folder, key, compact)
+    report_cache.write(cache, key, compact)
     return compact
 
 
@@ -242,7 +166,7 @@ class RobustnessJob:
 
     def __init__(self, experiment, timeout: float = REPORT_TIMEOUT, niceness: int = 0):
         self._controller = experiment.controller.as_dict()
-        folder = robustness_cache_dir()
+        folder = report_cache.cache_dir()
         self._cache = None if folder is None else str(folder)
         self._timeout = timeout
         self._result: dict | None = None
@@ -385,7 +309,7 @@ def robustness_markdown(robustness: dict) -> str:
             f"The analysis was read from the cache ({cached['folder']}, key "
             f"{cached['key'][:16]}...): an earlier run computed it, in the time above, for the "
             f"same configuration, controller matrices, settings and source; "
-            f"`{CACHE_ENV}=none` computes it again."
+            f"`{report_cache.CACHE_ENV}=none` computes it again."
         )
     if robustness.get("note"):
         lines.append(f"Note: {robustness['note']}.")

@@ -87,6 +87,7 @@ from inverter_plant.ros_names import (
     TIMELINE_TOPIC,
 )
 from inverter_plant.sample_loop import SampleLoop
+from scenario_runner import report_cache
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import Experiment, ExperimentError, load_experiment
 from scenario_runner.mcap_log import McapLog
@@ -388,7 +389,9 @@ class _ReportAhead:
             return None
 
     def _prepare(self, experiment: Experiment, folder: str) -> None:
-        self._prepared = self._call(prepare_report, (experiment, folder))
+        cache = report_cache.cache_dir()
+        args = (experiment, folder, None if cache is None else str(cache))
+        self._prepared = self._call(prepare_report, args)
 
     def _draw(self, preparing, folder: str, experiment: Experiment, recording) -> None:
         preparing.join(self._timeout)
