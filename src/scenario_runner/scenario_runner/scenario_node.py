@@ -27,8 +27,11 @@ means ``reports/<experiment>-<timestamp>``), ``run_timeout`` (wall s for the run
 The report's wall times cover the whole command, from its launch to the report written
 (:data:`WALL_STAGES`). While the plant and the controller start, are set and synthesize, and
 while the run goes, this node re-makes the design, draws the design's figures and simulates
-the THD repeats in a guarded child process (on this process's CPUs, not the run's), and
-draws the time response there while it writes the MCAP file.
+the THD repeats in a guarded child process (on this process's CPUs, not the run's, and at
+nice :data:`BACKGROUND_NICENESS` until the run is over, as the robustness analysis's child:
+a composed run shares this process's CPUs), and draws the time response there while it
+writes the MCAP file. What depends on the experiment alone is read from the reports' cache
+when an earlier report made it (:mod:`scenario_runner.report_cache`).
 
 :meth:`ScenarioNode.run` blocks: call it from a thread other than the one spinning the node.
 """
