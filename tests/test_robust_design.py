@@ -78,15 +78,20 @@ def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):
 
 
 def test_robust_design_over_the_default_set(robust):
-    """No destabilizing point in the set (case IV has one at 0.34 of it) and a bracket below
-    the ceiling. One analysis: 20-70 s here, the slowest test of this file."""
+    """No destabilizing point in the set (case IV has one at 0.34 of it), and the real-mu
+    lower bound certifies the set. One analysis: 20-70 s here, the slowest test of this file."""
     experiment, design = robust
     result = analyze_robustness(experiment.controller, design.discrete, n_samples=60)
     assert design.discrete_stable
     assert result["margin_upper"] is None or result["margin_upper"] > 1.0
     assert result["monte_carlo"]["unstable_fraction"] == 0.0
-    assert 0.2 < result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
-    assert set_verdict(result["margin_lower"], result["margin_upper"]) == "undecided"
+    # With the real-mu bound the set is certified: [1.156, 1.158] measured with N = 300 (the
+    # complex bound gave 0.23); the lower bound stays below the destabilizing point found.
+    assert 1.0 <= result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
+    if result["margin_upper"] is not None:
+        assert result["margin_lower"] <= result["margin_upper"] * (1 + 1e-3)
+    assert result["margin_lower_complex"] < result["margin_lower"]
+    assert set_verdict(result["margin_lower"], result["margin_upper"]) == "yes"
 
 
 def test_robust_design_meets_table_i(robust):
