@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 
@@ -12,8 +13,10 @@ import yaml
 
 from hinf_controller.design import design_controller
 from hinf_controller.operating_set import OperatingSet
+from inverter_plant.models import grid_forming_plant
 from scenario_runner import monte_carlo
 from scenario_runner.experiment import load_experiment
+from scenario_runner.outcome import EXIT_CODES, TRIPPED
 
 
 @pytest.fixture(scope="module")
@@ -30,11 +33,49 @@ def short_case_iv(tmp_path_factory):
     return path, short, design_controller(short.controller)
 
 
-def test_open_circuit_is_one_conversion():
-    values = monte_carlo.plant_parameters_at("grid_forming", {"load_conductance": 0.0})
-    assert values["load_resistance"] == 1e9
-    values = monte_carlo.plant_parameters_at("grid_forming", {"load_conductance": 0.1})
-    assert values["load_resistance"] == pytest.approx(10.0)
+def test_a_draw_is_the_nominal_file_with_the_drawn_plant_stepped_at_t0(short_case_iv):
+    path, experiment, _ = short_case_iv
+    draw = {"index": 4, "values": {"capacitance": 1e-5, "load_conductance": 0.0}}
+    content = monte_carlo.sample_content(path, {**draw, "delay_samples": 1})
+    assert content["plant"] == experiment.source["plant"]  # the nominal plant section
+    assert content["controller"] == {
+        **experiment.source["controller"],
+        "computation_delay_samples": 1,
+    }
+    variant = monte_carlo.sample_experiment(path, {**draw, "delay_samples": 1})
+    assert variant.controller == experiment.controller  # designed at nominal
+    steps = variant.timeline.parameter_steps
+    assert [(s.sample, s.parameter, s.value) for s in steps] == [
+        (0, "capacitance", 1e-5),
+        (0, "load_conductance", 0.0),  # an exact open circuit, not a large resistor
+    ]
+    ((sample, model),) = variant.step_models()
+    stepped = dataclasses.replace(experiment.controller.parameters, capacitance=1e-5)
+    expected = grid_forming_plant(stepped, "physical", load_conductance=0.0)
+    assert sample == 0 and np.array_equal(model.system.A, expected.system.A)
+    assert variant.timeline.steps == experiment.timeline.steps
+    assert variant.name == "short_case_iv_mc4"
+
+
+def test_steps_at_t0_run_like_a_plant_built_at_the_draw(short_case_iv):
+    """From a zero state, stepping to the drawn plant at sample 0 is starting there."""
+    from scenario_runner.closed_loop import simulate
+
+    path, experiment, design = short_case_iv
+    config = experiment.controller
+    (draw,) = monte_carlo.draw_samples(config, 1, seed=11)
+    assert draw["values"]["load_conductance"] > 0  # a resistor the plant section can hold
+    point = {
+        **draw,
+        "experiment": str(path),
+        "controller": monte_carlo.controller_point(design.discrete),
+    }
+    _, stepped = monte_carlo._simulate_sample(point)
+    values = dict(draw["values"])
+    values["load_resistance"] = 1.0 / values.pop("load_conductance")
+    built = experiment.with_controller(plant_parameters={**config.parameters.as_dict(), **values})
+    reference = simulate(built, monte_carlo._FixedController(design.discrete_controller()))
+    assert np.array_equal(stepped.data, reference.data)
 
 
 def test_draws_are_seeded_and_inside_the_set():
@@ -49,9 +90,6 @@ def test_draws_are_seeded_and_inside_the_set():
         assert abs(values["inverter_inductance"] / nominal.inverter_inductance - 1) <= 0.2
         assert abs(values["grid_inductance"] / nominal.grid_inductance - 1) <= 0.5
         assert 0.0 <= values["load_conductance"] <= 0.2
-        resistance = sample["plant_parameters"]["load_resistance"]
-        expected = 1e9 if values["load_conductance"] <= 1e-9 else 1 / values["load_conductance"]
-        assert resistance == pytest.approx(expected)
         assert sample["delay_samples"] == 1
     with pytest.raises(ValueError, match="number of runs"):
         monte_carlo.draw_samples(config, -1, seed=0)
@@ -62,7 +100,7 @@ def test_a_set_of_only_open_circuits_draws_the_open_circuit():
         operating_set=OperatingSet(load_conductance_max=0.0, delay_samples_max=2)
     )
     samples = monte_carlo.draw_samples(config, 20, seed=0)
-    assert {s["plant_parameters"]["load_resistance"] for s in samples} == {1e9}
+    assert {s["values"]["load_conductance"] for s in samples} == {0.0}
     assert {s["delay_samples"] for s in samples} == {1, 2}
 
 
@@ -120,7 +158,6 @@ def test_a_nominal_draw_runs_like_the_nominal_experiment(short_case_iv):
         "delta": [0.0, 0.0, 0.0, 0.0],
         "values": {},
         "delay_samples": 1,
-        "plant_parameters": experiment.controller.parameters.as_dict(),
         "experiment": str(path),
         "controller": monte_carlo.controller_point(design.discrete),
     }
@@ -150,8 +187,20 @@ def test_a_rerun_through_the_ros_nodes_equals_the_in_process_run(short_case_iv, 
     result = monte_carlo.run_monte_carlo(
         path, experiment.controller, design.discrete, 3, seed=0, workers=0
     )
-    (entry,) = monte_carlo.ros_reruns(path, result, 1, work_dir=tmp_path, env=ros_env)
+    (entry,) = monte_carlo.ros_reruns(
+        path, result, design.discrete, 1, work_dir=tmp_path, env=ros_env
+    )
     assert entry["index"] == monte_carlo.severity_order(result["runs"])[0]
-    assert entry["ros_exit_code"] == 0, (tmp_path / f"run_{entry['index']}.log").read_text()
-    assert entry["samples"] == experiment.timeline.end_sample + 1
+    record = result["runs"][entry["index"]]
+    tripped = record["status"] == "tripped"  # with the nominal controller, the worst run trips
+    expected_code = EXIT_CODES[TRIPPED] if tripped else 0
+    assert entry["ros_exit_code"] == expected_code, (
+        tmp_path / f"run_{entry['index']}.log"
+    ).read_text()
+    end = round(record["trip_time"] / experiment.sample_time) if tripped else None
+    assert entry["samples"] == (end if tripped else experiment.timeline.end_sample) + 1
     assert entry["equal"] is True and entry["max_abs_difference"] == 0.0
+    assert entry["twin_status"].startswith("tripped") == tripped
+    # Through ROS the controller is the nominal design, not one made at the drawn plant.
+    metrics = json.loads((tmp_path / f"run_{entry['index']}" / "metrics.json").read_text())
+    assert metrics["design"]["gamma"] == design.summary()["gamma"]

@@ -9,9 +9,12 @@ dask sweep engine (:class:`scenario_runner.sweep.Sweep`), and :func:`summarize` 
 distributions of settling time, peak error and output THD, and the trip rate: a run that
 tripped, or whose error still grows at the end, counts as a trip, with its reason.
 
-The load conductance 0 (open circuit) is carried by :func:`plant_parameters_at`, the one place
-that turns operating-set values into the plant's parameters (today the robustness analysis's
-convention, a 1e9 ohm load).
+A draw enters a run as plant-parameter steps at t = 0 (:func:`sample_content`: the timeline's
+``{time: 0, parameter, value}`` events, :mod:`inverter_plant.parameter_events`), the plant and
+controller sections left at their nominal values. So the run in process and the run through
+the ROS nodes (:func:`ros_reruns`) are the same experiment file: the controller node designs
+the nominal controller from it, the plant node steps to the drawn plant at sample 0 (from a
+zero state, the same as starting there), and a load conductance of 0 is an exact open circuit.
 """
 
 from __future__ import annotations
@@ -26,21 +29,21 @@ from typing import Any
 import numpy as np
 
 __all__ = [
-    "plant_parameters_at",
     "draw_samples",
     "run_sample",
     "run_monte_carlo",
     "summarize",
     "severity_order",
     "choose_reruns",
-    "ros_variant",
+    "sample_content",
+    "sample_experiment",
     "ros_reruns",
     "figure",
     "markdown_section",
 ]
 
 #: What a run's record keeps of its draw.
-DRAW_KEYS = ("index", "delta", "values", "delay_samples", "plant_parameters")
+DRAW_KEYS = ("index", "delta", "values", "delay_samples")
 #: Wall seconds one re-run through the ROS nodes may take (start-up, synthesis, the run).
 ROS_RUN_TIMEOUT = 600.0
 
@@ -50,22 +53,6 @@ ROUND_OFF_THD = 1e-9
 #: A run "diverges" when its error RMS over the last grid cycle exceeds the cycle before's
 #: by this factor and the last segment never settled.
 GROWTH_FACTOR = 1.0
-
-
-def plant_parameters_at(kind: str, values: Mapping[str, float]) -> dict[str, float]:
-    """The plant section's ``parameters`` at operating-set values (``load_conductance`` in S).
-
-    The one conversion of the Monte Carlo: the robustness analysis's, where conductance 0 is a
-    1e9 ohm load (``robust_stability.OPEN_CIRCUIT_RESISTANCE``).
-
-    Examples
-    --------
-    >>> plant_parameters_at("grid_forming", {"load_conductance": 0.0})["load_resistance"]
-    1000000000.0
-    """
-    from hinf_controller.robust_stability import _plant_parameters
-
-    return _plant_parameters(kind, values).as_dict()
 
 
 def draw_samples(config, n_runs: int, seed: int) -> list[dict]:
@@ -81,8 +68,9 @@ def draw_samples(config, n_runs: int, seed: int) -> list[dict]:
     Returns
     -------
     list of dict
-        ``index``, ``delta`` (normalized values), ``values`` (the uncertain parameters'
-        physical values), ``delay_samples`` and ``plant_parameters`` (the plant section's).
+        ``index``, ``delta`` (normalized values), ``values`` (the plant values the run steps
+        to at t = 0: the uncertain parameters', and a fixed load conductance when the set's
+        load range is one value) and ``delay_samples``.
 
     Raises
     ------
@@ -98,31 +86,67 @@ def draw_samples(config, n_runs: int, seed: int) -> list[dict]:
     generator = np.random.default_rng(seed)
     deltas = generator.uniform(-1.0, 1.0, size=(n_runs, len(uncertain)))
     delay_draws = generator.integers(0, len(delays), size=n_runs)
-    base = nominal.as_dict()
     fixed_load = operating_set.fixed_load_conductance(config.plant)
     samples = []
     for index in range(n_runs):
         values = {p.name: p.value(float(d)) for p, d in zip(uncertain, deltas[index], strict=True)}
-        full = {**base, **values}
         if fixed_load is not None:
-            full["load_conductance"] = fixed_load
+            values["load_conductance"] = fixed_load
         samples.append(
             {
                 "index": index,
                 "delta": [float(d) for d in deltas[index]],
                 "values": values,
                 "delay_samples": int(delays[delay_draws[index]]),
-                "plant_parameters": plant_parameters_at(config.plant, full),
             }
         )
     return samples
 
 
 @functools.lru_cache(maxsize=4)
-def _experiment(path: str):
-    from scenario_runner.experiment import load_experiment
+def _file_content(path: str) -> dict:
+    import yaml
 
-    return load_experiment(path)
+    return yaml.safe_load(Path(path).read_text())
+
+
+def sample_content(experiment_path: str | Path, draw: Mapping[str, Any]) -> dict:
+    """The experiment file's content for one draw: the drawn plant as steps at t = 0.
+
+    The plant and controller sections stay as in the file (the controller is designed at the
+    nominal plant); the timeline gains one ``{time: 0, parameter, value}`` event per drawn
+    value, before the file's own events, and the controller's ``computation_delay_samples``
+    is the drawn delay (the plant node takes it from there; a design that depends on the
+    delay, a discrete-time synthesis, would then be made for it).
+
+    Examples
+    --------
+    >>> from scenario_runner.experiment import resolve_experiment_path
+    >>> path = resolve_experiment_path("grid_forming_case_iv")
+    >>> draw = {"index": 7, "values": {"load_conductance": 0.0}, "delay_samples": 1}
+    >>> content = sample_content(path, draw)
+    >>> content["name"], content["timeline"]["events"][0]
+    ('grid_forming_case_iv_mc7', {'time': 0.0, 'parameter': 'load_conductance', 'value': 0.0})
+    """
+    import copy
+
+    content = copy.deepcopy(_file_content(str(experiment_path)))
+    content["name"] = f"{content.get('name', Path(experiment_path).stem)}_mc{draw['index']}"
+    steps = [
+        {"time": 0.0, "parameter": name, "value": float(value)}
+        for name, value in draw["values"].items()
+    ]
+    timeline = content["timeline"]
+    timeline["events"] = [*steps, *(timeline.get("events") or [])]
+    content["controller"]["computation_delay_samples"] = int(draw["delay_samples"])
+    return content
+
+
+def sample_experiment(experiment_path: str | Path, draw: Mapping[str, Any]):
+    """:func:`sample_content` validated as an :class:`~scenario_runner.experiment.Experiment`."""
+    from scenario_runner.experiment import experiment_from_mapping
+
+    return experiment_from_mapping(sample_content(experiment_path, draw), str(experiment_path))
 
 
 def _cycle_rms(error: np.ndarray, samples_per_cycle: int, cycles_back: int) -> float:
@@ -139,6 +163,25 @@ class _FixedController:
 
     def discrete_controller(self):
         return self._controller
+
+
+def _simulate_sample(point: Mapping[str, Any]):
+    """``(experiment, recording)`` of one draw's run in process with the point's controller."""
+    from hinf_controller.discrete_controller import DiscreteController
+    from scenario_runner.closed_loop import simulate
+
+    experiment = sample_experiment(point["experiment"], point)
+    k = point["controller"]
+    controller = DiscreteController(
+        np.array(k["A"], dtype=float).reshape(k["shape"][0], k["shape"][0]),
+        np.array(k["B"], dtype=float).reshape(k["shape"][0], k["shape"][1]),
+        np.array(k["C"], dtype=float).reshape(k["shape"][2], k["shape"][0]),
+        np.array(k["D"], dtype=float).reshape(k["shape"][2], k["shape"][1]),
+        input_names=k["inputs"],
+        output_names=k["outputs"],
+        sample_time=k["dt"],
+    )
+    return experiment, simulate(experiment, _FixedController(controller))
 
 
 def run_sample(point: dict, seed: Any = None) -> dict:
@@ -161,26 +204,10 @@ def run_sample(point: dict, seed: Any = None) -> dict:
         settles), ``peak_error`` (V, over the run), ``thd`` (of the output over the last three
         cycles; None when tripped), ``final_error_rms`` and the draw.
     """
-    from hinf_controller.discrete_controller import DiscreteController
-    from scenario_runner.closed_loop import simulate
     from scenario_runner.metrics import experiment_metrics
     from scenario_runner.power_quality import run_thd
 
-    experiment = _experiment(point["experiment"]).with_controller(
-        plant_parameters=point["plant_parameters"],
-        computation_delay_samples=point["delay_samples"],
-    )
-    k = point["controller"]
-    controller = DiscreteController(
-        np.array(k["A"], dtype=float).reshape(k["shape"][0], k["shape"][0]),
-        np.array(k["B"], dtype=float).reshape(k["shape"][0], k["shape"][1]),
-        np.array(k["C"], dtype=float).reshape(k["shape"][2], k["shape"][0]),
-        np.array(k["D"], dtype=float).reshape(k["shape"][2], k["shape"][1]),
-        input_names=k["inputs"],
-        output_names=k["outputs"],
-        sample_time=k["dt"],
-    )
-    recording = simulate(experiment, _FixedController(controller))
+    experiment, recording = _simulate_sample(point)
     draw = {key: point[key] for key in DRAW_KEYS}
     error = recording.column(experiment.reference) - recording.column(experiment.output)
     peak = float(np.max(np.abs(error))) if error.size else math.nan
@@ -377,26 +404,10 @@ def choose_reruns(result: dict, count: int) -> list[int]:
     return [order[0], *sorted(int(i) for i in extra)]
 
 
-def ros_variant(experiment_path: str | Path, record: dict) -> dict:
-    """The experiment file's content with a run's drawn plant values and delay.
-
-    The plant section's ``parameters`` carry the drawn values, which the scenario node sends to
-    the plant node as its ``plant_parameters.<name>`` parameters.
-    """
-    import copy
-
-    import yaml
-
-    content = copy.deepcopy(yaml.safe_load(Path(experiment_path).read_text()))
-    content["name"] = f"{content.get('name', Path(experiment_path).stem)}_mc{record['index']}"
-    content["plant"]["parameters"] = dict(record["plant_parameters"])
-    content["controller"]["computation_delay_samples"] = int(record["delay_samples"])
-    return content
-
-
 def ros_reruns(
     experiment_path: str | Path,
     result: dict,
+    discrete,
     count: int,
     work_dir: str | Path | None = None,
     env: Mapping[str, str] | None = None,
@@ -404,22 +415,30 @@ def ros_reruns(
 ) -> list[dict]:
     """Repeat some runs through the three ROS node processes (``run_experiment``).
 
-    Each chosen run (:func:`choose_reruns`) becomes an experiment file (:func:`ros_variant`)
-    that ``run_experiment`` runs through the plant, controller and scenario processes; its
-    recorded samples are compared with the in-process run of the same file.
+    Each chosen run (:func:`choose_reruns`) becomes an experiment file (:func:`sample_content`:
+    the nominal plant and controller sections, the drawn plant as parameter steps at t = 0)
+    that ``run_experiment`` runs through the plant, controller and scenario processes. The
+    controller node designs the nominal controller from it; its recorded samples are compared
+    with the Monte Carlo's own in-process run of that draw (the same file, ``discrete`` the
+    nominal controller), run again here to have its samples.
 
-    The controller node designs its controller from the plant section it is given, as every
-    experiment does, so through ROS the controller is the design **at the drawn plant**, not
-    the nominal design of the Monte Carlo record; the comparison is therefore with the
-    in-process run of the same file (its own design), and the record's status with the nominal
-    controller is listed beside it.
+    Parameters
+    ----------
+    experiment_path : str or Path
+    result : dict
+        :func:`run_monte_carlo`'s.
+    discrete : control.StateSpace
+        The nominal design's discrete controller the Monte Carlo ran.
+    count : int
+    work_dir, env, timeout
+        Where the files, logs and reports go; the processes' environment; seconds per run.
 
     Returns
     -------
     list of dict
-        ``index``, ``in_process_status`` (the Monte Carlo record's), ``ros_status``,
-        ``ros_exit_code``, ``same_design_in_process_status``, ``samples``, ``equal`` (bit for
-        bit), ``max_abs_difference`` and ``report_dir``.
+        ``index``, ``in_process_status`` (the Monte Carlo record's), ``twin_status`` (its run
+        again in process: ``ok`` or ``tripped: reason``), ``ros_status``, ``ros_exit_code``,
+        ``samples``, ``equal`` (bit for bit), ``max_abs_difference`` and ``report_dir``.
     """
     import os
     import subprocess
@@ -428,19 +447,18 @@ def ros_reruns(
 
     import yaml
 
-    from hinf_controller.design import design_controller_guarded
-    from scenario_runner.closed_loop import Recording, simulate
-    from scenario_runner.experiment import load_experiment
+    from scenario_runner.closed_loop import Recording
 
     work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="mc_ros_"))
     work.mkdir(parents=True, exist_ok=True)
     environment = dict(os.environ if env is None else env)
     environment.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    controller = controller_point(discrete)
     entries = []
     for index in choose_reruns(result, count):
         record = result["runs"][index]
         path = work / f"run_{index}.yaml"
-        path.write_text(yaml.safe_dump(ros_variant(experiment_path, record)))
+        path.write_text(yaml.safe_dump(sample_content(experiment_path, record), sort_keys=False))
         report_dir = work / f"run_{index}"
         command = [sys.executable, "-m", "scenario_runner.run_experiment", str(path)]
         command += ["--report-dir", str(report_dir)]
@@ -454,11 +472,9 @@ def ros_reruns(
                 code = process.wait(timeout=30)
                 entry["ros_status"] = f"timed out after {timeout:g} s"
         entry["ros_exit_code"] = code
-        variant = load_experiment(path)
-        reference = simulate(variant, design_controller_guarded(variant.controller))
-        entry["same_design_in_process_status"] = (
-            "ok" if reference.trip_reason is None else f"tripped: {reference.trip_reason}"
-        )
+        point = {**record, "experiment": str(experiment_path), "controller": controller}
+        _, twin = _simulate_sample(point)
+        entry["twin_status"] = "ok" if twin.trip_reason is None else f"tripped: {twin.trip_reason}"
         csv = report_dir / "samples.csv"
         if not csv.is_file():
             entry.setdefault("ros_status", f"no samples (exit code {code})")
@@ -468,10 +484,10 @@ def ros_reruns(
         entry["report_dir"] = str(report_dir)
         entry.setdefault("ros_status", "ok" if code == 0 else f"exit code {code}")
         entry["samples"] = int(ros.data.shape[0])
-        same_shape = ros.data.shape == reference.data.shape and ros.names == reference.names
-        entry["equal"] = bool(same_shape and np.array_equal(ros.data, reference.data))
+        same_shape = ros.data.shape == twin.data.shape and ros.names == twin.names
+        entry["equal"] = bool(same_shape and np.array_equal(ros.data, twin.data))
         entry["max_abs_difference"] = (
-            float(np.max(np.abs(ros.data - reference.data))) if same_shape else None
+            float(np.max(np.abs(ros.data - twin.data))) if same_shape else None
         )
         entries.append(entry)
     return entries
@@ -566,22 +582,22 @@ def markdown_section(result: dict, figure_name: str | None) -> str:
             "",
             "Re-runs through the ROS nodes (three processes):",
             "",
-            "| run | Monte Carlo (nominal controller) | through ROS (design at the drawn "
-            "plant) | the same in process | samples | bit for bit | max abs difference |",
+            "| run | Monte Carlo record | its run again in process | through ROS | samples | "
+            "bit for bit | max abs difference |",
             "|---|---|---|---|---|---|---|",
         ]
         for entry in ros:
             lines.append(
-                f"| {entry['index']} | {entry['in_process_status']} | {entry['ros_status']} | "
-                f"{entry.get('same_design_in_process_status', '-')} | "
+                f"| {entry['index']} | {entry['in_process_status']} | "
+                f"{entry.get('twin_status', '-')} | {entry['ros_status']} | "
                 f"{entry.get('samples', '-')} | {entry.get('equal', '-')} | "
                 f"{_fmt(entry.get('max_abs_difference'))} |"
             )
         lines += [
             "",
-            "The scenario node gives the controller node the plant section it gives the plant "
-            "node, so through ROS the controller is designed at the drawn plant; the ROS run is "
-            "compared with the in-process run of that same file.",
+            "Each re-run is the Monte Carlo's experiment file of that draw: the controller "
+            "node designs the nominal controller, the plant node steps to the drawn plant at "
+            "t = 0; its samples are compared with the Monte Carlo's in-process run of the draw.",
         ]
     if figure_name:
         lines += ["", f"![Monte Carlo runs](figures/{figure_name})"]

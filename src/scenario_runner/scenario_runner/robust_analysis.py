@@ -98,7 +98,7 @@ def _monte_carlo_runs(name_or_path, experiment, design, runs, seed, ros, workers
     result["seconds"] = time.perf_counter() - clock
     if ros:
         clock = time.perf_counter()
-        result["ros_reruns"] = monte_carlo.ros_reruns(path, result, ros)
+        result["ros_reruns"] = monte_carlo.ros_reruns(path, result, design.discrete, ros)
         result["ros_seconds"] = time.perf_counter() - clock
     return json_safe(result)
 
