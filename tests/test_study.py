@@ -1,6 +1,7 @@
 """The bandwidth study core: cache, failures, bisection, parallel runs
 (the sweep engine itself, on a real dask scheduler and workers: test_sweep.py)."""
 
+import json
 import math
 
 import pytest
@@ -11,6 +12,7 @@ from scenario_runner import study
 from scenario_runner.point_cache import PointCache, point_key
 from scenario_runner.progress import SweepProgress
 from scenario_runner.study import evaluation
+from scenario_runner.study.runner import StaleCacheError
 
 # The 10-state problem synthesizes in ~0.1 s; no Table I runs in these tests (0.6 s each).
 WD_POLES = (100.0, 1000.0, 3147.0)
@@ -75,6 +77,70 @@ def test_the_cache_key_covers_the_full_configuration():
     key = point_key(study.cache_identity(a))
     assert key != point_key(study.cache_identity(b))
     assert key == point_key(study.cache_identity(c))  # the line's name is not part of it
+
+
+def _as_older_version(source, target, version, change=None):
+    """Copy a cache as version ``version`` wrote it: ``impl_*`` names, no set check (2)."""
+    for path in source.glob("*/*.json"):
+        entry = json.loads(path.read_text())
+        record = {
+            (f"impl_{k[8:]}" if k.startswith("sampled_") else k): v
+            for k, v in entry["record"].items()
+            if not (version < 3 and k.startswith("set_"))
+        }
+        if change:
+            record.update(change)
+        key = point_key(entry["point"], version)
+        (target / key[:2]).mkdir(parents=True, exist_ok=True)
+        entry.update(key=key, version=version, record=record)
+        (target / key[:2] / f"{key}.json").write_text(json.dumps(entry))
+
+
+def test_records_of_an_older_cache_get_the_set_check_from_their_design_made_again(
+    tmp_path, synthesis_calls, monkeypatch
+):
+    runs = []
+    original = evaluation._simulation_fields
+    monkeypatch.setattr(evaluation, "_simulation_fields", lambda *a: runs.append(a) or original(*a))
+    lines = line("wd_pole", WD_POLES[1:])
+    lines["test"][0] = study.make_point("wd_pole", WD_POLES[1], line="test")  # with its run
+    fresh = study.StudyRunner(PointCache(tmp_path / "new"), workers=0).run_lines(lines)["test"]
+    assert len(synthesis_calls) == 2 and len(runs) == 1
+    assert all("set_max_spectral_radius" in r for r in fresh)
+    (tmp_path / "old").mkdir()
+    _as_older_version(tmp_path / "new", tmp_path / "old", 2)
+
+    old = study.StudyRunner(PointCache(tmp_path / "old"), workers=0)
+    upgraded = old.run_lines(lines)["test"]
+    assert old.cache.legacy_hits == 2 and old.set_checks_added == 2
+    assert len(synthesis_calls) == 4 and len(runs) == 1  # designs made again, no Table I run
+    assert [without_timing(r) for r in upgraded] == [without_timing(r) for r in fresh]
+    assert "sampled_bandwidth_ratio" in upgraded[0] and "cache_version" not in upgraded[0]
+
+    again = study.StudyRunner(PointCache(tmp_path / "old"), workers=0)
+    assert [without_timing(r) for r in again.run_lines(lines)["test"]] == [
+        without_timing(r) for r in fresh
+    ]
+    assert again.cache.legacy_hits == 0 and again.set_checks_added == 0  # stored at version 4
+    assert len(synthesis_calls) == 4
+
+    # A version-3 record has the check already: renamed, nothing made again.
+    (tmp_path / "v3").mkdir()
+    _as_older_version(tmp_path / "new", tmp_path / "v3", 3)
+    v3 = study.StudyRunner(PointCache(tmp_path / "v3"), workers=0)
+    assert [without_timing(r) for r in v3.run_lines(lines)["test"]] == [
+        without_timing(r) for r in fresh
+    ]
+    assert v3.cache.legacy_hits == 2 and v3.set_checks_added == 0 and len(synthesis_calls) == 4
+
+
+def test_a_cached_record_its_design_does_not_reproduce_stops_the_study(tmp_path):
+    lines = line("wd_pole", WD_POLES[1:2])
+    fresh = study.StudyRunner(PointCache(tmp_path / "new"), workers=0).run_lines(lines)["test"]
+    (tmp_path / "old").mkdir()
+    _as_older_version(tmp_path / "new", tmp_path / "old", 2, {"gamma": fresh[0]["gamma"] * 1.01})
+    with pytest.raises(StaleCacheError, match="differs from the record .*gamma"):
+        study.StudyRunner(PointCache(tmp_path / "old"), workers=0).run_lines(lines)
 
 
 def test_a_failing_point_is_recorded_with_its_reason_and_the_sweep_goes_on(tmp_path):

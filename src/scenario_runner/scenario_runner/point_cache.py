@@ -23,9 +23,18 @@ from inverter_plant.serialization import json_safe
 
 #: Part of every key: bump it when the evaluation of a point changes what it records.
 CACHE_VERSION = 4  # 3: records carry the operating-set check; 4: sampled_* keys (were impl_*)
+#: Older versions whose records :meth:`PointCache.get` still reads, renamed to this version's
+#: keys: 3 (``impl_*`` for ``sampled_*``) and 2 (also without the operating-set check, which
+#: :class:`scenario_runner.study.runner.StudyRunner` adds from the re-made controller).
+LEGACY_VERSIONS = (3, 2)
 
 
-def point_key(point: dict) -> str:
+def _renamed(record: dict) -> dict:
+    """A version 2-3 record with this version's names (``impl_x`` is ``sampled_x``)."""
+    return {(f"sampled_{k[5:]}" if k.startswith("impl_") else k): v for k, v in record.items()}
+
+
+def point_key(point: dict, version: int = CACHE_VERSION) -> str:
     """SHA-256 of a point's full description (canonical JSON) and :data:`CACHE_VERSION`.
 
     Examples
@@ -36,7 +45,7 @@ def point_key(point: dict) -> str:
     False
     """
     text = json.dumps(
-        {"version": CACHE_VERSION, "point": json_safe(point)}, sort_keys=True, allow_nan=False
+        {"version": version, "point": json_safe(point)}, sort_keys=True, allow_nan=False
     )
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -48,6 +57,8 @@ class PointCache:
     ----------
     hits, misses, writes : int
         Counts since the cache was opened (for the progress line and the tests).
+    legacy_hits : int
+        Of the hits, records found under an older version's key.
     """
 
     def __init__(self, directory: str | Path | None):
@@ -55,6 +66,7 @@ class PointCache:
         if self.directory is not None:
             self.directory.mkdir(parents=True, exist_ok=True)
         self.hits = 0
+        self.legacy_hits = 0
         self.misses = 0
         self.writes = 0
 
@@ -62,19 +74,35 @@ class PointCache:
         assert self.directory is not None
         return self.directory / key[:2] / f"{key}.json"
 
+    def _read(self, key: str) -> dict | None:
+        try:
+            return json.loads(self._path(key).read_text())["record"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
     def get(self, point: dict) -> dict | None:
-        """The stored record of a point, or None (also for an unreadable entry)."""
+        """The stored record of a point, or None (also for an unreadable entry).
+
+        A point stored only by an older version (:data:`LEGACY_VERSIONS`) is found as well,
+        its record renamed to this version's keys and marked ``cache_version``; it is not
+        rewritten here (whoever completes it stores it with :meth:`put`).
+        """
         if self.directory is None:
             self.misses += 1
             return None
-        path = self._path(point_key(point))
-        try:
-            entry = json.loads(path.read_text())
-        except (OSError, ValueError):
+        record = self._read(point_key(point))
+        if record is None:
+            for version in LEGACY_VERSIONS:
+                legacy = self._read(point_key(point, version))
+                if legacy is not None:
+                    record = {**_renamed(legacy), "cache_version": version}
+                    self.legacy_hits += 1
+                    break
+        if record is None:
             self.misses += 1
             return None
         self.hits += 1
-        return entry["record"]
+        return record
 
     def put(self, point: dict, record: dict) -> None:
         """Store a point's record (atomically)."""

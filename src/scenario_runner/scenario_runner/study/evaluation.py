@@ -205,6 +205,61 @@ def run_fields(experiment, recording) -> dict:
     }
 
 
+def design_point(point: dict, seed: float | None = None):
+    """A point's design figures and sampled design, ``(fields, design)`` (no Table I run).
+
+    Deterministic: the same point and seed (the record's ``seed_gamma``) give the same
+    controller, which is how a stored record's controller is made again.
+    """
+    config = ControllerConfig.from_mapping(point["config"])
+    method = point["method"]
+    if method == "continuous":
+        return _continuous_point(config, seed)
+    if method == "discrete":
+        return _discrete_point(config, seed)
+    if method == "classical":
+        return _classical_point(config, point.get("options") or {})
+    raise ValueError(f"unknown method {method!r}")
+
+
+def needs_set_check(record: dict) -> bool:
+    """Whether :func:`evaluate_point` runs the operating-set check on a point with this record:
+    synthesized, its sampled loop stable, on the grid-forming plant (the set's loads)."""
+    return (
+        record.get("status") == "ok"
+        and bool(record.get("discrete_stable"))
+        and record["config"]["plant"] == "grid_forming"
+    )
+
+
+#: What a stored record's re-made design must reproduce before the set check is added to it.
+REMADE_FIELDS = ("gamma", "discrete_spectral_radius", "bandwidth_ratio")
+
+
+def set_check_point(point: dict, seed: float | None = None) -> dict:
+    """The operating-set check of a point's design made again from ``seed`` (no Table I run);
+    for a stored record that predates the check. Never raises.
+
+    Returns
+    -------
+    dict
+        ``status`` (``ok`` or ``failed``), ``reason``, the re-made design's
+        :data:`REMADE_FIELDS` and :func:`hinf_controller.robust_stability.set_gridding`'s
+        fields.
+    """
+    start = time.perf_counter()
+    record: dict = {"status": "failed", "reason": ""}
+    try:
+        fields, design = design_point(point, seed)
+        record.update({name: fields.get(name) for name in REMADE_FIELDS})
+        record.update(set_gridding(ControllerConfig.from_mapping(point["config"]), design.discrete))
+        record["status"] = "ok"
+    except Exception as exc:  # noqa: BLE001 - reported by the runner
+        record["reason"] = f"{type(exc).__name__}: {' '.join(str(exc).split())[:400]}"
+    record["elapsed_s"] = time.perf_counter() - start
+    return json_safe(record)
+
+
 def evaluate_point(point: dict, seed: float | None = None) -> dict:
     """Design, check and (optionally) run one point; never raises.
 
@@ -225,18 +280,10 @@ def evaluate_point(point: dict, seed: float | None = None) -> dict:
     record: dict = {"status": "failed", "reason": "", "seed_gamma": seed, "simulated": False}
     try:
         config = ControllerConfig.from_mapping(point["config"])
-        method = point["method"]
-        if method == "continuous":
-            fields, design = _continuous_point(config, seed)
-        elif method == "discrete":
-            fields, design = _discrete_point(config, seed)
-        elif method == "classical":
-            fields, design = _classical_point(config, point.get("options") or {})
-        else:
-            raise ValueError(f"unknown method {method!r}")
+        fields, design = design_point(point, seed)
         record.update(fields)
         record["status"] = "ok"
-        if record.get("discrete_stable") and config.plant == "grid_forming":
+        if needs_set_check({**record, "config": point["config"]}):
             # The set verdict's input (study.verdicts.works_over_set), about 0.2 s.
             record.update(set_gridding(config, design.discrete))
         if point.get("simulate"):

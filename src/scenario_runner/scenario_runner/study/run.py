@@ -13,13 +13,7 @@ import numpy as np
 from hinf_controller.config import ControllerConfig
 from scenario_runner.point_cache import point_key
 from scenario_runner.study.boundaries import refine_line, smallest_ratio
-from scenario_runner.study.evaluation import (
-    _classical_point,
-    _continuous_point,
-    _discrete_point,
-    _run_experiment,
-    run_fields,
-)
+from scenario_runner.study.evaluation import _run_experiment, design_point, run_fields
 from scenario_runner.study.plan import (
     StudyPlan,
     classical_lines,
@@ -169,12 +163,7 @@ def _neighbours(chosen: dict, boundaries: list[dict], lines: dict) -> list[tuple
 
 def run_design(point: dict, seed: float | None):
     """Rebuild a point's sampled design in this process (for validation runs)."""
-    config = ControllerConfig.from_mapping(point["config"])
-    if point["method"] == "continuous":
-        return _continuous_point(config, seed)[1]
-    if point["method"] == "discrete":
-        return _discrete_point(config, seed)[1]
-    return _classical_point(config, point.get("options") or {})[1]
+    return design_point(point, seed)[1]
 
 
 def run_through_ros(record: dict, directory: Path, timeout: float = 900.0):
