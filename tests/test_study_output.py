@@ -523,6 +523,20 @@ def wd_rises(result):
 
 
 #: (rule, mutation, a phrase of the baseline text, the phrase that replaces it)
+def continuous_over_set(result, radius):
+    """Every continuous record checked over the set, at this largest spectral radius; the
+    smallest ratio over the set chosen as the study does."""
+    from scenario_runner.study.boundaries import smallest_ratio
+    from scenario_runner.study.verdicts import acceptable_over_set
+
+    pool = [r for n, rs in result.lines.items() if n.startswith("continuous/") for r in rs]
+    set_fields(pool, set_max_spectral_radius=radius, set_unstable_points=0, set_points=73)
+    physical = [r for r in pool if r["line"].startswith("continuous/physical/")]
+    result.chosen["continuous/bandwidth_ratio/over_set"] = smallest_ratio(
+        physical, result.spec, "bandwidth_ratio", acceptable_over_set
+    )
+
+
 FLIPS = [
     (
         "pinning",
@@ -664,6 +678,18 @@ FLIPS = [
         "and they fail, as in the paper: 0 of 2 pass the run",
     ),
     ("low Wd reading", low_wd_icov, "with no ICOV reading (mismatch", "all ICOV-like (mismatch"),
+    (
+        "over the set, some work",
+        lambda r: continuous_over_set(r, 0.99),
+        "- continuous: 0 of the",
+        "- continuous: the smallest ICOV-like ratio that works over the whole set is 0.0278",
+    ),
+    (
+        "over the set, none works",
+        lambda r: continuous_over_set(r, 1.01),
+        "- continuous: 0 of the",
+        "- continuous: none of the",
+    ),
 ]
 
 
@@ -702,6 +728,23 @@ def test_the_baseline_text_is_the_one_the_rules_choose(baseline):
 
 
 # The rules alone, each both ways ---------------------------------------------------------
+
+
+def test_the_answer_over_the_set_both_ways():
+    assert rules.over_set_answer(0, 0, 0, math.nan) == "no working design"
+    assert rules.over_set_answer(5, 4, 1, 0.3) == "unchecked"  # one record predates the check
+    assert rules.over_set_answer(5, 5, 0, math.nan) == "none"
+    assert rules.over_set_answer(5, 5, 1, 0.3) == "smallest"
+    assert rules.over_set_answer(5, 5, 1, math.nan) == "no ICOV reading"
+
+
+def test_points_csv_keeps_the_set_check(tmp_path, baseline):
+    result = small_result()
+    continuous_over_set(result, 0.99)
+    study.write_data(result, tmp_path)
+    rows = list(csv.DictReader(open(tmp_path / "points.csv")))
+    checked = [r for r in rows if r["line"].startswith("continuous/") and r["line"] in result.lines]
+    assert checked and {r["set_max_spectral_radius"] for r in checked} == {"0.99"}
 
 
 def test_rules_choose_by_their_thresholds():

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from scenario_runner.study import rules
 from scenario_runner.study.verdicts import _number, works, works_over_set
 
 if TYPE_CHECKING:
@@ -36,6 +37,7 @@ def over_set_rows(result: StudyResult) -> list[dict]:
         working = [r for r in records if works(r, result.spec)]
         # Records of a cache older than the check carry no radius: counted apart, not as fails.
         checked = [r for r in working if math.isfinite(_number(r, "set_max_spectral_radius"))]
+        radii = [_number(r, "set_max_spectral_radius") for r in checked]
         rows.append(
             {
                 "method": method,
@@ -45,9 +47,45 @@ def over_set_rows(result: StudyResult) -> list[dict]:
                 "working_checked": len(checked),
                 "working_over_set": sum(works_over_set(r, result.spec) for r in checked),
                 "max_spectral_radius_of_robust_choice": _number(robust, "set_max_spectral_radius"),
+                "least_set_spectral_radius": min(radii) if radii else math.nan,
             }
         )
     return rows
+
+
+def over_set_answer(row: dict) -> str:
+    """One method's answer over the set, in words (:func:`rules.over_set_answer` picks it)."""
+    method = row["method"]
+    key = rules.over_set_answer(
+        row["working"],
+        row["working_checked"],
+        row["working_over_set"],
+        row["smallest_ratio_over_set"],
+    )
+    if key == "no working design":
+        return f"{method}: no design works at nominal, so none works over the set."
+    if key == "unchecked":
+        return (
+            f"{method}: {row['working_checked']} of the {row['working']} working designs' "
+            "records carry the set check (the others predate it): no answer over the set yet."
+        )
+    if key == "none":
+        return (
+            f"{method}: none of the {row['working']} working designs works over the whole set "
+            "(the least of their largest spectral radii over the set is "
+            f"{row['least_set_spectral_radius']:.4f})."
+        )
+    if key == "no ICOV reading":
+        return (
+            f"{method}: {row['working_over_set']} of the {row['working']} working designs work "
+            "over the whole set, none of them with an ICOV reading (no ratio)."
+        )
+    return (
+        f"{method}: the smallest ICOV-like ratio that works over the whole set is "
+        f"{_fmt(row['smallest_ratio_over_set'])} (at nominal {_fmt(row['smallest_ratio'])}; "
+        f"set spectral radius {row['max_spectral_radius_of_robust_choice']:.4f}); "
+        f"{row['working_over_set']} of the {row['working']} working designs work over the set."
+    )
 
 
 def over_set_text(result: StudyResult) -> list[str]:
@@ -64,7 +102,8 @@ def over_set_text(result: StudyResult) -> list[str]:
         "|---|---|---|---|---|",
     ]
     unchecked = False
-    for row in over_set_rows(result):
+    rows = over_set_rows(result)
+    for row in rows:
         if row["working_checked"] == row["working"]:
             over = str(row["working_over_set"])
         elif row["working_checked"] == 0:
@@ -75,6 +114,7 @@ def over_set_text(result: StudyResult) -> list[str]:
             f"| {row['method']} | {_fmt(row['smallest_ratio'])} | "
             f"{_fmt(row['smallest_ratio_over_set'])} | {row['working']} | {over} |"
         )
+    out += ["", *(f"- {over_set_answer(row)}" for row in rows)]
     if unchecked:
         out += [
             "",

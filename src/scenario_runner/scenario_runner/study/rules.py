@@ -288,3 +288,19 @@ def paper_fit(gammas: Sequence[float | None], paper: Sequence[float]) -> str:
         if abs(math.log(gamma / target)) > math.log(PAPER_FIT_FACTOR):
             return "does not reproduce"
     return "reproduces"
+
+
+def over_set_answer(
+    working: int, checked: int, working_over_set: int, smallest_ratio_over_set: float
+) -> str:
+    """The answer over the whole operating set for one method: ``no working design`` (none
+    works at nominal), ``unchecked`` (some working designs' records predate the set check),
+    ``none`` (no working design works over the set), ``smallest`` (a smallest ICOV-like ratio
+    exists) or ``no ICOV reading`` (designs work over the set, none reads as an ICOV loop)."""
+    if working == 0:
+        return "no working design"
+    if checked < working:
+        return "unchecked"
+    if math.isfinite(smallest_ratio_over_set):
+        return "smallest"
+    return "none" if working_over_set == 0 else "no ICOV reading"
