@@ -587,9 +587,10 @@ def markdown_section(result: dict, figure_name: str | None) -> str:
             "|---|---|---|---|---|---|---|",
         ]
         for entry in ros:
+            cell = {k: str(v).replace("|", "\\|") for k, v in entry.items()}  # |i_inv| in a cell
             lines.append(
                 f"| {entry['index']} | {entry['in_process_status']} | "
-                f"{entry.get('twin_status', '-')} | {entry['ros_status']} | "
+                f"{cell.get('twin_status', '-')} | {cell['ros_status']} | "
                 f"{entry.get('samples', '-')} | {entry.get('equal', '-')} | "
                 f"{_fmt(entry.get('max_abs_difference'))} |"
             )
