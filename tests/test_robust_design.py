@@ -10,6 +10,8 @@ import pytest
 
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import design_controller
+from hinf_controller.discrete_synthesis import discrete_generalized_plant
+from hinf_controller.generalized_plant import build_generalized_plant
 from hinf_controller.robust_stability import (
     SampledLoop,
     analyze_robustness,
@@ -43,6 +45,32 @@ def test_design_load_resistance_is_validated_and_changes_the_design():
         ControllerConfig(synthesis_domain="discrete", design_load_resistance=1e9)
     )
     assert not math.isclose(nominal.synthesis.gamma, open_circuit.synthesis.gamma, rel_tol=1e-3)
+
+
+def test_uncertainty_weight_is_validated_and_bounds_the_input_complementary_sensitivity():
+    with pytest.raises(ConfigError, match="uncertainty_weight: applies to synthesis_domain"):
+        ControllerConfig(uncertainty_weight="1")
+    with pytest.raises(ConfigError, match="uncertainty_weight: must be text"):
+        ControllerConfig(synthesis_domain="discrete", uncertainty_weight=2.0)
+    with pytest.raises(ConfigError, match="uncertainty_weight: weight 'Wdel': unstable"):
+        ControllerConfig(synthesis_domain="discrete", uncertainty_weight="1/(s-1)")
+    config = ControllerConfig(synthesis_domain="discrete", uncertainty_weight="3")
+    assert config.weights().uncertainty.text == "3"
+    assert ControllerConfig(synthesis_domain="discrete").weights().uncertainty is None
+    with pytest.raises(ValueError, match="discrete generalized plant only"):
+        build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
+    gp = discrete_generalized_plant(config)
+    assert gp.exogenous[-1] == "w_del" and gp.regulated == ("z_s", "z_u", "z_del")
+    design = design_controller(config)
+    # The channel w_del -> z_del of the verified closed loop is Wdel T_i, bounded by gamma.
+    channel = design.synthesis.closed_loop[2, len(gp.exogenous) - 1]
+    frequencies = np.linspace(1.0, 0.999 * math.pi / config.sample_time, 400)
+    gain = np.asarray(channel.frequency_response(frequencies).magnitude).ravel()
+    assert gain.max() <= design.synthesis.gamma * 1.01
+    # T_i (w_del -> u_command, unweighted) at high frequency is the loop's, not zero.
+    assert 0.01 < gain[-1] / 3.0
+    plain = design_controller(ControllerConfig(synthesis_domain="discrete"))
+    assert design.synthesis.gamma > plain.synthesis.gamma  # the added channel costs gamma
 
 
 def test_set_verdict_both_ways():

@@ -21,6 +21,7 @@ hinf_controller:
     fast_mode_limit: 0.0           # rad/s; 0: the sampling frequency
     computation_delay_samples: 1
     design_load_resistance: 0.0    # ohm the discrete synthesis designs for (1e9: open circuit); 0: the plant's load
+    uncertainty_weight: ""         # Wdel, input multiplicative uncertainty weight of the discrete synthesis; empty: none
     pi_bandwidth: 628.3185307179587
     icov_omega_i: 12566.370614359172
     icov_omega_v: 1256.6370614359173

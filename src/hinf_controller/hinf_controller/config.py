@@ -103,6 +103,12 @@ class ControllerConfig:
         plant's ``load_resistance`` (1e9 stands for an open circuit, the least damped load);
         0 (default): the plant's own load. The analysis, the stability check and the runs keep
         the plant's load.
+    uncertainty_weight : str
+        ``Wdel``, an input multiplicative uncertainty weight of the discrete synthesis (text, as
+        the other weights): the generalized plant gains an input added to the applied control
+        and an output ``Wdel`` times the commanded control, so the synthesis also bounds
+        ``Wdel T_i`` (``T_i`` the complementary sensitivity at the plant input), the
+        small-gain condition for the plants ``G (1 + Wdel Delta)``; empty (default): none.
     operating_set : OperatingSet
         Tolerances, load and delay ranges the robustness analysis covers (a mapping of its
         fields is accepted and validated by :class:`hinf_controller.operating_set.OperatingSet`).
@@ -137,6 +143,7 @@ class ControllerConfig:
     fast_mode_limit: float = 0.0
     computation_delay_samples: int = 1
     design_load_resistance: float = 0.0
+    uncertainty_weight: str = ""
     operating_set: OperatingSet = field(default_factory=OperatingSet)
     pi_bandwidth: float = 2 * math.pi * 100
     icov_omega_i: float = 2 * math.pi * 2000
@@ -165,6 +172,8 @@ class ControllerConfig:
                 "synthesis_domain",
                 f"must be one of {', '.join(SYNTHESIS_DOMAINS)}, got {self.synthesis_domain!r}",
             )
+        if not isinstance(self.uncertainty_weight, str):
+            fail("uncertainty_weight", f"must be text, got {self.uncertainty_weight!r}")
         if self.synthesis_domain == "discrete":
             if self.law != "hinf":
                 fail("synthesis_domain", "discrete synthesis is for law hinf only")
@@ -172,8 +181,11 @@ class ControllerConfig:
                 fail("synthesis_domain", "discrete synthesis is built for the grid_forming plant")
             if not (isinstance(self.noise_weight, int | float) and self.noise_weight > 0):
                 fail("synthesis_domain", "discrete synthesis needs noise_weight > 0")
-        elif self.design_load_resistance:
-            fail("design_load_resistance", "applies to synthesis_domain discrete only")
+        else:
+            if self.design_load_resistance:
+                fail("design_load_resistance", "applies to synthesis_domain discrete only")
+            if self.uncertainty_weight != "":
+                fail("uncertainty_weight", "applies to synthesis_domain discrete only")
         if self.law == "pi" and self.plant != "l_filter":
             fail("law", "the inverse-based PI is designed for the l_filter plant only")
         if self.law == "icov" and self.plant != "grid_forming":
@@ -217,7 +229,10 @@ class ControllerConfig:
                 ("sensitivity_weight", "Ws"),
                 ("control_weight", "Wu"),
                 ("disturbance_weight", "Wd"),
+                ("uncertainty_weight", "Wdel"),
             ):
+                if name == "uncertainty_weight" and self.uncertainty_weight == "":
+                    continue
                 try:
                     parse_weight(label, getattr(self, name), constants)
                 except WeightError as exc:
@@ -311,6 +326,9 @@ class ControllerConfig:
             sensitivity=parsed(label, self.sensitivity_weight),
             control=parsed("Wu", self.control_weight),
             disturbance=parsed("Wd", self.disturbance_weight),
+            uncertainty=(
+                parsed("Wdel", self.uncertainty_weight) if self.uncertainty_weight else None
+            ),
         )
 
 

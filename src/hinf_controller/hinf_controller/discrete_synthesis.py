@@ -112,6 +112,9 @@ def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
     weighting the command keeps ``D12`` of full rank). Sensor noise enters every measurement
     with ``noise_weight`` as in :func:`hinf_controller.generalized_plant.build_generalized_plant`.
     With ``design_load_resistance`` set, the plant is taken at that load instead of its own.
+    With ``uncertainty_weight`` set (``Wdel``), an exogenous input ``w_del`` is added to the
+    applied control and a regulated output ``z_del = Wdel u_command`` is appended, so the
+    closed loop's norm bounds ``Wdel T_i`` as well (input multiplicative uncertainty).
     The state coordinates are balanced (SLICOT TB01ID), which SB10DD needs here: unbalanced,
     its Riccati solutions were wrong by orders of magnitude near the lightly damped ``Ws``
     resonance.
@@ -136,13 +139,14 @@ def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
     # equal names: inside the interconnection the command is "u_command".
     control_input = model.control_inputs[0]
     delay = config.computation_delay_samples
+    uncertain = weights.uncertainty is not None
     plant = ct.ss(
         sys_d.A,
         sys_d.B,
         sys_d.C,
         sys_d.D,
         ts,
-        inputs=["u_applied", *model.exogenous_inputs],
+        inputs=["u_plant" if uncertain else "u_applied", *model.exogenous_inputs],
         outputs=list(model.output_names),
         name="G",
     )
@@ -183,12 +187,20 @@ def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
         for m in measurements
     ]
     exogenous = [model.exogenous_inputs[0], "d"] + [f"n_{m}" for m in measurements]
+    regulated = ["z_s", "z_u"]
+    if uncertain:  # u_plant = u_applied + w_del, z_del = Wdel u_command
+        blocks += [
+            ct.summing_junction(inputs=["u_applied", "w_del"], output="u_plant", dt=ts),
+            tustin(weights.uncertainty.tf, "u_command", "z_del", "Wdel"),
+        ]
+        exogenous.append("w_del")
+        regulated.append("z_del")
     interconnected = ct.interconnect(
         blocks,
         inplist=exogenous + ["u_command"],
-        outlist=["z_s", "z_u"] + [f"y_{m}" for m in measurements],
+        outlist=regulated + [f"y_{m}" for m in measurements],
         inputs=exogenous + [control_input],
-        outputs=["z_s", "z_u"] + measurements,
+        outputs=regulated + measurements,
         check_unused=False,
         dt=ts,
     )
@@ -202,7 +214,7 @@ def discrete_generalized_plant(config: ControllerConfig) -> GeneralizedPlant:
         system=system,
         exogenous=tuple(exogenous),
         controls=(control_input,),
-        regulated=("z_s", "z_u"),
+        regulated=tuple(regulated),
         measurements=tuple(measurements),
         noise_weight=float(config.noise_weight),
         plant=model,

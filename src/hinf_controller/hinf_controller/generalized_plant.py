@@ -36,19 +36,26 @@ class ProblemWeights:
         nonzero (``D12`` of full column rank).
     disturbance : Weight
         ``Wd``, shaping the disturbance input (grid voltage or load current).
+    uncertainty : Weight or None
+        ``Wdel``, an input multiplicative uncertainty weight (the plant as
+        ``G (1 + Wdel Delta)``; the discrete synthesis only), or None for none.
     """
 
     sensitivity: Weight
     control: Weight
     disturbance: Weight
+    uncertainty: Weight | None = None
 
     def as_dict(self) -> dict[str, str]:
         """The weights as the text a user typed, keyed by their role."""
-        return {
+        texts = {
             "sensitivity": self.sensitivity.text,
             "control": self.control.text,
             "disturbance": self.disturbance.text,
         }
+        if self.uncertainty is not None:
+            texts["uncertainty"] = self.uncertainty.text
+        return texts
 
 
 @dataclass(frozen=True)
@@ -130,7 +137,8 @@ def build_generalized_plant(
     Raises
     ------
     ValueError
-        If ``noise_weight`` is negative or not finite.
+        If ``noise_weight`` is negative or not finite, or `weights` has an uncertainty weight
+        (:func:`hinf_controller.discrete_synthesis.discrete_generalized_plant` builds that).
 
     Examples
     --------
@@ -145,6 +153,8 @@ def build_generalized_plant(
     """
     if not np.isfinite(noise_weight) or noise_weight < 0:
         raise ValueError(f"noise_weight must be a finite number >= 0, got {noise_weight!r}")
+    if weights.uncertainty is not None:
+        raise ValueError("the uncertainty weight is built into the discrete generalized plant only")
     reference, disturbance = plant.exogenous_inputs[:2]
     error = plant.measurements[0]
     # The physical plant has an input and an output both named v_inv; interconnect joins
