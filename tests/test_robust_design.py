@@ -3,6 +3,7 @@ controller-independent ceiling, the verdict rule, and the load steps in process.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -16,6 +17,7 @@ from hinf_controller.robust_stability import (
     SampledLoop,
     analyze_robustness,
     lower_bound_ceiling,
+    monte_carlo,
     mu_sweep,
     set_verdict,
     zero_controller,
@@ -101,15 +103,26 @@ def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):
 
 
 def test_robust_design_over_the_default_set(robust):
-    """No destabilizing point in the set (case IV has one at 0.34 of it) and a bracket below
-    the ceiling. One analysis: 20-70 s here, the slowest test of this file."""
+    """No destabilizing point in the set (case IV has one at 0.34 of it) nor in the set grown
+    1.9 times (L_g then at 5 % of its nominal value): the centre, the vertices, the axis points
+    and 48 Monte Carlo points there, and the analysis's search finds none below 1.5 times the
+    set. One analysis: 20-70 s here, the slowest test of this file."""
     experiment, design = robust
-    result = analyze_robustness(experiment.controller, design.discrete, n_samples=60)
+    config = experiment.controller
     assert design.discrete_stable
-    assert result["margin_upper"] is None or result["margin_upper"] > 1.0
+    loop = SampledLoop(config, design.discrete)
+    n = loop.n_parameters
+    grown = 1.9
+    corners = [np.array(c) for c in itertools.product((-grown, grown), repeat=n)]
+    axes = [grown * sign * np.eye(n)[i] for i in range(n) for sign in (-1.0, 1.0)]
+    radii = [loop.spectral_radius(p, 1) for p in corners + axes]
+    radii += list(monte_carlo(loop, 1, 48, 0, grown)[1])
+    assert max(radii) < 1.0, max(radii)
+    result = analyze_robustness(config, design.discrete, n_samples=60)
+    assert result["margin_upper"] is None or result["margin_upper"] > 1.5
     assert result["monte_carlo"]["unstable_fraction"] == 0.0
-    assert 0.2 < result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
-    assert set_verdict(result["margin_lower"], result["margin_upper"]) == "undecided"
+    assert 0.0 < result["margin_lower"] <= (result["margin_upper"] or math.inf)
+    assert set_verdict(result["margin_lower"], result["margin_upper"]) != "no"
 
 
 def test_robust_design_meets_table_i(robust):

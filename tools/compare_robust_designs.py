@@ -33,7 +33,7 @@ from scenario_runner.experiment import load_experiment
 from scenario_runner.study.evaluation import icov_reading, run_fields
 from scenario_runner.study.verdicts import works
 
-SCALES = (1.0, 1.25, 1.5, 1.75, 1.9)
+SCALES = (1.0, 1.25, 1.5, 1.75, 1.9, 1.95)
 
 
 def scaled_set_radius(loop: SampledLoop, delay: int, scale: float, n_samples: int = 48) -> float:
@@ -59,8 +59,11 @@ def evaluate(changes: dict, lower: bool) -> dict:
     loop = SampledLoop(experiment.controller, design.discrete)
     delay = experiment.controller.computation_delay_samples
     row["set_radius"] = {s: scaled_set_radius(loop, delay, s) for s in SCALES}
+    unstable_scales = [s for s, radius in row["set_radius"].items() if radius >= 1.0]
+    row["grid_first_unstable_scale"] = min(unstable_scales, default=None)
     limit = loop.physical_limit() * 0.999
-    worst = worst_case_search(loop, delay, max_scale=min(limit, 3.0))
+    points, _ = monte_carlo(loop, delay, 100, 0)
+    worst = worst_case_search(loop, delay, samples=points, max_scale=min(limit, 3.0))
     row["upper"] = worst.scale if worst.unstable else None
     row["searched_to"] = worst.searched_to
     record = {"status": "ok", "discrete_stable": design.discrete_stable}
