@@ -111,7 +111,8 @@ def test_robust_design_over_the_default_set(robust):
     """No destabilizing point in the set (case IV has one at 0.34 of it) nor in the set grown
     1.9 times (L_g then at 5 % of its nominal value): the centre, the vertices, the axis points
     and 48 Monte Carlo points there, and the analysis's search finds none below 1.5 times the
-    set. One analysis: 20-70 s here, the slowest test of this file."""
+    set; the real-mu lower bound at least 1. One analysis: minutes here (the real-mu sweep),
+    the slowest test of this file."""
     experiment, design = robust
     config = experiment.controller
     assert design.discrete_stable
@@ -126,8 +127,13 @@ def test_robust_design_over_the_default_set(robust):
     result = analyze_robustness(config, design.discrete, n_samples=60)
     assert result["margin_upper"] is None or result["margin_upper"] > 1.5
     assert result["monte_carlo"]["unstable_fraction"] == 0.0
-    assert 0.0 < result["margin_lower"] <= (result["margin_upper"] or math.inf)
-    assert set_verdict(result["margin_lower"], result["margin_upper"]) != "no"
+    # Issue 13 item 5: the real-mu lower bound certifies the whole set, and stays below the
+    # destabilizing point the grown set has (the vertex ray crosses at about 1.93).
+    assert 1.0 <= result["margin_lower"] <= (result["margin_upper"] or math.inf)
+    beyond = 1.95 * np.array([-1.0, -1.0, -1.0, 1.0])  # L_i, C, L_g low, load high
+    assert loop.spectral_radius(beyond, 1) >= 1.0
+    assert result["margin_lower"] < 1.95
+    assert set_verdict(result["margin_lower"], result["margin_upper"]) == "yes"
 
 
 def test_robust_design_meets_table_i(robust):
