@@ -5,7 +5,8 @@ JSON mapping on the command line. For each: gamma, the ICOV reading (omega_i, om
 largest spectral radius over the default set grown by a few scales (vertices, axis points and
 seeded Monte Carlo points), the worst-case search's first destabilizing scale (the margin's
 upper bound), the Table I verdict ("works") and whether the load steps finish. ``--lower``
-adds the mu lower bound (``analyze_robustness`` with 60 Monte Carlo points; slower).
+adds the mu lower bound (``analyze_robustness`` with 60 Monte Carlo points; minutes a design
+with the real-mu bound).
 
 Usage::
 
