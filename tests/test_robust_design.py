@@ -3,6 +3,7 @@ controller-independent ceiling, the verdict rule, and the load steps in process.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -10,10 +11,13 @@ import pytest
 
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import design_controller
+from hinf_controller.discrete_synthesis import discrete_generalized_plant
+from hinf_controller.generalized_plant import build_generalized_plant
 from hinf_controller.robust_stability import (
     SampledLoop,
     analyze_robustness,
     lower_bound_ceiling,
+    monte_carlo,
     mu_sweep,
     set_verdict,
     well_posedness_search,
@@ -44,6 +48,32 @@ def test_design_load_resistance_is_validated_and_changes_the_design():
         ControllerConfig(synthesis_domain="discrete", design_load_resistance=1e9)
     )
     assert not math.isclose(nominal.synthesis.gamma, open_circuit.synthesis.gamma, rel_tol=1e-3)
+
+
+def test_uncertainty_weight_is_validated_and_bounds_the_input_complementary_sensitivity():
+    with pytest.raises(ConfigError, match="uncertainty_weight: applies to synthesis_domain"):
+        ControllerConfig(uncertainty_weight="1")
+    with pytest.raises(ConfigError, match="uncertainty_weight: must be text"):
+        ControllerConfig(synthesis_domain="discrete", uncertainty_weight=2.0)
+    with pytest.raises(ConfigError, match="uncertainty_weight: weight 'Wdel': unstable"):
+        ControllerConfig(synthesis_domain="discrete", uncertainty_weight="1/(s-1)")
+    config = ControllerConfig(synthesis_domain="discrete", uncertainty_weight="3")
+    assert config.weights().uncertainty.text == "3"
+    assert ControllerConfig(synthesis_domain="discrete").weights().uncertainty is None
+    with pytest.raises(ValueError, match="discrete generalized plant only"):
+        build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
+    gp = discrete_generalized_plant(config)
+    assert gp.exogenous[-1] == "w_del" and gp.regulated == ("z_s", "z_u", "z_del")
+    design = design_controller(config)
+    # The channel w_del -> z_del of the verified closed loop is Wdel T_i, bounded by gamma.
+    channel = design.synthesis.closed_loop[2, len(gp.exogenous) - 1]
+    frequencies = np.linspace(1.0, 0.999 * math.pi / config.sample_time, 400)
+    gain = np.asarray(channel.frequency_response(frequencies).magnitude).ravel()
+    assert gain.max() <= design.synthesis.gamma * 1.01
+    # T_i (w_del -> u_command, unweighted) at high frequency is the loop's, not zero.
+    assert 0.01 < gain[-1] / 3.0
+    plain = design_controller(ControllerConfig(synthesis_domain="discrete"))
+    assert design.synthesis.gamma > plain.synthesis.gamma  # the added channel costs gamma
 
 
 def test_set_verdict_both_ways():
@@ -78,18 +108,32 @@ def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):
 
 
 def test_robust_design_over_the_default_set(robust):
-    """No destabilizing point in the set (case IV has one at 0.34 of it), and the real-mu
-    lower bound certifies the set. One analysis: 20-70 s here, the slowest test of this file."""
+    """No destabilizing point in the set (case IV has one at 0.34 of it) nor in the set grown
+    1.9 times (L_g then at 5 % of its nominal value): the centre, the vertices, the axis points
+    and 48 Monte Carlo points there, and the analysis's search finds none below 1.5 times the
+    set; the real-mu lower bound at least 1. One analysis: minutes here (the real-mu sweep),
+    the slowest test of this file."""
     experiment, design = robust
-    result = analyze_robustness(experiment.controller, design.discrete, n_samples=60)
+    config = experiment.controller
     assert design.discrete_stable
-    assert result["margin_upper"] is None or result["margin_upper"] > 1.0
+    loop = SampledLoop(config, design.discrete)
+    n = loop.n_parameters
+    grown = 1.9
+    corners = [np.array(c) for c in itertools.product((-grown, grown), repeat=n)]
+    axes = [grown * sign * np.eye(n)[i] for i in range(n) for sign in (-1.0, 1.0)]
+    radii = [loop.spectral_radius(p, 1) for p in corners + axes]
+    radii += list(monte_carlo(loop, 1, 48, 0, grown)[1])
+    assert max(radii) < 1.0, max(radii)
+    result = analyze_robustness(config, design.discrete, n_samples=60)
+    assert result["margin_upper"] is None or result["margin_upper"] > 1.5
     assert result["monte_carlo"]["unstable_fraction"] == 0.0
-    # With the real-mu bound the set is certified: [1.156, 1.158] measured with N = 300 (the
-    # complex bound gave 0.23); the lower bound stays below the destabilizing point found.
-    assert 1.0 <= result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
-    if result["margin_upper"] is not None:
-        assert result["margin_lower"] <= result["margin_upper"] * (1 + 1e-3)
+    # Issue 13 item 5: the real-mu lower bound certifies the whole set, and stays below the
+    # destabilizing point the grown set has (the vertex ray crosses at about 1.93).
+    assert 1.0 <= result["margin_lower"] <= (result["margin_upper"] or math.inf)
+    beyond = 1.95 * np.array([-1.0, -1.0, -1.0, 1.0])  # L_i, C, L_g low, load high
+    assert loop.spectral_radius(beyond, 1) >= 1.0
+    assert result["margin_lower"] < 1.95
+    assert result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
     assert result["margin_lower_complex"] < result["margin_lower"]
     assert set_verdict(result["margin_lower"], result["margin_upper"]) == "yes"
 
