@@ -101,6 +101,10 @@ class DiscreteController:
         self._stacked = np.zeros(n + m)  # [x_k; y_k]
         self._result = np.zeros(p + n)  # [u_k; x_{k+1}]
         self._state = self._stacked[:n]
+        # Views made once: each slice taken per sample is an object made per sample.
+        self._stacked_inputs = self._stacked[n:]
+        self._output = self._result[:p]
+        self._next_state = self._result[p:]
         self._input_shape = (m,)
 
     @classmethod
@@ -146,7 +150,7 @@ class DiscreteController:
             y = y.reshape(-1)
             if y.size != self.n_inputs:
                 raise ValueError(f"expected {self.n_inputs} measurements, got {y.size}")
-        if not all(map(math.isfinite, y)):  # the fastest exact test for a few values
+        if not all(map(math.isfinite, y.tolist())):  # floats: 4x faster than numpy scalars
             raise ValueError(f"measurement is not finite: {y}")
         return y
 
@@ -182,15 +186,11 @@ class DiscreteController:
             If `measurement` has the wrong size or is not finite; the state
             is then left unchanged.
         """
-        y = self._measurement(measurement)
-        n = self._state.size
-        stacked = self._stacked
-        stacked[n:] = y
-        result = self._result
-        np.matmul(self._system, stacked, out=result)
-        p = result.size - n
-        stacked[:n] = result[p:]
-        return result[:p].copy()
+        self._stacked_inputs[:] = self._measurement(measurement)
+        # ndarray.dot: the same BLAS product as np.matmul (bit for bit), less call overhead.
+        self._system.dot(self._stacked, out=self._result)
+        self._state[:] = self._next_state
+        return self._output.copy()
 
     def reset(self, state=None) -> None:
         """Set the state to zero, or to `state`."""

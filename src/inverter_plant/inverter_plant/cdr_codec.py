@@ -119,6 +119,9 @@ class NamedArray:
         template[self._values_offset : self._values_end] = bytes(8 * size)
         self._template = template
         self._values = np.frombuffer(template, np.float64, size, self._values_offset)
+        # ``[sample, *values]`` written into the template in one C call (the same IEEE bytes
+        # as a float64 assignment).
+        self._pack_values = struct.Struct(f"<{size}d").pack_into
         self._matched: bytes | None = None  # the last message found in this layout
 
     def encode(
@@ -128,12 +131,15 @@ class NamedArray:
         return self.encode_stamped(sample, values, stamp_bytes(stamp_sample, sample_time))
 
     def encode_stamped(self, sample: int, values: np.ndarray, stamp: bytes) -> bytes:
-        """The message ``[sample, *values]`` with the stamp's 8 CDR bytes (see `stamp_of`)."""
-        self._values[0] = sample
-        self._values[1:] = values
+        """The message ``[sample, *values]`` with the stamp's 8 CDR bytes (see `stamp_of`).
+
+        `values` is a float array of ``size - 1`` values (a struct.error otherwise).
+        """
+        template = self._template
+        self._pack_values(template, self._values_offset, sample, *values.tolist())
         offset = self._stamp_offset
-        self._template[offset : offset + 8] = stamp
-        return bytes(self._template)
+        template[offset : offset + 8] = stamp
+        return bytes(template)
 
     def encode_row(self, row: np.ndarray, stamp_sample: int, sample_time: float) -> bytes:
         """The message for a row that already starts with the sample index."""

@@ -302,7 +302,8 @@ class DiscretePlant:
             In ``model.measurements`` order.
         """
         self._set_exogenous(exogenous)
-        return self._measurements @ self._state_and_exogenous
+        # ndarray.dot: the same BLAS product as ``@`` (bit for bit), with less call overhead.
+        return self._measurements.dot(self._state_and_exogenous)
 
     def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
         """All outputs at sample k, including those fed through from the control input.
@@ -324,7 +325,7 @@ class DiscretePlant:
         """
         self._set_exogenous(exogenous)
         self._set_applied(control)
-        return self._outputs @ self._work
+        return self._outputs.dot(self._work)
 
     def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
         """Advance from ``x_k`` to ``x_{k+1}``.
@@ -347,7 +348,7 @@ class DiscretePlant:
         if control.shape != self._control_slot.shape:
             control = control.reshape(self._n_control)
         self._delay.shift(control, self._control_slot)
-        np.matmul(self._state_update, self._work, out=self._next_state)
+        self._state_update.dot(self._work, out=self._next_state)
         self._state[:] = self._next_state
         self.sample += 1
 

@@ -124,8 +124,14 @@ class SampleLoop:
         self.measurement_columns = tuple(
             2 + n_w + model.output_index(name) for name in model.measurements
         )
-        self._measured_outputs = np.array(
-            [model.output_index(name) for name in model.measurements], dtype=np.intp
+        measured = [model.output_index(name) for name in model.measurements]
+        first = measured[0] if measured else 0
+        # A slice when the measured outputs are consecutive (every shipped plant's): an
+        # assignment through it costs a fraction of one through an index array.
+        self._measured_outputs = (
+            slice(first, first + len(measured))
+            if measured == list(range(first, first + len(measured)))
+            else np.array(measured, dtype=np.intp)
         )
         self._measurement: np.ndarray | None = None
 
