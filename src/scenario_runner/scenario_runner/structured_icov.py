@@ -82,7 +82,8 @@ QUICK_MARGINS = MarginSettings(n_samples=100, mu_grid=20, performance_samples=0)
 
 def robustness_margin(config: ControllerConfig, sampled, settings: MarginSettings) -> dict:
     """The robustness margin bracket of a sampled design over the controller's default
-    operating set (``config.operating_set``): the complex-mu lower bound and the smallest
+    operating set (``config.operating_set``): the analysis's lower bound (1 / its real-mu
+    upper bound, :func:`hinf_controller.robust_stability.analyze_robustness`) and the smallest
     destabilizing scale found (None when none was found).
 
     Parameters
@@ -145,7 +146,7 @@ def margin_verdict(lower: float | None, upper: float | None) -> str:
 
     Rule: ``robustly stable`` when the certified lower bound exceeds 1; ``not robustly stable``
     when a destabilizing point was found at a scale of at most 1 (``nominally unstable`` when
-    that scale is 0); ``undecided`` otherwise (the complex-mu bound is conservative).
+    that scale is 0); ``undecided`` otherwise (the mu bound is conservative).
 
     Examples
     --------
@@ -862,8 +863,8 @@ def markdown(result: dict) -> str:
         "Settling: worst tracking / disturbance segment of the Table I run, in grid cycles "
         "(the study's verdict: both within 2 cycles and the load-step peak within 5 % of the "
         "reference). Margin: the robustness analysis of the sampled loop over the "
-        "controller's default operating set (scale 1 = the set; lower: the complex-mu bound, "
-        "upper: the smallest destabilizing scale found; "
+        "controller's default operating set (scale 1 = the set; lower: 1 / the analysis's "
+        "mu upper bound, upper: the smallest destabilizing scale found; "
         + _margin_settings_text(result.get("margin_settings"))
         + ").",
         "",
