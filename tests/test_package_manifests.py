@@ -28,6 +28,7 @@ ROSDEP_KEYS = {
 PIP_NAMES = {
     "control": "control",
     "slycot": "slycot",
+    "clarabel": "clarabel",
     "mcap": "mcap",
     "mcap_ros2": "mcap-ros2-support",
     "dask": "dask",

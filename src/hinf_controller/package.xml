@@ -17,7 +17,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 
-  <!-- pip-only (no rosdep key): control, slycot; tools/setup.sh or `pip install -r requirements.txt` brings them in. -->
+  <!-- pip-only (no rosdep key): control, slycot, clarabel; tools/setup.sh or `pip install -r requirements.txt` brings them in. -->
 
   <test_depend>python3-pytest</test_depend>
 
