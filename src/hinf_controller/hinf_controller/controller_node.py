@@ -183,9 +183,13 @@ class ControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
-        self.create_subscription(
+        self._measurement_sub = self.create_subscription(
             JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_QOS, raw=True
         )
+        # Composed mode (`take_measurements_in_process`): the plant hands each measurement
+        # over directly and the control is published only while something else subscribes.
+        self._in_process = False
+        self._control_watched = True
         self._service = self.create_service(Trigger, SYNTHESIZE_SERVICE, self._on_synthesize)
         self._service.send_response = self._send_or_defer
         self._deferred: list = []  # headers of requests answered when the design is done
@@ -253,8 +257,8 @@ class ControllerNode(Node):
             self._serve(data)
 
     def _serve(self, data: bytes) -> None:
-        """Answer a measurement, or refuse it without changing any state (see the module
-        docstring)."""
+        """Answer a serialized measurement, or refuse it without changing any state (see the
+        module docstring)."""
         active = self._active
         if active is None:
             self._anomaly(
@@ -276,14 +280,33 @@ class ControllerNode(Node):
         except MessageError as exc:
             self._anomaly("mislabelled_measurements", f"refused measurement {exc}")
             return
-        measurement = row[1:]  # a view of the received bytes, which are immutable
+        # row[1:]: a view of the received bytes, which are immutable.
+        answered = self._answer(active, frame, sample, row[1:], data)
+        if answered is not None:
+            run, output = answered
+            self._publish_control_bytes(
+                run.control.encode_stamped(sample, output, codec.stamp_of(data))
+            )
+
+    def _answer(
+        self,
+        active: _Active,
+        frame: str,
+        sample: int,
+        measurement: np.ndarray,
+        data: bytes | None,
+    ) -> tuple[_Run, np.ndarray] | None:
+        """Serve a decoded measurement: the control and the run it belongs to, or None when
+        it is refused (counted, nothing changed). `data`: the serialized message, kept when
+        measurement 0 waits for the plant's announcement (None: handed over in process)."""
+        run = self._run
         if not all(map(math.isfinite, measurement.tolist())):  # floats: 4x numpy scalars
             self._anomaly(
                 "refused_measurements",
                 f"refused measurement {sample}: not finite (controller not advanced, nothing "
                 "published)",
             )
-            return
+            return None
         new_run = run is None or frame != run.run_id
         if new_run:
             if sample != 0:
@@ -293,23 +316,23 @@ class ControllerNode(Node):
                     + ("no run" if run is None else f"run {run.run_id!r}")
                     + " is in progress and a run starts at sample 0 (ignored)",
                 )
-                return
+                return None
             if not self._may_start(frame):
-                self._waiting_start = (frame, data)  # served if the plant announces this run
+                self._waiting_start = None if data is None else (frame, data)
                 self._anomaly(
                     "foreign_measurements",
                     f"refused measurement 0 of run {short_text(frame, 80)!r}: run "
                     f"{run.run_id!r} is in progress and the plant has not announced the new "
                     "one (kept until it does)",
                 )
-                return
+                return None
         elif sample != run.expected:
             what = "duplicate or late" if sample < run.expected else "future"
             self._anomaly(
                 "out_of_order_measurements",
                 f"{what} measurement {sample} (expected {run.expected}; ignored)",
             )
-            return
+            return None
         controller = active.controller
         if new_run:
             saved = controller.state
@@ -323,7 +346,7 @@ class ControllerNode(Node):
                 "refused_measurements",
                 f"refused measurement {sample}: {exc} (controller not advanced, nothing published)",
             )
-            return
+            return None
         if new_run:
             model = active.config.plant_model()
             run = self._run = _Run(
@@ -335,12 +358,74 @@ class ControllerNode(Node):
             self._reported = 0
             self._waiting_start = None
         run.expected = sample + 1
-        self._publish_control_bytes(
-            run.control.encode_stamped(sample, output, codec.stamp_of(data))
-        )
         self._last_output = output
         self._last_measurement = measurement
         self._last_sample = sample
+        return run, output
+
+    # --- composed mode: measurements handed over in process --------------------------------
+
+    def take_measurements_in_process(self) -> None:
+        """Composed mode: the plant node in this process hands every measurement over.
+
+        The measurement subscription goes (the plant publishes ``/inverter/measurement`` only
+        for other subscribers, so nothing arrives twice); :meth:`serve_in_process` serves
+        instead. Call it before the node spins.
+        """
+        if self._measurement_sub is not None:
+            self.destroy_subscription(self._measurement_sub)
+            self._measurement_sub = None
+        self._in_process = True
+        self.refresh_in_process_observers()
+
+    def refresh_in_process_observers(self) -> None:
+        """Composed mode: publish ``/inverter/control`` from now on only while it has a
+        subscriber (the plant's own subscription is gone, so any subscriber is another)."""
+        self._control_watched = self._control_pub.get_subscription_count() > 0
+
+    def serve_in_process(
+        self, run_id: str, sample: int, measurement: np.ndarray, sample_time: float
+    ) -> np.ndarray | None:
+        """Composed mode: the control for the plant's measurement `sample` of `run_id`.
+
+        The same checks, step and counters as a measurement received on the topic (the
+        plant hands measurement 0 over only for a run it has announced). The control also
+        goes out on ``/inverter/control``, the same bytes as in a three-process run, while
+        something subscribes to it.
+
+        Parameters
+        ----------
+        run_id : str
+        sample : int
+        measurement : numpy.ndarray
+            ``y_k``; kept (for a bumpless start), so the caller must not change it.
+        sample_time : float
+            The stamp of the control is ``sample * sample_time``.
+
+        Returns
+        -------
+        numpy.ndarray or None
+            ``u_k``, or None when the measurement is refused (counted, nothing published).
+        """
+        with self._lock:
+            if sample == 0 and run_id not in self._started_runs:
+                self._started_runs.append(run_id)  # the plant's announcement, in process
+                del self._started_runs[:-_KNOWN_RUNS]
+            active = self._active
+            if active is None:
+                self._anomaly(
+                    "measurements_without_controller",
+                    "measurement received but no controller has been designed yet (nothing "
+                    "published)",
+                )
+                return None
+            answered = self._answer(active, run_id, sample, measurement, None)
+            if answered is None:
+                return None
+            run, output = answered
+            if self._control_watched:
+                self._publish_control_bytes(run.control.encode(sample, output, sample, sample_time))
+            return output
 
     def _may_start(self, run_id: str) -> bool:
         """Whether measurement 0 of `run_id` may start a run now."""

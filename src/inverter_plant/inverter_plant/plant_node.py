@@ -104,6 +104,12 @@ DEADLINE_POLICIES = ("wait", "hold")
 #: Anomaly diagnostics published per run before they are only counted (then one in 1000).
 _ANOMALY_REPORTS = 50
 
+#: Composed mode: lock-step samples handed over in process before the plant returns to the
+#: executor, which then runs everything that arrived meanwhile (timelines, parameter and
+#: service requests, a new design, timers) before the next burst. Below the sample topics'
+#: KEEP_LAST depth (100), so that a subscriber in this process loses no sample.
+IN_PROCESS_BURST = 50
+
 
 @dataclass(frozen=True)
 class PlantSettings:
@@ -335,6 +341,11 @@ class PlantNode(Node):
         self.create_timer(0.05, self._watchdog, clock=self._steady)
         self.create_timer(1.0, self._publish_status, clock=self._steady)
 
+        # Composed mode: the controller node of this process, which serves each measurement
+        # in process (`serve_controller_in_process`); /inverter/measurement then goes out only
+        # while something subscribes to it.
+        self._in_process = None
+        self._measurement_watched = True
         self._run: _Run | None = None
         self._last_run: _Run | None = None
         self._seen_runs: set[str] = set()
@@ -408,43 +419,76 @@ class PlantNode(Node):
         self._run = _Run(run_id, loop, settings, bool(content.get("wait_for_recorder", False)))
         self._try_start(self._run)
 
+    def serve_controller_in_process(self, controller) -> None:
+        """Composed mode: hand each lock-step measurement to `controller` directly.
+
+        `controller` is the ``ControllerNode`` of this process: its
+        ``serve_in_process(run_id, sample, measurement, sample_time)`` returns the control
+        (or None: refused), with the checks and counters of the topic path. The exchange then
+        takes no DDS delivery, no executor wake-up and no CDR encoding; the plant publishes
+        ``/inverter/measurement`` (and the controller ``/inverter/control``) only while
+        something subscribes, with the bytes of a three-process run. Samples go in bursts of
+        `IN_PROCESS_BURST`, each continued by a task queued on the executor. Call it before
+        the nodes spin.
+        """
+        controller.take_measurements_in_process()
+        # Controls come only in process now: nothing arrives twice, and a subscriber of
+        # /inverter/measurement is never the controller.
+        self.destroy_subscription(self._control_sub)
+        self._control_sub = None
+        self._in_process = controller
+        self._refresh_in_process_observers()
+
+    def _refresh_in_process_observers(self) -> None:
+        self._measurement_watched = self._measurement_pub.get_subscription_count() > 0
+        self._in_process.refresh_in_process_observers()
+
     def _connected(self, run: _Run) -> bool:
         return (
-            self._measurement_pub.get_subscription_count() > 0
-            and self._control_sub.get_publisher_count() > 0
-            and (not run.wait_for_recorder or self._record_pub.get_subscription_count() > 0)
-        )
+            self._in_process is not None
+            or (
+                self._measurement_pub.get_subscription_count() > 0
+                and self._control_sub.get_publisher_count() > 0
+            )
+        ) and (not run.wait_for_recorder or self._record_pub.get_subscription_count() > 0)
 
     def _try_start(self, run: _Run) -> None:
         if not self._connected(run):
             return
         run.state = "running"
         self._state_watched = self._state_pub.get_subscription_count() > 0
+        if self._in_process is not None:
+            self._refresh_in_process_observers()
         now = time.monotonic()
         run.wall_start = run.pending_since = run.last_control_wall = now
         run.thread_cpu_start = time.thread_time()
         self._publish_event("started", 0, "", run.run_id, 0, {})
         if run.settings.mode == "lockstep":
-            if not self._publish_measurement(run):
+            if self._in_process is not None:
+                self._run_in_process(run)
+            elif self._publish_measurement(run) is None:
                 self._end_run(run, "tripped", 0, run.loop.trip_reason)
         else:  # a wall-clock timer for this run only: the lock-step path has none
             # A tick per sample period (0.5 to 5 ms): the controller has a period to answer.
             period = min(max(run.sample_time / run.settings.real_time_factor, 5e-4), 5e-3)
             run.timer = self.create_timer(period, self._free_running_tick, clock=self._steady)
 
-    def _publish_measurement(self, run: _Run) -> bool:
-        """Publish the pending sample's measurement; a non-finite one trips the plant instead.
+    def _publish_measurement(self, run: _Run) -> np.ndarray | None:
+        """Publish the pending sample's measurement and return it; a non-finite one trips the
+        plant instead (None).
 
         The same check and reason as ``closed_loop.simulate``, so that such a run ends the
-        same way in both (rather than by the controller refusing it and timing out).
+        same way in both (rather than by the controller refusing it and timing out). In
+        composed mode the measurement goes out only while something subscribes to it.
         """
         sample, measurement = run.loop.measurement()
         if not all(map(math.isfinite, measurement.tolist())):  # floats: 4x numpy scalars
             run.loop.trip(f"non-finite measurement at sample {sample}")
-            return False
-        self._publish_measurement_bytes(
-            run.measurement.encode(sample, measurement, sample, run.sample_time)
-        )
+            return None
+        if self._measurement_watched:
+            self._publish_measurement_bytes(
+                run.measurement.encode(sample, measurement, sample, run.sample_time)
+            )
         if sample % run.clock_every == 0:
             self._clock_message.clock = samples_to_stamp(sample, run.sample_time)
             self._clock_pub.publish(self._clock_message)
@@ -457,7 +501,7 @@ class PlantNode(Node):
                 "parameters": {step.parameter: step.value for step in steps},
             }
             self._event_pub.publish(json_message(json_safe(content)))
-        return True
+        return measurement
 
     def _apply(self, run: _Run, control: np.ndarray, lockstep: bool) -> None:
         """Apply a control, record its row; in lock-step, publish the next measurement.
@@ -475,7 +519,8 @@ class PlantNode(Node):
             run.expected = sample + 1
             run.pending_since = time.monotonic()
             run.refused_since_pending = 0
-            self._publish_measurement(run)
+            if self._in_process is None:  # else the next burst round hands it over
+                self._publish_measurement(run)
         if run.record.add(row, now) or now - run.flushed_wall >= RECORD_FLUSH_PERIOD:
             self._flush_record(run, now)
         if self._state_watched:
@@ -485,6 +530,33 @@ class PlantNode(Node):
             self._end_run(run, "tripped", loop.sample, loop.trip_reason)
         elif loop.finished:
             self._end_run(run, "finished", sample, "")
+
+    def _run_in_process(self, run: _Run) -> None:
+        """Composed lock-step: up to `IN_PROCESS_BURST` samples, each measurement handed to
+        the controller and its control applied at once, then a task on the executor for the
+        next burst (queued behind whatever arrived meanwhile, which thus runs between two
+        samples as it did between two deliveries). A refused measurement leaves its sample
+        pending: the watchdog trips the run after ``controller_timeout``, as on the topics."""
+        if self._run is not run or run.state != "running":
+            return  # ended (a trip, a new timeline) while this burst was queued
+        serve = self._in_process.serve_in_process
+        try:
+            for _ in range(IN_PROCESS_BURST):
+                measurement = self._publish_measurement(run)
+                if measurement is None:
+                    self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+                    return
+                control = serve(run.run_id, run.expected, measurement, run.sample_time)
+                if control is None:
+                    return
+                self._apply(run, control, lockstep=True)
+                if run.state != "running":
+                    return
+        except Exception as exc:  # noqa: BLE001 - a run ends with a reason, never a dead node
+            run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
+            self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
+            return
+        self.executor.create_task(self._run_in_process, run)
 
     def _flush_record(self, run: _Run, now: float) -> None:
         run.flushed_wall = now
@@ -557,8 +629,11 @@ class PlantNode(Node):
             f"{what} control for sample {sample} while sample {pending} is pending (ignored)",
         )
 
-    def _free_running_control(self, run: _Run, sample: int, control: np.ndarray) -> None:
-        """Free-running: keep the pending sample's control until its deadline (see `_pace`)."""
+    def _free_running_control(
+        self, run: _Run, sample: int, control: np.ndarray, pace: bool = True
+    ) -> None:
+        """Free-running: keep the pending sample's control until its deadline (see `_pace`;
+        `pace` False: called from it, which applies the control itself)."""
         now = time.monotonic()
         pending = run.loop.sample
         late = now - run.due(sample + 1)
@@ -578,7 +653,7 @@ class PlantNode(Node):
             run.held, run.held_sample = control.copy(), sample
         if late > 0:
             run.deadlines.late(sample, late)
-        if sample == pending and late >= 0:
+        if pace and sample == pending and late >= 0:
             self._pace(run)  # its deadline has passed: applied now
 
     def _free_running_tick(self) -> None:
@@ -599,10 +674,17 @@ class PlantNode(Node):
                         break
                     run.expected = sample
                     run.refused_since_pending = 0
-                    if not self._publish_measurement(run):
+                    measurement = self._publish_measurement(run)
+                    if measurement is None:
                         self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
                         break
                     run.published = sample
+                    if self._in_process is not None:  # answered at once; applied when due
+                        control = self._in_process.serve_in_process(
+                            run.run_id, sample, measurement, run.sample_time
+                        )
+                        if control is not None:
+                            self._free_running_control(run, sample, control, pace=False)
                     continue
                 deadline = run.due(sample + 1)
                 if now < deadline:
@@ -620,6 +702,8 @@ class PlantNode(Node):
 
     def _watchdog(self) -> None:
         self._state_watched = self._state_pub.get_subscription_count() > 0
+        if self._in_process is not None:  # composed: the sample topics too, as the state
+            self._refresh_in_process_observers()
         run = self._run
         if run is None:
             return
@@ -629,10 +713,11 @@ class PlantNode(Node):
             self._try_start(run)
             if run.state == "waiting" and now - run.created > timeout:
                 missing = []
-                if self._measurement_pub.get_subscription_count() == 0:
-                    missing.append(f"no subscriber of {MEASUREMENT_TOPIC}")
-                if self._control_sub.get_publisher_count() == 0:
-                    missing.append(f"no publisher of {CONTROL_TOPIC}")
+                if self._in_process is None:
+                    if self._measurement_pub.get_subscription_count() == 0:
+                        missing.append(f"no subscriber of {MEASUREMENT_TOPIC}")
+                    if self._control_sub.get_publisher_count() == 0:
+                        missing.append(f"no publisher of {CONTROL_TOPIC}")
                 if run.wait_for_recorder and self._record_pub.get_subscription_count() == 0:
                     missing.append(f"no subscriber of {RECORD_TOPIC}")
                 reason = (

@@ -338,7 +338,12 @@ def _placement_note(placement: dict[str, set[int]]) -> str:
 def run_composed(
     experiment: str, report_dir: str, timeout: float, params_dir: Path, started: float = 0.0
 ) -> int:
-    """The three node classes in this process under one executor; returns the exit code."""
+    """The three node classes in this process under one executor; returns the exit code.
+
+    The plant hands each lock-step measurement to the controller in process
+    (`PlantNode.serve_controller_in_process`): no DDS delivery on the lock-step path, the
+    sample topics still published while something subscribes to them.
+    """
     os.environ.update(ros_environment())
     import rclpy
     from rclpy.parameter import Parameter
@@ -354,8 +359,9 @@ def run_composed(
     stop = init_ros(args)
     nodes = []
     try:
-        nodes.append(PlantNode())
-        nodes.append(ControllerNode())
+        plant, controller = PlantNode(), ControllerNode()
+        nodes += [plant, controller]
+        plant.serve_controller_in_process(controller)
         scenario = ScenarioNode(
             parameter_overrides=[
                 Parameter("experiment", value=experiment),
