@@ -12,7 +12,9 @@ the `RecordBlock` of the nodes). Prints:
 - the total: a whole sample as the two callbacks run it (the plant reads the control,
   applies it, records the row, reads the next measurement and encodes it; the controller
   reads it, checks it, steps and encodes the control), median microseconds per sample over
-  `--repeat` runs of the experiment, and the samples per second that Python alone allows.
+  `--repeat` runs of the experiment, and the samples per second that Python alone allows;
+  and the same sample as composed mode computes it (the measurement and the control handed
+  over as arrays: no codec), the two interleaved.
 
 Every figure is CPU time of this thread (``time.thread_time``), which other work on the
 machine moves less than wall time (cache and frequency effects remain).
@@ -68,8 +70,14 @@ def _finite(values: np.ndarray) -> bool:
     return all(map(math.isfinite, values.tolist()))
 
 
-def whole_samples(experiment, design, run_id: str = "bench") -> tuple[float, int]:
-    """One run of the experiment as the two callbacks compute it; (seconds, samples)."""
+def whole_samples(
+    experiment, design, run_id: str = "bench", in_process: bool = False
+) -> tuple[float, int]:
+    """One run of the experiment as the two callbacks compute it; (seconds, samples).
+
+    `in_process`: as composed mode hands the samples over (no codec: the measurement and the
+    control go from one node to the other as arrays).
+    """
     loop = _loop(experiment)
     controller = design.discrete_controller()
     model = loop.model
@@ -85,19 +93,26 @@ def whole_samples(experiment, design, run_id: str = "bench") -> tuple[float, int
     start = time.thread_time()
     while True:
         # The controller's measurement callback.
-        _, row = controller_measurement.read(message)
-        sample = NamedArray.sample_of(row)
-        measured = row[1:]
+        if in_process:
+            measured = measurement
+        else:
+            _, row = controller_measurement.read(message)
+            sample = NamedArray.sample_of(row)
+            measured = row[1:]
         if not _finite(measured):
             break
         output = controller.step(measured)
-        control_message = controller_control.encode_stamped(
-            sample, output, controller_measurement.stamp_of(message)
-        )
-        # The plant's control callback.
-        _, row = plant_control.read(control_message)
-        NamedArray.sample_of(row)
-        recorded = loop.apply(row[1:])
+        if in_process:
+            control = output
+        else:
+            control_message = controller_control.encode_stamped(
+                sample, output, controller_measurement.stamp_of(message)
+            )
+            # The plant's control callback.
+            _, row = plant_control.read(control_message)
+            NamedArray.sample_of(row)
+            control = row[1:]
+        recorded = loop.apply(control)
         samples += 1
         now = time.time()
         if record.add(recorded, now):
@@ -107,7 +122,8 @@ def whole_samples(experiment, design, run_id: str = "bench") -> tuple[float, int
         sample, measurement = loop.measurement()
         if not _finite(measurement):
             break
-        message = plant_measurement.encode(sample, measurement, sample, sample_time)
+        if not in_process:
+            message = plant_measurement.encode(sample, measurement, sample, sample_time)
     return time.thread_time() - start, samples
 
 
@@ -177,25 +193,29 @@ def main(argv: list[str] | None = None) -> int:
     design = design_controller(experiment.controller)
     whole_samples(experiment, design)  # warm: imports, caches, the timeline's first chunks
     figures = pieces(experiment, design, args.calls, args.repeat)
-    totals = []
-    for _ in range(args.repeat):
-        seconds, samples = whole_samples(experiment, design)
-        totals.append(seconds / samples * 1e6)
-    total = statistics.median(totals)
+    totals: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(args.repeat):  # interleaved
+        for in_process in totals:
+            seconds, samples = whole_samples(experiment, design, in_process=in_process)
+            totals[in_process].append(seconds / samples * 1e6)
     load = os.getloadavg()[0]
     print(
         f"{args.experiment}: warm per-sample Python without ROS, CPU time, median of {args.repeat} "
         f"(load average {load:.1f})"
     )
-    width = max(map(len, figures))
+    width = max(map(len, [*figures, "whole sample, topics (both callbacks, no publish)"]))
     for label, us in figures.items():
         print(f"  {label:<{width}} {us:7.2f} us")
-    print(
-        f"  {'whole sample (both callbacks, no publish)':<{width}} {total:7.2f} us "
-        f"({1e6 / total:,.0f} samples/s; each run: "
-        + ", ".join(f"{t:.2f}" for t in totals)
-        + " us)"
-    )
+    for in_process, label in (
+        (False, "whole sample, topics (both callbacks, no publish)"),
+        (True, "whole sample, composed (handed over, no codec)"),
+    ):
+        total = statistics.median(totals[in_process])
+        print(
+            f"  {label:<{width}} {total:7.2f} us ({1e6 / total:,.0f} samples/s; each run: "
+            + ", ".join(f"{t:.2f}" for t in totals[in_process])
+            + " us)"
+        )
     return 0
 
 
