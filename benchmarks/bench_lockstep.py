@@ -8,7 +8,9 @@ of the stack is compared with the floors measured next to it):
 2. the three nodes as separate processes (``run_experiment``: the plant and the controller on
    one CPU; and ``--no-pin``: placed by the scheduler), and composed in one process
    (``run_experiment --composed``), with rclpy's EventsExecutor (and, with
-   ``--all-executors``, the SingleThreadedExecutor);
+   ``--all-executors``, the SingleThreadedExecutor); ``observed``: composed while a process
+   subscribes to ``/inverter/measurement`` and ``/inverter/control`` (which composed mode
+   then publishes, every sample), and counts what it receives;
 3. bare rclpy ping-pongs of a 4-value JointState, EventsExecutor: between two processes (on
    one CPU, as the stack's plant and controller, and placed by the scheduler) and between two
    nodes in one process, each with message objects (``publish(msg)``, callbacks get
@@ -108,6 +110,35 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
     rclpy.try_shutdown()
 
 
+def _observe() -> None:
+    """A subscriber of the two sample topics until SIGINT; prints how many of each came."""
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from inverter_plant.node_runtime import init_ros, make_executor, spin_until
+    from inverter_plant.ros_names import CONTROL_TOPIC, MEASUREMENT_TOPIC, STREAM_QOS
+
+    stop = init_ros()
+    node = Node("bench_observer")
+    counts = {MEASUREMENT_TOPIC: 0, CONTROL_TOPIC: 0}
+
+    def counter(topic):
+        def count(data: bytes) -> None:
+            counts[topic] += 1
+
+        return count
+
+    for topic in counts:
+        node.create_subscription(JointState, topic, counter(topic), STREAM_QOS, raw=True)
+    executor = make_executor("events")
+    executor.add_node(node)
+    spin_until(executor, stop.is_set, 1800.0)
+    print(json.dumps(counts), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
 def bench_pingpong(env: dict, rounds: int, serialized: bool, composed: bool, pin: bool) -> float:
     command = [sys.executable, __file__, "--rounds", str(rounds), "--pingpong-role"]
     if serialized:
@@ -142,13 +173,33 @@ def bench_pingpong(env: dict, rounds: int, serialized: bool, composed: bool, pin
     raise RuntimeError(f"ping-pong failed: {ping.stdout}\n{ping.stderr}")
 
 
-def bench_stack(env: dict, experiment: Path, options: list[str], label: str) -> dict:
+def bench_stack(
+    env: dict, experiment: Path, options: list[str], label: str, observed: bool = False
+) -> dict:
     report_dir = Path(tempfile.mkdtemp(prefix=f"bench-{label}-"))
     command = [sys.executable, "-m", "scenario_runner.run_experiment", str(experiment)]
     command += ["--report-dir", str(report_dir), "--params-dir", str(REPO / "ros2_ws/params")]
     command += options
+    observer = None
+    if observed:
+        observer = subprocess.Popen(
+            [sys.executable, __file__, "--observer-role"],
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
     started = time.monotonic()
-    result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    try:
+        result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    finally:
+        received = None
+        if observer is not None:
+            observer.send_signal(2)
+            try:
+                received = json.loads(observer.communicate(timeout=30)[0].strip().splitlines()[-1])
+            except (subprocess.TimeoutExpired, ValueError, IndexError):
+                observer.kill()
+                observer.wait(5)
     wall = time.monotonic() - started
     metrics_path = report_dir / "metrics.json"
     if result.returncode != 0 or not metrics_path.is_file():
@@ -162,6 +213,7 @@ def bench_stack(env: dict, experiment: Path, options: list[str], label: str) -> 
         "cpu_per_sample": wall_time.get("cpu_per_sample", math.nan),
         "run_s": wall_time["run"],
         "command_s": wall,
+        "observed": received,
     }
 
 
@@ -196,13 +248,18 @@ def main() -> int:
         "--stacks",
         default="ring,placed,composed",
         help="which stacks, with their floors: ring (plant and controller on one CPU), placed "
-        "(--no-pin), composed (default: all three)",
+        "(--no-pin), composed, observed (composed with a subscriber of the sample topics in "
+        "another process; default: ring,placed,composed)",
     )
     parser.add_argument("--pingpong-role", choices=("ping", "pong", "both"), help=argparse.SUPPRESS)
+    parser.add_argument("--observer-role", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--serialized", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.pingpong_role:
         _pingpong(args.pingpong_role, args.rounds, args.serialized)
+        return 0
+    if args.observer_role:
+        _observe()
         return 0
 
     import yaml
@@ -233,6 +290,7 @@ def main() -> int:
         ("3 processes, ring on one CPU", [], "events"),
         ("3 processes, scheduler-placed", ["--no-pin"], "events"),
         ("composed", ["--composed"], "events"),
+        ("composed, observed", ["--composed"], "events"),
     ]
     if args.all_executors:
         stacks += [
@@ -251,12 +309,19 @@ def main() -> int:
         stacks = [s for s in stacks if "one CPU" not in s[0]]
         floors = [f for f in floors if not f[3]]
     chosen = set(args.stacks.split(","))
-    kinds = {"ring": ("one CPU",), "placed": ("placed",), "composed": ("composed", "1 process")}
+    kinds = {
+        "ring": ("one CPU",),
+        "placed": ("placed",),
+        "composed": ("composed", "1 process"),
+        "observed": ("observed", "1 process"),
+    }
     unknown = chosen - set(kinds)
     if unknown:
         parser.error(f"--stacks: unknown {sorted(unknown)}; choose from {sorted(kinds)}")
     words = [word for kind in chosen for word in kinds[kind]]
     stacks = [s for s in stacks if any(word in s[0] for word in words)]
+    if "observed" not in chosen:
+        stacks = [s for s in stacks if "observed" not in s[0]]
     floors = [f for f in floors if any(word in f[0] for word in words)]
     results: dict[str, list[float]] = {}
     cpu_us: dict[str, list[float]] = {}
@@ -272,7 +337,10 @@ def main() -> int:
             print(f"  {label:38s} {rate:10.0f} round trips/s")
         for label, options, executor in stacks:
             run_env = {**env, "INVERTER_EXECUTOR": executor}
-            figures = bench_stack(run_env, experiment, options, label.replace(" ", "_"))
+            observed = "observed" in label
+            figures = bench_stack(
+                run_env, experiment, options, label.replace(" ", "_").replace(",", ""), observed
+            )
             results.setdefault(label, []).append(figures["samples_per_second"])
             results.setdefault(f"{label}, at the median period", []).append(
                 figures["median_period_rate"]
@@ -286,6 +354,8 @@ def main() -> int:
                 f"({figures['samples']} samples, run {figures['run_s']:.2f} s, whole command "
                 f"{figures['command_s']:.1f} s)"
             )
+            if observed:
+                print(f"    the observer received {figures['observed']} messages")
         loads.append(os.getloadavg()[0])
     print("summary (per second; median, min, max, then each repetition):")
     for label, values in results.items():

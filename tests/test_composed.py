@@ -166,8 +166,9 @@ def set_parameters(node, values: dict) -> None:
     assert result.successful, result.reason
 
 
-def composed_run(context, experiment, observer_count: int = 0):
-    """Run the experiment on linked plant and controller nodes in this process; the driver."""
+def composed_run(context, experiment, observer_count=0, executor_kind="events", **plant_values):
+    """Run the experiment on linked plant and controller nodes in this process (the plant's
+    parameters: the experiment's, then `plant_values`); the driver and the final event."""
     from rclpy.parameter import Parameter
 
     from hinf_controller.controller_node import ControllerNode
@@ -180,12 +181,12 @@ def composed_run(context, experiment, observer_count: int = 0):
     plant.serve_controller_in_process(controller)
     model = experiment.plant_config().model()
     driver = Driver(context, model.measurements, model.control_inputs)
-    executor = make_executor("events", context=context)
+    executor = make_executor(executor_kind, context=context)
     for node in (plant, controller, driver.node):
         executor.add_node(node)
     spinner = Spinner(executor)
     try:
-        set_parameters(plant, plant_parameters_of(experiment))
+        set_parameters(plant, {**plant_parameters_of(experiment), **plant_values})
         set_parameters(controller, controller_parameters_of(experiment))
         future = controller.start_synthesis("test")
         assert wait_until(future.done, LIMIT) and future.result()[0], future.result()
@@ -290,3 +291,17 @@ def test_a_composed_run_equals_the_plant_and_controller_as_processes(
     (composed_step,) = composed.events("parameter_step")
     assert composed_step["sample"] == separate_step["sample"] == 1000
     assert composed_final["sample"] == separate_final["sample"] == samples - 1
+
+
+@pytest.mark.parametrize(
+    ("executor_kind", "mode"), [("single", "lockstep"), ("events", "free_running")]
+)
+def test_composed_with_either_executor_and_free_running_equals_the_simulation(
+    isolated_context, reference, executor_kind, mode
+):
+    experiment, recording = reference
+    values = {"mode": mode, "real_time_factor": 0.05} if mode == "free_running" else {}
+    driver, final = composed_run(isolated_context, experiment, 0, executor_kind, **values)
+    assert np.array_equal(driver.rows(recording.names), recording.data)
+    if mode == "free_running":  # paced by the wall clock; a late sample is waited for
+        assert final["deadlines"]["policy"] == "wait", final
