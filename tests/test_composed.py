@@ -23,10 +23,11 @@ import pytest
 from ros_helpers import Spinner, wait_until
 
 from hinf_controller.design import design_controller_guarded
-from inverter_plant.cdr_codec import NamedArray, RecordBlock
+from inverter_plant.cdr_codec import NamedArray, RecordBlock, samples_to_stamp
 from inverter_plant.node_runtime import make_executor
 from inverter_plant.ros_messages import json_message
 from inverter_plant.ros_names import (
+    CLOCK_TOPIC,
     CONTROL_TOPIC,
     EVENT_QOS,
     EVENT_TOPIC,
@@ -97,17 +98,21 @@ class Driver:
 
     def __init__(self, context, measurements, controls):
         from rclpy.node import Node
+        from rclpy.qos import QoSProfile
+        from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
 
         self.node = Node("test_driver", context=context)
         self.lock = threading.Lock()
-        self.received = {"measurement": [], "control": [], "record": [], "event": []}
+        self.received = {"measurement": [], "control": [], "record": [], "event": [], "clock": []}
         self.timeline_pub = self.node.create_publisher(String, TIMELINE_TOPIC, LATCHED_QOS)
         for key, topic, kind, qos in (
             ("measurement", MEASUREMENT_TOPIC, JointState, STREAM_QOS),
             ("control", CONTROL_TOPIC, JointState, STREAM_QOS),
             ("record", RECORD_TOPIC, Float64MultiArray, RECORD_QOS),
+            # Deeper than the plant's KEEP_LAST 1: a burst holds two or three clock messages.
+            ("clock", CLOCK_TOPIC, Clock, QoSProfile(depth=1000)),
         ):
             self.node.create_subscription(kind, topic, self._keeper(key), qos, raw=True)
         self.node.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
@@ -252,6 +257,13 @@ def test_a_composed_run_equals_the_simulation_and_publishes_every_sample(
     assert np.array_equal(driver.stream("measurement"), expected_measurements)
     assert np.array_equal(driver.stream("control"), expected_controls)
     assert np.array_equal(np.load(out), expected_measurements)
+    # /clock every clock_period (1 ms: 20 samples) of simulated time.
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    with driver.lock:
+        clocks = [deserialize_message(data, Clock).clock for data in driver.received["clock"]]
+    assert clocks == [samples_to_stamp(k, experiment.sample_time) for k in range(0, samples, 20)]
 
 
 @pytest.mark.processes

@@ -45,6 +45,23 @@ def stamp_bytes(sample: int, sample_time: float) -> bytes:
     return _STAMP.pack(int(seconds), int(nanoseconds))
 
 
+#: The CDR encapsulation header: plain CDR, little-endian.
+_CDR_LE = b"\x00\x01\x00\x00"
+
+
+def clock_bytes(sample: int, sample_time: float) -> bytes:
+    """A ``rosgraph_msgs/Clock`` at ``k * Ts``, serialized (its 12 CDR bytes).
+
+    Examples
+    --------
+    >>> from rosgraph_msgs.msg import Clock
+    >>> message = deserialize_message(clock_bytes(150_000, 2e-4), Clock)
+    >>> message.clock == samples_to_stamp(150_000, 2e-4)
+    True
+    """
+    return _CDR_LE + stamp_bytes(sample, sample_time)
+
+
 class NamedArray:
     """A JointState with one fixed list of signal names, as serialized CDR bytes.
 

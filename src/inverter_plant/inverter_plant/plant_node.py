@@ -64,7 +64,7 @@ from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from inverter_plant.cdr_codec import MessageError, NamedArray, RecordBlock, samples_to_stamp
+from inverter_plant.cdr_codec import MessageError, NamedArray, RecordBlock, clock_bytes
 from inverter_plant.config import PLANT_CONFIG_FIELDS, PlantConfig
 from inverter_plant.exogenous import Timeline
 from inverter_plant.models import PLANT_KINDS
@@ -327,6 +327,9 @@ class PlantNode(Node):
         self._record_pub = self.create_publisher(Float64MultiArray, RECORD_TOPIC, RECORD_QOS)
         self._event_pub = self.create_publisher(String, EVENT_TOPIC, EVENT_QOS)
         self._clock_pub = self.create_publisher(ClockMessage, CLOCK_TOPIC, CLOCK_QOS)
+        # Serialized, as the sample topics: rclpy's conversion of a message object costs
+        # more than the rest of the publish.
+        self._publish_clock_bytes = self._clock_pub.handle.publish_raw
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
@@ -350,7 +353,6 @@ class PlantNode(Node):
         self._last_run: _Run | None = None
         self._seen_runs: set[str] = set()
         self._stray_controls = 0
-        self._clock_message = ClockMessage()
 
     # --- parameters ------------------------------------------------------------------------
 
@@ -490,8 +492,7 @@ class PlantNode(Node):
                 run.measurement.encode(sample, measurement, sample, run.sample_time)
             )
         if sample % run.clock_every == 0:
-            self._clock_message.clock = samples_to_stamp(sample, run.sample_time)
-            self._clock_pub.publish(self._clock_message)
+            self._publish_clock_bytes(clock_bytes(sample, run.sample_time))
         if run.loop.switched_sample == sample:  # after the measurement: the controller goes on
             steps = [s for s in run.loop.timeline.parameter_steps if s.sample == sample]
             content = {
@@ -528,7 +529,7 @@ class PlantNode(Node):
         if loop.trip_reason is not None:
             # The tripping sample: this one, or the next if its measurement was not finite.
             self._end_run(run, "tripped", loop.sample, loop.trip_reason)
-        elif loop.finished:
+        elif not going_on:  # the timeline's last sample
             self._end_run(run, "finished", sample, "")
 
     def _run_in_process(self, run: _Run) -> None:
