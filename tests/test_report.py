@@ -194,3 +194,37 @@ def test_dc_comparison_tables_match_the_recordings(tmp_path):
     labels = [line.get_label() for line in figure.axes[0].get_lines()]
     labels = [label for label in labels if not label.startswith("_")]  # step markers
     assert labels == ["i_ref (reference)", "PI", "first", "second"]
+
+
+@pytest.fixture(scope="module")
+def discrete_design():
+    from hinf_controller.design import design_controller
+
+    return design_controller(experiment_from_mapping(shipped("grid_forming_robust")).controller)
+
+
+def test_discrete_design_figures_are_drawn_on_its_sampled_loop(discrete_design, tmp_path):
+    design = discrete_design
+    assert design.continuous is None
+    written = figures.design_figures(design, tmp_path)
+    assert [p.name for p in written] == ["weights.png", "specification.png", "controller.png"]
+    for path in written:
+        assert path.read_bytes()[:8] == PNG
+    nyquist = np.pi / design.discrete.dt
+    # The achieved maps of the sampled loop respect the synthesis's bound below Nyquist:
+    # ||Ws S||, ||Wu KS|| and ||Wdel T_i|| are each at most the closed loop's norm <= gamma.
+    figure = figures.plot_specification(design, tmp_path / "s.png")
+    assert len(figure.axes) == 4 and "Nyquist" in figure.axes[0].get_title()
+    for axis in figure.axes:
+        achieved, bound = axis.get_lines()[:2]
+        assert achieved.get_xdata().max() < nyquist
+        assert np.all(achieved.get_ydata() <= bound.get_ydata() + 0.05)  # dB
+    assert legend_texts(figure.axes[3]) == ["|T_i| achieved", "gamma/|Wdel|"]
+    figure = figures.plot_controller_channels(design, tmp_path / "c.png")
+    assert "sampled at 2e+04 Hz" in figure.axes[0].get_title()
+    assert [line.get_label() for line in figure.axes[0].get_lines()] == [
+        "K1 (v_err)",
+        "K2 (i)",
+        "K3 (i_inv)",
+        "-K3",
+    ]

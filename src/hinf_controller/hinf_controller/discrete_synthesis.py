@@ -238,10 +238,7 @@ def _discrete_level(gp: GeneralizedPlant, options: DiscreteSynthesisOptions):
         controller = ct.ss(
             Ak, Bk, Ck, Dk, ts, inputs=list(gp.measurements), outputs=list(gp.controls), name="Kd"
         )
-        lft = closed_loop(gp, controller)
-        cl = ct.ss(
-            lft.A, lft.B, lft.C, lft.D, ts, inputs=lft.input_labels, outputs=lft.output_labels
-        )
+        cl = closed_loop(gp, controller)
         radius = float(np.max(np.abs(np.linalg.eigvals(cl.A)))) if cl.nstates else 0.0
         if radius >= 1.0:
             reason = f"closed loop unstable (spectral radius {radius:.6g})"

@@ -298,11 +298,13 @@ def closed_loop(gp: GeneralizedPlant, controller: ct.StateSpace) -> ct.StateSpac
     -------
     control.StateSpace
         From the exogenous inputs to the regulated outputs; states: plant then controller.
+        Sampled at the generalized plant's sample time when it is discrete.
     """
     A, B, C, D = _closed_loop_matrices(
         gp.partition(), controller.A, controller.B, controller.C, controller.D
     )
-    return ct.ss(A, B, C, D, inputs=list(gp.exogenous), outputs=list(gp.regulated))
+    dt = gp.system.dt or 0
+    return ct.ss(A, B, C, D, dt, inputs=list(gp.exogenous), outputs=list(gp.regulated))
 
 
 def _closed_loop_matrices(b: dict, Ak, Bk, Ck, Dk):

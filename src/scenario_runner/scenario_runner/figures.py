@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hinf_controller.design import ControllerDesign  # noqa: E402
+from hinf_controller.discrete_synthesis import discrete_generalized_plant  # noqa: E402
 from hinf_controller.generalized_plant import (  # noqa: E402
     ProblemWeights,
     build_generalized_plant,
@@ -110,14 +111,28 @@ def plot_time_response(recording: Recording, experiment: Experiment, path: Path)
     return _save(figure, path)
 
 
-def plot_weights(weights: ProblemWeights, path: Path):
-    """Magnitude of the three weights over frequency."""
-    figure, axis = plt.subplots(figsize=(8, 4.5))
-    for role, weight in (
+def _frequencies(sys) -> np.ndarray:
+    """The figures' grid; for a sampled system only below its Nyquist frequency."""
+    if sys.dt:
+        return FREQUENCIES[FREQUENCIES < np.pi / sys.dt]
+    return FREQUENCIES
+
+
+def _roles(weights: ProblemWeights) -> list[tuple[str, object]]:
+    roles = [
         ("sensitivity", weights.sensitivity),
         ("control", weights.control),
         ("disturbance", weights.disturbance),
-    ):
+    ]
+    if weights.uncertainty is not None:
+        roles.append(("uncertainty", weights.uncertainty))
+    return roles
+
+
+def plot_weights(weights: ProblemWeights, path: Path):
+    """Magnitude of the weights over frequency (the continuous ones a user typed)."""
+    figure, axis = plt.subplots(figsize=(8, 4.5))
+    for role, weight in _roles(weights):
         axis.semilogx(FREQUENCIES, _magnitude_db(ct.ss(weight.tf)), label=f"{weight.name} ({role})")
     axis.set_xlabel("frequency (rad/s)")
     axis.set_ylabel("magnitude (dB)")
@@ -128,9 +143,14 @@ def plot_weights(weights: ProblemWeights, path: Path):
 
 
 def plot_controller_channels(design: ControllerDesign, path: Path):
-    """Bode plot of the controller's channels; for grid-forming ``K1, K2, K3`` and ``-K3``."""
-    controller = design.continuous
-    response = frequency_response_lu(controller, FREQUENCIES)
+    """Bode plot of the controller's channels; for grid-forming ``K1, K2, K3`` and ``-K3``.
+
+    A discrete-time synthesis has no continuous controller: its sampled one is drawn at
+    ``z = exp(j omega T)`` up to the Nyquist frequency.
+    """
+    controller = design.continuous if design.continuous is not None else design.discrete
+    frequencies = _frequencies(controller)
+    response = frequency_response_lu(controller, frequencies)
     figure, (magnitude, phase) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     channels = [
         (f"K{j + 1} ({name})", response[:, 0, j]) for j, name in enumerate(controller.input_labels)
@@ -138,10 +158,13 @@ def plot_controller_channels(design: ControllerDesign, path: Path):
     if controller.ninputs == 3:
         channels.append(("-K3", -response[:, 0, 2]))
     for label, values in channels:
-        magnitude.semilogx(FREQUENCIES, 20 * np.log10(np.abs(values) + 1e-300), label=label)
-        phase.semilogx(FREQUENCIES, np.degrees(np.angle(values)), label=label)
+        magnitude.semilogx(frequencies, 20 * np.log10(np.abs(values) + 1e-300), label=label)
+        phase.semilogx(frequencies, np.degrees(np.angle(values)), label=label)
     magnitude.set_ylabel("magnitude (dB)")
-    magnitude.set_title(f"controller channels ({design.config.law}, order {controller.nstates})")
+    sampled = f", sampled at {1 / controller.dt:.4g} Hz" if controller.dt else ""
+    magnitude.set_title(
+        f"controller channels ({design.config.law}, order {controller.nstates}{sampled})"
+    )
     phase.set_ylabel("phase (deg)")
     phase.set_xlabel("frequency (rad/s)")
     for axis in (magnitude, phase):
@@ -188,16 +211,38 @@ def plot_loops(design: ControllerDesign, path: Path):
 def achieved_maps(design: ControllerDesign) -> dict[str, np.ndarray]:
     """Magnitudes of ``S`` (r to e), ``KS`` (r to v_inv) and the disturbance map (d to e).
 
-    The controller closes the loop around the plant with unit weights and no noise channels, so
-    the maps are the unweighted closed-loop transfer functions.
+    The controller closes the loop around the plant with unit weights, so the maps are the
+    unweighted closed-loop transfer functions. A discrete-time synthesis's maps are those of
+    its own sampled loop (ZOH plant, computation delay), on :func:`_frequencies`, with
+    ``T_i`` (the uncertainty input to the command) as well when it has ``Wdel``.
     """
     config = design.config
-    one = parse_weight("1", "1")
-    unit = ProblemWeights(one, one, one)
-    gp = build_generalized_plant(config.plant_model(), unit, 0.0)
-    cl = closed_loop(gp, design.continuous)
-    response = np.abs(frequency_response_lu(cl, FREQUENCIES))
-    return {"S": response[:, 0, 0], "KS": response[:, 1, 0], "disturbance": response[:, 0, 1]}
+    if design.continuous is None:
+        unit = config.replace(
+            sensitivity_weight="1",
+            control_weight="1",
+            disturbance_weight="1",
+            uncertainty_weight="1" if config.uncertainty_weight else "",
+        )
+        gp = discrete_generalized_plant(unit)
+        cl = closed_loop(gp, design.synthesis.controller)
+    else:
+        one = parse_weight("1", "1")
+        gp = build_generalized_plant(config.plant_model(), ProblemWeights(one, one, one), 0.0)
+        cl = closed_loop(gp, design.continuous)
+    response = np.abs(frequency_response_lu(cl, _frequencies(cl)))
+    maps = {"S": response[:, 0, 0], "KS": response[:, 1, 0], "disturbance": response[:, 0, 1]}
+    if "w_del" in gp.exogenous:
+        maps["T_i"] = response[:, gp.regulated.index("z_del"), gp.exogenous.index("w_del")]
+    return maps
+
+
+def _weight_magnitude(weight, sample_time: float | None, frequencies) -> np.ndarray:
+    # A discrete synthesis bounds the Tustin-discretized weight (discrete_generalized_plant).
+    sys = ct.ss(weight.tf)
+    if sample_time:
+        sys = ct.c2d(sys, sample_time, "tustin")
+    return np.abs(frequency_response_lu(sys, frequencies)[:, 0, 0])
 
 
 def plot_specification(design: ControllerDesign, path: Path):
@@ -206,27 +251,35 @@ def plot_specification(design: ControllerDesign, path: Path):
         raise ValueError("a specification plot needs an H-infinity design")
     gamma = design.synthesis.gamma
     weights = design.synthesis.generalized_plant.weights
+    sample_time = design.discrete.dt if design.continuous is None else None
     maps = achieved_maps(design)
+    frequencies = FREQUENCIES[: len(maps["S"])]
 
     def db(values):
         return 20 * np.log10(np.maximum(values, 1e-300))
 
-    ws = np.abs(frequency_response_lu(ct.ss(weights.sensitivity.tf), FREQUENCIES)[:, 0, 0])
-    wu = np.abs(frequency_response_lu(ct.ss(weights.control.tf), FREQUENCIES)[:, 0, 0])
-    wd = np.abs(frequency_response_lu(ct.ss(weights.disturbance.tf), FREQUENCIES)[:, 0, 0])
-    figure, axes = plt.subplots(3, 1, figsize=(8, 10), sharex=True)
-    for axis, name, bound, label in (
-        (axes[0], "S", gamma / ws, "gamma/|Ws|"),
-        (axes[1], "KS", gamma / wu, "gamma/|Wu|"),
-        (axes[2], "disturbance", gamma / (ws * wd), "gamma/(|Ws||Wd|)"),
-    ):
-        axis.semilogx(FREQUENCIES, db(maps[name]), label=f"|{name}| achieved")
-        axis.semilogx(FREQUENCIES, db(bound), "--", label=label)
+    ws, wu, wd = (
+        _weight_magnitude(w, sample_time, frequencies)
+        for w in (weights.sensitivity, weights.control, weights.disturbance)
+    )
+    panels = [
+        ("S", gamma / ws, "gamma/|Ws|"),
+        ("KS", gamma / wu, "gamma/|Wu|"),
+        ("disturbance", gamma / (ws * wd), "gamma/(|Ws||Wd|)"),
+    ]
+    if "T_i" in maps:
+        wdel = _weight_magnitude(weights.uncertainty, sample_time, frequencies)
+        panels.append(("T_i", gamma / wdel, "gamma/|Wdel|"))
+    figure, axes = plt.subplots(len(panels), 1, figsize=(8, 3.4 * len(panels)), sharex=True)
+    for axis, (name, bound, label) in zip(axes, panels, strict=True):
+        axis.semilogx(frequencies, db(maps[name]), label=f"|{name}| achieved")
+        axis.semilogx(frequencies, db(bound), "--", label=label)
         axis.set_ylabel("dB")
         axis.legend(fontsize=8)
         axis.grid(True, which="both", alpha=0.3)
-    axes[0].set_title(f"specification: achieved maps against gamma/|W| (gamma = {gamma:.4g})")
-    axes[2].set_xlabel("frequency (rad/s)")
+    sampled = "; sampled loop, to Nyquist" if sample_time else ""
+    axes[0].set_title(f"specification: achieved maps, gamma/|W| (gamma = {gamma:.4g}{sampled})")
+    axes[-1].set_xlabel("frequency (rad/s)")
     return _save(figure, path)
 
 
