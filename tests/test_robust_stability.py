@@ -17,6 +17,7 @@ from hinf_controller.lft import (
     radau_zoh_residual,
 )
 from hinf_controller.mixed_mu import real_mu_upper_bound
+from hinf_controller.norms import frequency_response_lu
 from hinf_controller.robust_stability import (
     SampledLoop,
     _pole_angles,
@@ -244,3 +245,14 @@ def test_classical_icov_is_stable_over_the_default_set(classical_icov):
     assert 0.0 < alpha < 2.0
     assert margins["gain_margin"] == pytest.approx((1 + alpha / 2) / (1 - alpha / 2), rel=1e-9)
     assert 0.0 < margins["phase_margin_deg"] < 90.0
+    # Against the loop gain -z^-1 K P evaluated by LU factorizations in state space: the
+    # balanced disk margin is 1 / max |(1 - L) / (2 (1 + L))|.
+    design, _ = classical_icov
+    ts = loop.sample_time
+    plant_d = ct.c2d(design.config.plant_model().system, ts, "zoh")
+    plant = ct.ss(plant_d.A, plant_d.B[:, :1], plant_d.C[:3], plant_d.D[:3, :1], ts)
+    omega = np.geomspace(1.0, math.pi / ts * (1 - 1e-9), 20001)
+    kp = frequency_response_lu(design.discrete * plant, omega)[:, 0, 0]
+    loop_gain = -kp * np.exp(-1j * omega * ts)
+    expected = 1 / np.max(np.abs((1 - loop_gain) / (2 * (1 + loop_gain))))
+    assert alpha == pytest.approx(expected, rel=2e-3)

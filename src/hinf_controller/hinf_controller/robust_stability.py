@@ -56,6 +56,7 @@ from hinf_controller.lft import LinearFractional, radau_zoh_residual, sampled_pl
 from hinf_controller.mixed_mu import real_mu_upper_bound, verified_real_mu_bound
 from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
+from inverter_plant.computation_delay import ComputationDelay
 from inverter_plant.config import parameter_class
 from inverter_plant.discrete_plant import zoh_discretize
 from inverter_plant.models import make_plant
@@ -923,8 +924,10 @@ def disk_margins_at_input(loop: SampledLoop, delta, delay: int) -> dict:
         loop.sample_time,
     )
     K = ct.ss(loop._Ak, loop._Bk, loop._Ck, loop._Dk, loop.sample_time)
-    delay_tf = ct.tf([1.0], [1.0] + [0.0] * delay, loop.sample_time) if delay else 1.0
-    L = -(delay_tf * K * plant)
+    # All in state space: a product with a transfer-function delay is a TransferFunction,
+    # whose polynomials lose the lightly damped poles (the classical ICOV's loop gain came
+    # out with poles at |z| = 1.06 and a disk margin of 0.0103 instead of 0.390).
+    L = -(ComputationDelay(delay, n_u).statespace(loop.sample_time) * K * plant)
     omega = np.geomspace(1.0, math.pi / loop.sample_time * (1 - 1e-9), 3000)
     dm, dgm_db, dpm = ct.disk_margins(L, omega, skew=0.0, returnall=True)
     k = int(np.argmin(dm))
