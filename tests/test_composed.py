@@ -213,6 +213,7 @@ def composed_run(context, experiment, observer_count=0, executor_kind="events", 
             node.destroy_node()
 
 
+@pytest.mark.processes  # the subscriber in another process
 def test_a_composed_run_equals_the_simulation_and_publishes_every_sample(
     isolated_context, reference, tmp_path
 ):
@@ -306,7 +307,8 @@ def test_a_composed_run_equals_the_plant_and_controller_as_processes(
 
 
 @pytest.mark.parametrize(
-    ("executor_kind", "mode"), [("single", "lockstep"), ("events", "free_running")]
+    ("executor_kind", "mode"),
+    [("events", "lockstep"), ("single", "lockstep"), ("events", "free_running")],
 )
 def test_composed_with_either_executor_and_free_running_equals_the_simulation(
     isolated_context, reference, executor_kind, mode
