@@ -188,7 +188,6 @@ class ControllerNode(Node):
         )
         # Composed mode (`take_measurements_in_process`): the plant hands each measurement
         # over directly and the control is published only while something else subscribes.
-        self._in_process = False
         self._control_watched = True
         self._service = self.create_service(Trigger, SYNTHESIZE_SERVICE, self._on_synthesize)
         self._service.send_response = self._send_or_defer
@@ -375,7 +374,6 @@ class ControllerNode(Node):
         if self._measurement_sub is not None:
             self.destroy_subscription(self._measurement_sub)
             self._measurement_sub = None
-        self._in_process = True
         self.refresh_in_process_observers()
 
     def refresh_in_process_observers(self) -> None:

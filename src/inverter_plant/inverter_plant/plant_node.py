@@ -43,6 +43,10 @@ A timeline's plant-parameter steps (:mod:`inverter_plant.parameter_events`) are 
 the run's :class:`~inverter_plant.sample_loop.SampleLoop` at their sample; the node then
 publishes a ``parameter_step`` event (``sample``, ``run_id``, ``parameters``: name to value)
 on the events topic, after that sample's measurement. The controller is not told otherwise.
+
+Composed mode (:meth:`PlantNode.serve_controller_in_process`): the controller node of the
+same process gets each measurement handed over and answers at once; the sample topics then
+go out only while something else subscribes to them.
 """
 
 from __future__ import annotations
@@ -508,7 +512,8 @@ class PlantNode(Node):
         """Apply a control, record its row; in lock-step, publish the next measurement.
 
         The next measurement goes out first, so that the controller computes while the plant
-        records the row (and publishes it on /inverter/state when watched).
+        records the row (and publishes it on /inverter/state when watched). In composed mode
+        `_run_in_process` hands the next one over instead.
         """
         loop = run.loop
         sample = loop.sample
@@ -557,7 +562,9 @@ class PlantNode(Node):
             run.loop.trip(f"plant error at sample {run.expected}: {type(exc).__name__}: {exc}")
             self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
             return
-        self.executor.create_task(self._run_in_process, run)
+        executor = self.executor
+        if executor is not None:  # None: removed from its executor (shutting down)
+            executor.create_task(self._run_in_process, run)
 
     def _flush_record(self, run: _Run, now: float) -> None:
         run.flushed_wall = now
