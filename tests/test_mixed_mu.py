@@ -4,6 +4,7 @@ real mu it must not undercut, never above the complex bound, and every bound ver
 import numpy as np
 import pytest
 
+from hinf_controller import mixed_mu
 from hinf_controller.mixed_mu import real_mu_upper_bound, verified_real_mu_bound
 from hinf_controller.robust_stability import structured_mu_upper_bound
 
@@ -92,4 +93,91 @@ def test_below_stops_as_soon_as_a_frequency_cannot_raise_the_maximum():
     quick = real_mu_upper_bound(M, np.arange(2), upper=2.0, below=3.0)
     assert quick.bound <= 2.0 and quick.solves == 0
     stopped = real_mu_upper_bound(M, np.arange(2), upper=2.5, below=2.2)
-    assert 2.0 * (1 - 1e-3) <= stopped.bound <= 2.2 and stopped.solves == 1
+    assert 2.0 * (1 - 1e-3) <= stopped.bound <= 2.2 and stopped.solves <= 1
+
+
+def _bisection(M: np.ndarray, index: np.ndarray, upper: float, rtol: float) -> float:
+    """The bound as the analysis computed it before the local optimization and the warm
+    starts: a plain bisection of the LMI from half the complex bound, each step verified."""
+    program = mixed_mu._Program(M, index)
+    best, low, beta = upper, 0.0, 0.5 * upper
+    for _ in range(40):
+        found = program.solve(beta)
+        verified = np.inf if found is None else verified_real_mu_bound(M, *found)
+        best = min(best, verified)
+        if verified > beta * (1 + rtol):
+            low = beta
+        if best - low <= rtol * best:
+            break
+        beta = 0.5 * (low + best)
+    return best
+
+
+def test_real_program_for_a_real_matrix_gives_the_complex_program_s_bound():
+    # A real matrix (z = 1, -1, infinity) gets the real symmetric program (D real, G
+    # imaginary); its bound is the one of the Hermitian program, to the bisection.
+    rng = np.random.default_rng(11)
+    index = np.array([0, 0, 1, 1, 2])
+    M = rng.normal(size=(5, 5))
+    assert mixed_mu._Program(M.astype(complex), index).real
+    real = real_mu_upper_bound(M, index, upper=10.0, rtol=1e-4)
+    # A vanishing imaginary part (1e-300) makes the program Hermitian, the problem the same.
+    assert not mixed_mu._Program(M + 1e-300j, index).real
+    hermitian = _bisection(M + 1e-300j, index, 10.0, 1e-4)
+    assert real.bound == pytest.approx(hermitian, rel=3e-4)
+    assert verified_real_mu_bound(M, real.D, real.G) == pytest.approx(real.bound, rel=1e-9)
+    assert np.allclose(real.D.imag, 0) and np.allclose(real.G.real, 0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_warm_started_bound_equals_the_plain_bisection_to_its_tolerance(seed):
+    # The starts, the local optimization and the first step at (1 - rtol) of the bound only
+    # change the path: the bound is the plain bisection's to rtol, and verified.
+    rng = np.random.default_rng(seed)
+    index = np.array([0, 0, 1, 1, 2, 2])
+    M = rng.normal(size=(6, 6)) + 1j * rng.normal(size=(6, 6))
+    complex_bound = structured_mu_upper_bound(M, index)[0]
+    rtol = 1e-2
+    plain = _bisection(M, index, complex_bound, rtol)
+    near = M + 0.01 * (rng.normal(size=(6, 6)) + 1j * rng.normal(size=(6, 6)))
+    neighbour = real_mu_upper_bound(near, index, upper=structured_mu_upper_bound(near, index)[0])
+    bound = real_mu_upper_bound(
+        M, index, upper=complex_bound, rtol=rtol, starts=[(neighbour.D, neighbour.G)]
+    )
+    assert bound.bound == pytest.approx(plain, rel=rtol)
+    assert bound.bound - bound.low <= rtol * bound.bound * (1 + 1e-9)
+    assert verified_real_mu_bound(M, bound.D, bound.G) == pytest.approx(bound.bound, rel=1e-9)
+
+
+def test_local_scalings_never_return_a_worse_bound_than_their_start():
+    rng = np.random.default_rng(5)
+    index = np.array([0, 1, 1, 2])
+    M = rng.normal(size=(4, 4)) + 1j * rng.normal(size=(4, 4))
+    start_D, start_G = np.eye(4, dtype=complex), np.zeros((4, 4), complex)
+    D, G = mixed_mu.local_scalings(M, index, start_D, start_G)
+    before = verified_real_mu_bound(M, start_D, start_G)
+    after = verified_real_mu_bound(M, D, G)
+    assert after <= before
+    assert after < 0.9 * before  # it does lower it here (sigma_max(M) is far from mu)
+    # G stays block-diagonal and Hermitian, D block-diagonal and positive definite.
+    for X in (D, G):
+        assert np.allclose(X, X.conj().T)
+        assert np.all(X[np.ix_([0], [1, 2, 3])] == 0) and np.all(X[np.ix_([1, 2], [3])] == 0)
+    assert np.all(np.linalg.eigvalsh(D) > 0)
+
+
+def test_scaled_top_eigenvalue_gradient_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    index = np.array([0, 0, 1])
+    M = rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3))
+    for with_g in (False, True):
+        S = np.eye(3) + 0.2 * rng.normal(size=(3, 3))
+        G = 0.2 * (rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3)))
+        p = mixed_mu.pack_scalings(S.astype(complex), G + G.conj().T if with_g else None, index)
+        direction = rng.normal(size=p.size)
+        for temperature in (0.0, 0.05):
+            _, gradient, _ = mixed_mu.scaled_top_eigenvalue(M, p, index, temperature, with_g)
+            h = 1e-6
+            up = mixed_mu.scaled_top_eigenvalue(M, p + h * direction, index, temperature, with_g)
+            down = mixed_mu.scaled_top_eigenvalue(M, p - h * direction, index, temperature, with_g)
+            assert (up[0] - down[0]) / (2 * h) == pytest.approx(gradient @ direction, rel=1e-5)

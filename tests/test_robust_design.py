@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import design_controller
@@ -21,6 +22,7 @@ from hinf_controller.robust_stability import (
     mu_sweep,
     set_verdict,
     well_posedness_search,
+    worst_case_search,
     zero_controller,
 )
 from scenario_runner.experiment import load_experiment
@@ -125,7 +127,8 @@ def test_robust_design_over_the_default_set(robust):
     radii += list(monte_carlo(loop, 1, 48, 0, grown)[1])
     assert max(radii) < 1.0, max(radii)
     result = analyze_robustness(config, design.discrete, n_samples=60)
-    assert result["margin_upper"] is None or result["margin_upper"] > 1.5
+    # The vertex ray's crossing (test above) is the upper bound now.
+    assert result["margin_upper"] is not None and 1.9 < result["margin_upper"] < 1.935
     assert result["monte_carlo"]["unstable_fraction"] == 0.0
     # Issue 13 item 5: the real-mu lower bound certifies the whole set, and stays below the
     # destabilizing point the grown set has (the vertex ray crosses at about 1.93).
@@ -136,6 +139,30 @@ def test_robust_design_over_the_default_set(robust):
     assert result["margin_lower"] <= lower_bound_ceiling(experiment.controller)
     assert result["margin_lower_complex"] < result["margin_lower"]
     assert set_verdict(result["margin_lower"], result["margin_upper"]) == "yes"
+
+
+def test_worst_case_search_follows_the_vertex_rays(robust):
+    """The robust design's first destabilizing point lies on a vertex ray (L_i, C, L_g low,
+    load high: a real pole leaving through z = -1 at about 1.93 times the set), which the
+    rays through the worst points at scale 1 and the local maximization missed (none found to
+    1.998): the search scans every vertex ray, so its upper bound is that point."""
+    experiment, design = robust
+    loop = SampledLoop(experiment.controller, design.discrete)
+    points, _ = monte_carlo(loop, 1, 100, 0)
+    worst = worst_case_search(loop, 1, samples=points)
+    vertex = np.array([-1.0, -1.0, -1.0, 1.0])
+    assert worst.unstable and worst.spectral_radius >= 1.0
+    assert loop.stack_spectral_radius(worst.delta, 1) >= 1.0
+    # Bisected on that ray: at most the ray's crossing (to the search's tolerance), which the
+    # stack's loop puts between 1.93 and 1.935.
+    crossing = scipy.optimize.brentq(
+        lambda t: loop.spectral_radius(t * vertex, 1) - 1.0, 1.9, 1.95, xtol=1e-9
+    )
+    assert 1.93 < crossing < 1.935
+    assert worst.scale <= crossing * (1 + 1e-3)
+    poles = np.linalg.eigvals(loop.closed_loop_matrix(worst.delta, 1))
+    largest = poles[np.argmax(np.abs(poles))]
+    assert abs(largest.imag) < 1e-9 and largest.real < -1.0 + 1e-6  # through z = -1
 
 
 def test_robust_design_meets_table_i(robust):

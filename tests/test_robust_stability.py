@@ -101,6 +101,12 @@ def test_plant_lft_is_the_radau_step_and_close_to_the_zoh_plant(kind):
         direct = radau_sampled_plant(E, A, B, n_states, loop.sample_time)
         np.testing.assert_allclose(lft.evaluate(delta), direct, rtol=1e-9, atol=1e-12)
         points.append(values)
+    # Each inductance and capacitance enters once per Radau stage (3 rows of Delta), each
+    # resistance once per stage and once on the right side (A on the states), the
+    # grid-forming load (quadratic in delta) twice a stage and not on the right side (it acts
+    # on v_L, an algebraic variable).
+    expected = {"l_filter": 3 + 4, "lcl_grid_following": 9 + 8, "grid_forming": 9 + 8 + 6}[kind]
+    assert lft.size == expected
     # Away from the stiff open-circuit load branch the Radau step (order 5) is close to the
     # ZOH plant: measured 3.3e-5 for the LCL (its resonance at up to 0.9 rad per sample).
     if kind != "grid_forming":

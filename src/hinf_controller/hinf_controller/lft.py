@@ -310,15 +310,17 @@ def sampled_plant_lft(
         bumped[parameter.name] = nominal[parameter.name] + 1.0
         E1, A1, _, _ = descriptor_plant(kind, bumped, formulation)
         derivatives.append((E1 - E0, A1 - A0))
-    a_inv, a_inv_ones, ones = _radau_operators()
+    a_inv, _, ones = _radau_operators()
     h = sample_time
+    embed = np.eye(n)[:, :n_states]
 
-    def stacked(which: int) -> LinearFractional:
-        # E (which 0) or A (which 1) as an LFT: nominal + sum c_i(delta) dX_i.
+    def stacked(which: int, columns: np.ndarray | None = None) -> LinearFractional:
+        # E (which 0) or A (which 1), times `columns`, as an LFT: nominal + sum c_i(delta) dX_i.
         base = (E0, A0)[which]
-        total = LinearFractional.constant(base)
+        columns = np.eye(n) if columns is None else columns
+        total = LinearFractional.constant(base @ columns)
         for i, parameter in enumerate(uncertain):
-            term = derivatives[i][which]
+            term = derivatives[i][which] @ columns
             if not np.any(term):
                 continue
             u, s, vt = np.linalg.svd(term)
@@ -338,23 +340,29 @@ def sampled_plant_lft(
             total = total + (left @ scaled) @ right
         return total
 
+    # Stage increments Z = X - 1 (x) x (the stage values less the current state):
+    #     (a^-1 (x) E - h I (x) A) Z = h (1 (x) A) x + h (1 (x) B) u,   x+ = x + Z_3,
+    # so E enters once per stage and A's right side only through the differential states'
+    # columns (the load conductance acts on v_L, an algebraic variable: it is not there).
     E, A = stacked(0), stacked(1)
     blocks_E = LinearFractional.block_diagonal([E] * 3)
     blocks_A = LinearFractional.block_diagonal([A] * 3)
     T = np.kron(a_inv, np.eye(n)) @ blocks_E - h * blocks_A
-    embed = np.eye(n)[:, :n_states]
-    right_state = np.kron(a_inv_ones, np.eye(n)) @ (E @ embed)
-    right_input = LinearFractional.constant(h * np.kron(ones, B))
-    right = LinearFractional(
-        right_state.A,
-        right_state.B @ np.hstack([np.eye(n_states), np.zeros((n_states, 1))]),
-        right_state.C,
-        np.hstack([right_state.D, right_input.D]),
-        right_state.index,
+    on_states = stacked(1, embed)
+    right = h * (
+        np.kron(ones, np.eye(n))
+        @ LinearFractional(
+            on_states.A,
+            np.hstack([on_states.B, np.zeros((on_states.size, B.shape[1]))]),
+            on_states.C,
+            np.hstack([on_states.D, B]),
+            on_states.index,
+        )
     )
     select = np.zeros((n_states, 3 * n))
     select[:, 2 * n : 2 * n + n_states] = np.eye(n_states)
-    return select @ (T.inverse() @ right)
+    current = np.hstack([np.eye(n_states), np.zeros((n_states, B.shape[1]))])
+    return select @ (T.inverse() @ right) + LinearFractional.constant(current)
 
 
 def radau_zoh_residual(

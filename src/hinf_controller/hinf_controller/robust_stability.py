@@ -29,9 +29,9 @@ is stable for every ``|delta_i| <= k``. It is bracketed:
   the Radau-sampled LFT model; the report gives that model's measured distance to the ZOH
   model.
 * **Upper bound**: a destabilizing parameter combination actually found on the stack's own
-  ZOH loop (spectral radius >= 1), by a worst-case search: the vertices, a Monte Carlo sample,
-  rays through the worst points, then bisection on the scale with a local maximization of the
-  spectral radius at each scale.
+  ZOH loop (spectral radius >= 1), by a worst-case search: every vertex ray of the box and
+  the rays through the worst of the vertices, axis points and a Monte Carlo sample, then
+  bisection on the scale with a local maximization of the spectral radius at each scale.
 
 The load conductance ``G = 0`` (open circuit) is the stack's model with a 1e9 ohm load
 (:data:`OPEN_CIRCUIT_RESISTANCE`; the spectral radius of case IV moves by 1e-9 from 1e6 to
@@ -53,7 +53,12 @@ import scipy.optimize
 from hinf_controller.config import ControllerConfig
 from hinf_controller.discrete_loop import discrete_closed_loop, discrete_stability
 from hinf_controller.lft import LinearFractional, radau_zoh_residual, sampled_plant_lft
-from hinf_controller.mixed_mu import real_mu_upper_bound, verified_real_mu_bound
+from hinf_controller.mixed_mu import (
+    pack_scalings,
+    real_mu_upper_bound,
+    scaled_top_eigenvalue,
+    unpack_scalings,
+)
 from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
 from inverter_plant.config import parameter_class
@@ -317,75 +322,6 @@ def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[floa
     return float(best), np.clip(best_d - np.median(best_d), -15.0, 15.0)
 
 
-def _blocks(index: np.ndarray) -> list[np.ndarray]:
-    return [np.flatnonzero(index == i) for i in np.unique(index)]
-
-
-def _unpack(p: np.ndarray, blocks, n: int):
-    S = np.zeros((n, n), complex)
-    P = np.zeros((n, n), complex)
-    k = 0
-    for b in blocks:
-        r2 = b.size * b.size
-        where = np.ix_(b, b)
-        S[where] = (p[k : k + r2] + 1j * p[k + r2 : k + 2 * r2]).reshape(b.size, b.size)
-        P[where] = (p[k + 2 * r2 : k + 3 * r2] + 1j * p[k + 3 * r2 : k + 4 * r2]).reshape(
-            b.size, b.size
-        )
-        k += 4 * r2
-    return S, P
-
-
-def _pack(S: np.ndarray, P: np.ndarray, blocks) -> np.ndarray:
-    parts = []
-    for b in blocks:
-        where = np.ix_(b, b)
-        parts += [S[where].real.ravel(), S[where].imag.ravel()]
-        parts += [P[where].real.ravel(), P[where].imag.ravel()]
-    return np.concatenate(parts)
-
-
-def _masked(result, mask):
-    value, gradient, _ = result
-    return value, gradient * mask
-
-
-def _scaled_eigenvalues(M, MH, p, blocks, n, temperature):
-    """Smoothed ``lambda_max(S^-H (M^H D M + j(G M - M^H G)) S^-1)``, its gradient, and the
-    exact ``lambda_max``; ``D = S^H S``, ``G = (P + P^H)/2``, both block-diagonal."""
-    S, P = _unpack(p, blocks, n)
-    G = 0.5 * (P + P.conj().T)
-    X = MH @ (S.conj().T @ S) @ M + 1j * (G @ M - MH @ G)
-    try:
-        S_inv = np.linalg.inv(S)
-        Y = S_inv.conj().T @ X @ S_inv
-        eigenvalues, vectors = np.linalg.eigh(0.5 * (Y + Y.conj().T))
-    except np.linalg.LinAlgError:
-        # A singular scaling is not a bound: a large value sends the line search back.
-        return 1e30, np.zeros_like(p), math.inf
-    if not np.all(np.isfinite(eigenvalues)):
-        return 1e30, np.zeros_like(p), math.inf
-    top = eigenvalues[-1]
-    if temperature > 0:
-        weights = np.exp((eigenvalues - top) / temperature)
-        total = weights.sum()
-        value, weights = top + temperature * math.log(total), weights / total
-    else:
-        value, weights = top, np.eye(n)[-1]
-    grad_S = np.zeros((n, n), complex)
-    grad_P = np.zeros((n, n), complex)
-    for k in np.flatnonzero(weights > 1e-9):
-        w = S_inv @ vectors[:, k]
-        a = M @ w
-        # d lambda = 2 Re sum(C_ij dS_ij) and Re tr(H dP) (see the module notes).
-        C = np.outer(np.conj(S @ a), a) - eigenvalues[k] * np.outer(np.conj(S @ w), w)
-        Z = np.outer(a, np.conj(w))
-        H = 1j * (Z - Z.conj().T)
-        grad_S += weights[k] * 2.0 * np.conj(C)
-        grad_P += weights[k] * np.conj(H.T)
-    return value, _pack(grad_S, grad_P, blocks), top
-
-
 def structured_mu_upper_bound(
     M: np.ndarray,
     index: np.ndarray,
@@ -400,8 +336,9 @@ def structured_mu_upper_bound(
     :func:`hinf_controller.mixed_mu.real_mu_upper_bound`; this one is its starting point and
     the sweep's cheap screen.
 
-    ``beta^2`` is minimized as the largest eigenvalue of ``S^-H M^H D M S^-1`` with
-    ``D = S^H S``, by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (at most
+    ``beta^2`` is minimized as the largest eigenvalue of ``S^-T M^H D M S^-1`` with
+    ``D = S^T S``, ``S`` real block-diagonal (:func:`hinf_controller.mixed_mu.
+    scaled_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (at most
     ``2 iterations`` evaluations: the time budget of one design's analysis, not convergence,
     sets the effort). Any ``D`` reached gives a valid bound; the optimization only tightens it.
 
@@ -420,7 +357,8 @@ def structured_mu_upper_bound(
     -------
     bound : float
     scalings : numpy.ndarray
-        Packed scalings reached, for warm starts.
+        ``S`` reached, packed by :func:`hinf_controller.mixed_mu.pack_scalings` (no ``G``),
+        for warm starts.
 
     Examples
     --------
@@ -431,34 +369,40 @@ def structured_mu_upper_bound(
     n = M.shape[0]
     if n == 0:
         return 0.0, np.zeros(0)
-    blocks = _blocks(index)
     M = np.asarray(M, dtype=complex)
-    MH = M.conj().T
+    index = np.asarray(index)
+    # Real blocks of S (D = S^T S real): the packing's imaginary parts stay at zero.
+    real_part = pack_scalings(np.ones((n, n)), None, index) != 0
+
+    def top(q, temperature=0.0):
+        p = np.zeros(real_part.size)
+        p[real_part] = q
+        value, gradient, exact = scaled_top_eigenvalue(M, p, index, temperature, with_g=False)
+        return value, gradient[real_part], exact
+
     # The diagonal complex-mu scaling, and the warm start when given: the better one first.
     _, d = mu_upper_bound(M)
-    p = _pack(np.diag(np.exp(d)).astype(complex), np.zeros((n, n), complex), blocks)
-    best = _scaled_eigenvalues(M, MH, p, blocks, n, 0.0)[2]
-    if start is not None and start.size == p.size:
-        warm = _scaled_eigenvalues(M, MH, start, blocks, n, 0.0)[2]
+    p = pack_scalings(np.diag(np.exp(d)), None, index)[real_part]
+    best = top(p)[2]
+    if start is not None and start.size == real_part.size:
+        warm = top(start[real_part])[2]
         if warm < best:
-            p, best = start, warm
+            p, best = start[real_part], warm
     best_p = p
-    # The G part of the packing is held at zero (its gradient masked).
-    mask = _pack(np.ones((n, n)), np.zeros((n, n)), blocks).real
-    for relative in (0.01,):
-        temperature = relative * max(abs(best), 1e-12)
-        result = scipy.optimize.minimize(
-            lambda q, t=temperature: _masked(_scaled_eigenvalues(M, MH, q, blocks, n, t), mask),
-            p,
-            jac=True,
-            method="L-BFGS-B",
-            options={"maxiter": iterations, "maxfun": 2 * iterations},
-        )
-        p = result.x
-        exact = _scaled_eigenvalues(M, MH, p, blocks, n, 0.0)[2]
-        if exact < best:
-            best, best_p = exact, p
-    return math.sqrt(max(best, 0.0)), best_p
+    temperature = 0.01 * max(abs(best), 1e-12)
+    result = scipy.optimize.minimize(
+        lambda q: top(q, temperature)[:2],
+        p,
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": iterations, "maxfun": 2 * iterations},
+    )
+    exact = top(result.x)[2]
+    if exact < best:
+        best, best_p = exact, result.x
+    packed = np.zeros(real_part.size)
+    packed[real_part] = best_p
+    return math.sqrt(max(best, 0.0)), packed
 
 
 @dataclass(frozen=True)
@@ -559,10 +503,14 @@ def mu_sweep(
     never above the complex one, so the points are taken in descending complex bound, and a
     point whose complex bound is at most the largest real bound found so far is skipped (its
     real bound is its complex one, no larger than that maximum); a point is first tried with
-    the scalings of the points already solved (one eigenvalue problem each) and solved only if
-    none proves it below the maximum. The result is the grid maximum of the real bound, to
-    `rtol`. The two neighbours of the real peak are then bisected twice (4 more points).
-    Real systems give the same bounds at ``-theta``. Certified at the points evaluated only.
+    the scalings of the 8 nearest points already solved and its own complex scaling (one
+    eigenvalue problem each), then a local optimization from the best of them, and the LMIs
+    only decide what these leave open (most points: one program at the running maximum). The
+    two neighbours of the real peak are then bisected twice (4 more points). At the end the
+    largest value is bisected to `rtol`, or shown within `rtol` of a bisected one, until it
+    is: every value is a verified upper bound, so the peak is never below the grid maximum of
+    the optimal D-G bound and at most about ``2 rtol`` above it. Real systems give the same
+    bounds at ``-theta``. Certified at the points evaluated only.
     """
     A0, Bw, Cq, Dqw, index = loop.mu_interconnection(delay)
     size = index.size
@@ -619,23 +567,27 @@ def mu_sweep(
     # Real bound: descending complex bound, screened by the largest real bound so far.
     real_values = complex_values.copy()
     proofs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    bisected: set[float] = set()  # angles whose bound is bisected to rtol
     best = 0.0
 
     def real_bound(angle: float, complex_value: float) -> float:
         nonlocal best, solves
         if complex_value <= best:
             return complex_value
-        M = matrix(angle)
-        # The scalings of the nearest solved angles, verified here, often prove enough.
-        upper = complex_value
-        for near in sorted(proofs, key=lambda a: abs(a - angle))[:2]:
-            upper = min(upper, verified_real_mu_bound(M, *proofs[near]))
-            if upper <= best:
-                return upper
-        result = real_mu_upper_bound(M, index, upper=upper, below=best, rtol=rtol)
+        # The nearest solved angles' scalings (verified here: often enough to stay below the
+        # maximum), then this angle's complex scaling (G = 0), as starts.
+        tried = [proofs[a] for a in sorted(proofs, key=lambda a: abs(a - angle))[:8]]
+        if angle in starts:
+            S = unpack_scalings(starts[angle], index, with_g=False)[0]
+            tried.append((S.conj().T @ S, np.zeros_like(S)))
+        result = real_mu_upper_bound(
+            matrix(angle), index, upper=complex_value, below=best, rtol=rtol, starts=tried
+        )
         solves += result.solves
         if result.D.size:
             proofs[angle] = (result.D, result.G)
+        if result.bound - result.low <= rtol * result.bound * (1 + 1e-9):
+            bisected.add(angle)
         best = max(best, result.bound)
         return result.bound
 
@@ -669,7 +621,33 @@ def mu_sweep(
     complex_values = np.concatenate([complex_values, refined_complex])
     order = np.argsort(theta)
     theta, real_values, complex_values = theta[order], real_values[order], complex_values[order]
-    peak_at = int(np.argmax(real_values))
+    # A point that stopped below the running maximum (within rtol of it) may top the grid at
+    # the end, when that maximum was a value that stopped early too: until the largest value
+    # is bisected or within rtol of the largest bisected one, its point is solved again
+    # against that one (a bisection if it has none).
+    settled = set(bisected)
+    while True:
+        peak_at = int(np.argmax(real_values))
+        angle = float(theta[peak_at])
+        if angle in settled or real_values[peak_at] <= 0:
+            break
+        settled.add(angle)
+        floor = max(
+            (v for a, v in zip(theta, real_values, strict=True) if float(a) in bisected),
+            default=None,
+        )
+        result = real_mu_upper_bound(
+            matrix(angle),
+            index,
+            upper=real_values[peak_at],
+            below=floor,
+            rtol=rtol,
+            starts=[proofs[angle]] if angle in proofs else [],
+        )
+        solves += result.solves
+        if result.bound - result.low <= rtol * result.bound * (1 + 1e-9):
+            bisected.add(angle)
+        real_values[peak_at] = min(real_values[peak_at], result.bound)
     return MuSweep(
         theta=theta,
         mu=real_values,
@@ -735,6 +713,13 @@ def worst_case_search(
 ) -> WorstCase:
     """Smallest scale at which a destabilizing point is found, with the point.
 
+    The rays from the centre through every vertex of the box and through the `n_rays` worst
+    starting points (the centre, vertices and axis points at scale 1, and `samples`) are
+    scanned (40 steps to the largest scale) and their first unstable step bisected; from the
+    smallest crossing found, a bisection on the scale with a local maximization of the
+    spectral radius in each box looks for a smaller one. Each evaluation is one eigenvalue
+    problem of the sampled loop.
+
     Parameters
     ----------
     loop : SampledLoop
@@ -775,12 +760,12 @@ def worst_case_search(
     scores = np.array([radius(point) for point in starts])
     best_found: np.ndarray | None = None
     best_scale = math.inf
-    # Rays from the origin through the worst points: scan, then bisect the crossing.
-    for k in np.argsort(-scores)[:n_rays]:
-        direction = starts[k] / np.max(np.abs(starts[k]))
-        ladder = np.linspace(0.0, min(limit, best_scale), 41)[1:]
+
+    def first_crossing(direction: np.ndarray) -> None:
+        # Scan the ray (max |delta_i| = t), then bisect the first unstable step.
+        nonlocal best_found, best_scale
         previous = 0.0
-        for t in ladder:
+        for t in np.linspace(0.0, min(limit, best_scale), 41)[1:]:
             if radius(t * direction) >= 1.0:
                 low, high = previous, t
                 while high - low > tolerance * high:
@@ -791,8 +776,16 @@ def worst_case_search(
                         low = middle
                 if high < best_scale:
                     best_scale, best_found = high, high * direction
-                break
+                return
             previous = t
+
+    # Every vertex ray of the box (where a monotone parameter's worst case lies, and where
+    # the local maximization below cannot reach from an inside start), then the rays through
+    # the worst points.
+    for vertex in _box_points(n, 1.0)[1 : 1 + 2**n]:
+        first_crossing(vertex)
+    for k in np.argsort(-scores)[:n_rays]:
+        first_crossing(starts[k] / np.max(np.abs(starts[k])))
 
     def box_maximum(scale: float, start: np.ndarray) -> tuple[float, np.ndarray]:
         result = scipy.optimize.minimize(
