@@ -4,8 +4,9 @@ Designs the experiment's controller once (not counted in the analysis), then run
 :func:`hinf_controller.robust_stability.analyze_robustness` ``--repeat`` times and prints the
 total, its CPU time and the stages (mu sweep with its CPU time and LMI solves, worst-case
 search with the Monte Carlo, worst-case performance) of each run, with the margin bracket
-found. The target is 30 s per analysis on
-this machine. Run: ``.venv/bin/python benchmarks/bench_robust_analysis.py [NAME] [--repeat N]``.
+found and the load averages before and after it (the machine is shared: wall time follows the
+load). The target is 30 s per analysis on this machine. Run:
+``.venv/bin/python benchmarks/bench_robust_analysis.py [NAME] [--repeat N]``.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ def main() -> None:
     for run in range(args.repeat):
         # The well-posedness bound is cached per set: cleared so every run pays it.
         robust_stability._well_posedness_bounds.cache_clear()
+        load_before = os.getloadavg()[0]
         cpu = time.process_time()
         result = analyze_robustness(experiment.controller, design.discrete, n_samples=args.samples)
         cpu = time.process_time() - cpu
@@ -47,7 +49,8 @@ def main() -> None:
             f"{stages['search_and_monte_carlo']:.1f} s, performance "
             f"{result['seconds']['performance']:.1f} s); margin "
             f"[{result['margin_lower']:.4g}, {result['margin_upper']}] (complex bound: "
-            f"{result['margin_lower_complex']:.4g})"
+            f"{result['margin_lower_complex']:.4g}); load average {load_before:.1f} -> "
+            f"{os.getloadavg()[0]:.1f}"
         )
 
 

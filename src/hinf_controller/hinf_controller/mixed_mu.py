@@ -470,7 +470,7 @@ def local_scalings(
     index: np.ndarray,
     D: np.ndarray,
     G: np.ndarray,
-    iterations: int = 60,
+    iterations: int = 30,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(D, G)`` lowering ``beta^2 = lambda_max(M^H D M + j(G M - M^H G), D)`` from a start.
 
