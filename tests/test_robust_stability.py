@@ -28,6 +28,8 @@ from hinf_controller.robust_stability import (
     structured_mu_upper_bound,
     worst_case_search,
 )
+from inverter_plant.discrete_plant import DiscretePlant
+from inverter_plant.models import make_plant
 from scenario_runner.experiment import load_experiment
 
 L0, R0, TS = 2e-3, 0.2, 2e-4  # the L filter's defaults, 5 kHz
@@ -226,6 +228,12 @@ def test_case_iv_is_unstable_at_open_circuit_inside_the_default_set(case_iv):
     assert loop.spectral_radius(open_circuit, 1) > 1.01
     assert loop.stack_spectral_radius(open_circuit, 1) == pytest.approx(
         loop.spectral_radius(open_circuit, 1), rel=1e-12
+    )
+    # G = 0 is the models' exact open circuit, sampled as the stack's plant samples it.
+    model = make_plant("grid_forming", loop.config.parameters, loop.formulation, 0.0)
+    plant = DiscretePlant(model, loop.sample_time)
+    np.testing.assert_allclose(
+        loop.sampled_plant(open_circuit), np.hstack([plant.Ad, plant.Bd[:, :1]]), atol=1e-15
     )
     worst = worst_case_search(loop, 1)
     assert worst.unstable and worst.scale < 1.0

@@ -26,8 +26,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from inverter_plant.discrete_plant import zoh_discretize
-
 __all__ = [
     "LinearFractional",
     "descriptor_plant",
@@ -373,17 +371,18 @@ def radau_zoh_residual(
 ) -> float:
     """Largest ``||[Phi, Gamma]_radau - [Phi, Gamma]_zoh||_2 / ||[Phi, Gamma]_zoh||_2``.
 
-    The ZOH side is the stack's plant model (:func:`inverter_plant.models.make_plant`), so this
-    measures how far the LFT's model is from the simulated one; points with an open circuit
-    use a 1e9 ohm load, as :mod:`hinf_controller.robust_stability` does.
+    The ZOH side is the stack's plant model (:func:`inverter_plant.models.make_plant`),
+    sampled as the stack samples it (an open circuit exactly), so this measures how far the
+    LFT's model is from the simulated one.
     """
-    from hinf_controller.robust_stability import continuous_loop_matrices
+    from hinf_controller.robust_stability import plant_model_at, zoh_plant
 
     worst = 0.0
     for values in points:
         E, A, B, n_states = descriptor_plant(kind, values, formulation)
         radau = radau_sampled_plant(E, A, B, n_states, sample_time)
-        Ac, Bc = continuous_loop_matrices(kind, values, formulation)
-        zoh = np.hstack(zoh_discretize(Ac, Bc, sample_time))
+        model = plant_model_at(kind, values, formulation)
+        sampled = zoh_plant(model, sample_time)
+        zoh = np.hstack([sampled.A, sampled.B[:, : model.n_control]])
         worst = max(worst, float(np.linalg.norm(radau - zoh, 2) / np.linalg.norm(zoh, 2)))
     return worst

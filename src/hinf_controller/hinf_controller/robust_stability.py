@@ -33,9 +33,8 @@ is stable for every ``|delta_i| <= k``. It is bracketed:
   the rays through the worst of the vertices, axis points and a Monte Carlo sample, then
   bisection on the scale with a local maximization of the spectral radius at each scale.
 
-The load conductance ``G = 0`` (open circuit) is the stack's model with a 1e9 ohm load
-(:data:`OPEN_CIRCUIT_RESISTANCE`; the spectral radius of case IV moves by 1e-9 from 1e6 to
-1e12 ohm).
+The load conductance ``G = 0`` (open circuit) is the models' exact open circuit, sampled as
+the stack's plant samples it (the load branch's current an instantaneous state).
 """
 
 from __future__ import annotations
@@ -63,16 +62,16 @@ from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_
 from hinf_controller.operating_set import OperatingSet, UncertainParameter
 from inverter_plant.computation_delay import ComputationDelay
 from inverter_plant.config import parameter_class
-from inverter_plant.discrete_plant import zoh_discretize
+from inverter_plant.discrete_plant import settle_instantaneous_states, zoh_discretize
 from inverter_plant.models import make_plant
 from inverter_plant.serialization import json_safe
 
 __all__ = [
-    "OPEN_CIRCUIT_RESISTANCE",
     "SampledLoop",
     "MuSweep",
     "WorstCase",
-    "continuous_loop_matrices",
+    "plant_model_at",
+    "zoh_plant",
     "mu_upper_bound",
     "structured_mu_upper_bound",
     "mu_sweep",
@@ -87,33 +86,23 @@ __all__ = [
     "well_posedness_search",
 ]
 
-#: Load resistance (ohm) standing for an open circuit (conductance 0) in the stack's model.
-OPEN_CIRCUIT_RESISTANCE = 1e9
 
-
-def _plant_parameters(kind: str, values: Mapping[str, float]):
-    """The stack's parameter object at physical values (``load_conductance`` -> resistance)."""
+def plant_model_at(kind: str, values: Mapping[str, float], formulation: str = "physical"):
+    """The stack's plant model at physical values; ``load_conductance`` (S) is passed as it
+    is, so 0 is the models' exact open circuit (:func:`inverter_plant.models.
+    grid_forming_plant`)."""
     cls = parameter_class(kind)
     mapping = {k: v for k, v in values.items() if k in cls.parameter_names()}
-    if "load_conductance" in values:
-        conductance = values["load_conductance"]
-        if conductance < 0:
-            raise ValueError(f"load_conductance must be >= 0, got {conductance}")
-        mapping["load_resistance"] = (
-            OPEN_CIRCUIT_RESISTANCE
-            if conductance <= 1.0 / OPEN_CIRCUIT_RESISTANCE
-            else 1.0 / conductance
-        )
-    return cls.from_mapping(mapping)
+    return make_plant(kind, cls.from_mapping(mapping), formulation, values.get("load_conductance"))
 
 
-def continuous_loop_matrices(
-    kind: str, values: Mapping[str, float], formulation: str = "physical"
-) -> tuple[np.ndarray, np.ndarray]:
-    """``A`` and the control column of ``B`` of the stack's plant model at physical values."""
-    model = make_plant(kind, _plant_parameters(kind, values), formulation)
-    n_controls = model.n_control
-    return np.asarray(model.system.A), np.asarray(model.system.B)[:, :n_controls]
+def zoh_plant(model, sample_time: float) -> ct.StateSpace:
+    """The model ZOH-sampled as the stack's plant samples it: an instantaneous state (the
+    open-circuit load branch's current) ends every interval at its combination of the held
+    inputs (:func:`inverter_plant.discrete_plant.settle_instantaneous_states`)."""
+    sys = model.system
+    ad, bd = settle_instantaneous_states(model, *zoh_discretize(sys.A, sys.B, sample_time))
+    return ct.ss(ad, bd, sys.C, sys.D, sample_time)
 
 
 @dataclass
@@ -215,8 +204,9 @@ class SampledLoop:
 
     def sampled_plant(self, delta: Sequence[float]) -> np.ndarray:
         """``[Phi, Gamma]`` of the stack's plant model, ZOH-sampled, at ``delta``."""
-        A, B = continuous_loop_matrices(self.kind, self.values(delta), self.formulation)
-        return np.hstack(zoh_discretize(A, B, self.sample_time))
+        model = plant_model_at(self.kind, self.values(delta), self.formulation)
+        sampled = zoh_plant(model, self.sample_time)
+        return np.hstack([sampled.A, sampled.B[:, : model.n_control]])
 
     def closed_loop_matrix(self, delta: Sequence[float], delay: int) -> np.ndarray:
         """State matrix of the discrete loop at ``delta`` (ZOH plant)."""
@@ -228,15 +218,14 @@ class SampledLoop:
         return float(np.max(np.abs(np.linalg.eigvals(self.closed_loop_matrix(delta, delay)))))
 
     def stack_spectral_radius(self, delta: Sequence[float], delay: int) -> float:
-        """The same through the stack's own check (``control.c2d`` + ``discrete_stability``)."""
-        config = self.config.replace(
-            plant_parameters=_plant_parameters(self.kind, self.values(delta)).as_dict()
-        )
-        model = config.plant_model()
+        """The same through the stack's own check (``control.c2d`` + ``discrete_stability``;
+        an open circuit's instantaneous state settled as the stack's plant does)."""
+        model = plant_model_at(self.kind, self.values(delta), self.formulation)
         n_u, n_meas = model.n_control, model.n_measurements
+        sampled = ct.c2d(model.system, self.sample_time, "zoh")
+        ad, bd = settle_instantaneous_states(model, np.array(sampled.A), np.array(sampled.B))
         sys = model.system
-        plant = ct.ss(sys.A, sys.B[:, :n_u], sys.C[:n_meas], sys.D[:n_meas, :n_u])
-        plant_d = ct.c2d(plant, self.sample_time, "zoh")
+        plant_d = ct.ss(ad, bd[:, :n_u], sys.C[:n_meas], sys.D[:n_meas, :n_u], self.sample_time)
         return float(discrete_stability(plant_d, self.controller, delay)[1])
 
     # --- the LFT ---------------------------------------------------------------------------
@@ -889,10 +878,8 @@ def monte_carlo(
 
 def _loop_systems(loop: SampledLoop, delta, delay: int):
     """Discrete plant (control + exogenous inputs) and the controller, at ``delta``."""
-    parameters = _plant_parameters(loop.kind, loop.values(delta))
-    model = make_plant(loop.kind, parameters, loop.formulation)
-    plant_d = ct.c2d(model.system, loop.sample_time, "zoh")
-    return model, plant_d
+    model = plant_model_at(loop.kind, loop.values(delta), loop.formulation)
+    return model, zoh_plant(model, loop.sample_time)
 
 
 def disk_margins_at_input(loop: SampledLoop, delta, delay: int) -> dict:
