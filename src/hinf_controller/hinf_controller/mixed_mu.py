@@ -186,7 +186,7 @@ class _Program:
         self.skew = self.skew.reshape(self.plain.shape[0], len(self.g_basis))
         self.identity = vector(np.eye(n, dtype=complex))
         # D - I >= 0 block by block (small cones): rows of each parameter.
-        self.blocks = [np.flatnonzero(index == i) for i in np.unique(index)]
+        self.blocks = parameter_blocks(index)
         self.floor = [
             np.array([vector(H[np.ix_(rows, rows)]) for H in self.d_basis]).T
             for rows in self.blocks
