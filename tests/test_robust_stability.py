@@ -28,6 +28,8 @@ from hinf_controller.robust_stability import (
     structured_mu_upper_bound,
     worst_case_search,
 )
+from inverter_plant.discrete_plant import DiscretePlant
+from inverter_plant.models import make_plant
 from scenario_runner.experiment import load_experiment
 
 L0, R0, TS = 2e-3, 0.2, 2e-4  # the L filter's defaults, 5 kHz
@@ -102,6 +104,12 @@ def test_plant_lft_is_the_radau_step_and_close_to_the_zoh_plant(kind):
         direct = radau_sampled_plant(E, A, B, n_states, loop.sample_time)
         np.testing.assert_allclose(lft.evaluate(delta), direct, rtol=1e-9, atol=1e-12)
         points.append(values)
+    # Each inductance and capacitance enters once per Radau stage (3 rows of Delta), each
+    # resistance once per stage and once on the right side (A on the states), the
+    # grid-forming load (quadratic in delta) twice a stage and not on the right side (it acts
+    # on v_L, an algebraic variable).
+    expected = {"l_filter": 3 + 4, "lcl_grid_following": 9 + 8, "grid_forming": 9 + 8 + 6}[kind]
+    assert lft.size == expected
     # Away from the stiff open-circuit load branch the Radau step (order 5) is close to the
     # ZOH plant: measured 3.3e-5 for the LCL (its resonance at up to 0.9 rad per sample).
     if kind != "grid_forming":
@@ -220,6 +228,12 @@ def test_case_iv_is_unstable_at_open_circuit_inside_the_default_set(case_iv):
     assert loop.spectral_radius(open_circuit, 1) > 1.01
     assert loop.stack_spectral_radius(open_circuit, 1) == pytest.approx(
         loop.spectral_radius(open_circuit, 1), rel=1e-12
+    )
+    # G = 0 is the models' exact open circuit, sampled as the stack's plant samples it.
+    model = make_plant("grid_forming", loop.config.parameters, loop.formulation, 0.0)
+    plant = DiscretePlant(model, loop.sample_time)
+    np.testing.assert_allclose(
+        loop.sampled_plant(open_circuit), np.hstack([plant.Ad, plant.Bd[:, :1]]), atol=1e-15
     )
     worst = worst_case_search(loop, 1)
     assert worst.unstable and worst.scale < 1.0
