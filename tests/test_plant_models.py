@@ -294,7 +294,7 @@ def test_discrete_plant_refuses_measurements_that_see_the_control_input():
     model = l_filter_plant(LFilterParameters())
     peeking = PlantModel(
         name="peeking",
-        system=model.system,
+        matrices=model.matrices,
         control_inputs=model.control_inputs,
         exogenous_inputs=model.exogenous_inputs,
         measurements=("i_err", "i", "v_inv"),  # v_inv is the control input itself

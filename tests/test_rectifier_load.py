@@ -5,14 +5,18 @@ from __future__ import annotations
 import copy
 import math
 
-import control
 import numpy as np
 import pytest
 import scipy.optimize
 
 from hinf_controller.design import design_controller
 from inverter_plant.implementation import PlantImplementation
-from inverter_plant.models import PlantModel, grid_forming_plant, lcl_grid_following_plant
+from inverter_plant.models import (
+    LabelledSystem,
+    PlantModel,
+    grid_forming_plant,
+    lcl_grid_following_plant,
+)
 from inverter_plant.parameters import LclParameters
 from inverter_plant.rectifier_load import (
     RectifierLoad,
@@ -34,14 +38,14 @@ FREQUENCY = 60.0
 def stiff_source() -> PlantModel:
     """A node held at the control input through 1 mohm (a 1 us time constant on 1 mF)."""
     r, c = 1e-3, 1e-3
-    system = control.ss(
+    system = LabelledSystem(
         [[-1 / (r * c)]],
         [[1 / (r * c), 0.0]],
         [[1.0]],
         [[0.0, 0.0]],
-        states=["v"],
-        inputs=["v_src", "unused"],
-        outputs=["v"],
+        ["v"],
+        ["v_src", "unused"],
+        ["v"],
     )
     return PlantModel("stiff_source", system, ("v_src",), ("unused",), ("v",))
 

@@ -29,10 +29,17 @@ from hinf_controller.discrete_synthesis import (
 )
 from hinf_controller.discretization import DiscretizationReport, discretize_controller
 from hinf_controller.generalized_plant import build_generalized_plant
-from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
+from hinf_controller.guard import (
+    ComputationFailed,
+    ComputationTimeout,
+    call_with_timeout,
+    register_statespace_pickling,
+)
 from hinf_controller.icov import IcovAnalysis, analyze_icov
 from hinf_controller.synthesis import SynthesisOptions, SynthesisResult, synthesize
 from inverter_plant.serialization import json_safe
+
+register_statespace_pickling()  # designs are cached and sent between processes
 
 
 class DesignError(RuntimeError):

@@ -22,34 +22,50 @@ from __future__ import annotations
 import copyreg
 import multiprocessing
 import os
+import sys
 import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import control
-
 
 def _rebuild_statespace(A, B, C, D, dt, inputs, outputs, states, name):
+    import control
+
+    register_statespace_pickling()  # this process may pass it on (a dask worker's result)
     return control.ss(A, B, C, D, dt, inputs=inputs, outputs=outputs, states=states, name=name)
 
 
-def _reduce_statespace(sys: control.StateSpace):
+def _reduce_statespace(system):
     return _rebuild_statespace, (
-        sys.A,
-        sys.B,
-        sys.C,
-        sys.D,
-        sys.dt,
-        sys.input_labels,
-        sys.output_labels,
-        sys.state_labels,
-        sys.name,
+        system.A,
+        system.B,
+        system.C,
+        system.D,
+        system.dt,
+        system.input_labels,
+        system.output_labels,
+        system.state_labels,
+        system.name,
     )
 
 
-# python-control's StateSpace holds lambdas and does not pickle; results crossing the process
-# boundary carry state-space systems, so they travel as their matrices and signal names.
-copyreg.pickle(control.StateSpace, _reduce_statespace)
+def register_statespace_pickling() -> None:
+    """Let ``control.StateSpace`` pickle (imports python-control; idempotent).
+
+    python-control's StateSpace holds lambdas and does not pickle; results crossing the
+    process boundary carry state-space systems, so they travel as their matrices and signal
+    names. Registered when python-control is loaded before this module, in every child, when
+    a system is rebuilt, before a call is sent, and by the modules that make systems
+    (:mod:`hinf_controller.design`); this module itself does not import python-control, so
+    a process that only starts children (the scenario node) does not load it.
+    """
+    import control
+
+    copyreg.pickle(control.StateSpace, _reduce_statespace)
+
+
+if "control" in sys.modules:
+    register_statespace_pickling()
 
 
 #: What every child starts with (the forkserver imports them once).
@@ -72,6 +88,7 @@ def _serve(connection, niceness: int = 0) -> None:
     """The child: run the calls that arrive until told to stop or the caller has gone."""
     if niceness > os.getpriority(os.PRIO_PROCESS, 0):  # raising it needs no privilege
         os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    register_statespace_pickling()  # python-control is preloaded here
     while True:
         try:
             message = connection.recv()
@@ -172,6 +189,8 @@ class GuardedProcess:
         if self._process is None or not self._process.is_alive():
             self.kill()
             self._start(function)
+        if "control" in sys.modules:  # the arguments may hold systems
+            register_statespace_pickling()
         try:
             self._connection.send((function, args, kwargs or {}))
         except (BrokenPipeError, EOFError, OSError) as exc:

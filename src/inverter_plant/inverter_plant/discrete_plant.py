@@ -76,7 +76,7 @@ def settle_instantaneous_states(
     ----------
     model : PlantModel
     ad, bd : numpy.ndarray
-        ZOH matrices of ``model.system``.
+        ZOH matrices of ``model.matrices``.
 
     Returns
     -------
@@ -161,7 +161,7 @@ class DiscretePlant:
                 f"sample_time must be a positive finite number in s, got {sample_time!r}"
             )
         delay = ComputationDelay(computation_delay_samples, model.n_control)
-        system = model.system
+        system = model.matrices
         n_control = model.n_control
         n_meas = model.n_measurements
         feedthrough = np.asarray(system.D, dtype=float)

@@ -1,7 +1,9 @@
 """Continuous-time state-space models of the single-phase inverter plants.
 
-Three plants from the paper, each returned as a `PlantModel` that wraps a continuous
-`control.StateSpace` with named states, inputs and outputs:
+Three plants from the paper, each returned as a `PlantModel` that holds a continuous system
+with named states, inputs and outputs (`LabelledSystem`: its matrices and names, so that
+validating an experiment and simulating the plant need no python-control; the model's
+`control.StateSpace` is made from them when first asked for):
 
 * `l_filter_plant`: DC current control of an L filter,
   ``L di/dt = v_inv - v_ac - R i``;
@@ -33,6 +35,7 @@ if TYPE_CHECKING:
 __all__ = [
     "PLANT_KINDS",
     "FORMULATIONS",
+    "LabelledSystem",
     "PlantModel",
     "l_filter_plant",
     "lcl_grid_following_plant",
@@ -47,6 +50,76 @@ PLANT_KINDS: tuple[str, ...] = ("l_filter", "lcl_grid_following", "grid_forming"
 FORMULATIONS: tuple[str, ...] = ("physical", "paper")
 
 
+@dataclass(frozen=True, eq=False)
+class LabelledSystem:
+    """A continuous-time state-space system as its matrices and signal names.
+
+    Parameters
+    ----------
+    A, B, C, D : numpy.ndarray
+        ``dx/dt = A x + B u``, ``y = C x + D u``.
+    states, inputs, outputs : tuple of str
+        The names of ``x``, ``u`` and ``y``, in order.
+    name : str
+
+    Raises
+    ------
+    ValueError
+        If the shapes do not agree with each other and with the names.
+
+    Examples
+    --------
+    >>> system = LabelledSystem([[-1.0]], [[1.0]], [[1.0]], [[0.0]], ("x",), ("u",), ("y",))
+    >>> system.statespace().dcgain()
+    np.float64(1.0)
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        for label in ("A", "B", "C", "D"):
+            matrix = np.array(getattr(self, label), dtype=float, ndmin=2)
+            matrix.setflags(write=False)  # shared by every user of the model
+            object.__setattr__(self, label, matrix)
+        for label in ("states", "inputs", "outputs"):
+            object.__setattr__(self, label, tuple(getattr(self, label)))
+        n, m, p = len(self.states), len(self.inputs), len(self.outputs)
+        shapes = {"A": (n, n), "B": (n, m), "C": (p, n), "D": (p, m)}
+        for label, shape in shapes.items():
+            if getattr(self, label).shape != shape:
+                raise ValueError(
+                    f"{self.name or 'system'}: {label} is {getattr(self, label).shape}, "
+                    f"expected {shape} for {n} states, {m} inputs and {p} outputs"
+                )
+
+    @property
+    def nstates(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    def statespace(self) -> control.StateSpace:
+        """The python-control system (imports python-control)."""
+        import control
+
+        return control.ss(
+            self.A,
+            self.B,
+            self.C,
+            self.D,
+            states=list(self.states),
+            inputs=list(self.inputs),
+            outputs=list(self.outputs),
+            name=self.name or None,
+        )
+
+
 # eq=False: StateSpace compares by identity, so a generated __eq__ would only pretend to
 # compare models.
 @dataclass(frozen=True, eq=False)
@@ -57,9 +130,10 @@ class PlantModel:
     ----------
     name : str
         Short identifier of the plant, e.g. ``"grid_forming"``.
-    system : control.StateSpace
-        Continuous-time system (``dt == 0``) with named states, inputs and outputs. Its inputs
-        are ``control_inputs + exogenous_inputs``; its outputs start with `measurements`.
+    matrices : LabelledSystem
+        The continuous-time system with named states, inputs and outputs. Its inputs are
+        ``control_inputs + exogenous_inputs``; its outputs start with `measurements`. The
+        model's `system` is its `control.StateSpace`, made when first used.
     control_inputs : tuple of str
         Inputs set by the controller.
     exogenous_inputs : tuple of str
@@ -96,7 +170,7 @@ class PlantModel:
     """
 
     name: str
-    system: control.StateSpace
+    matrices: LabelledSystem
     control_inputs: tuple[str, ...]
     exogenous_inputs: tuple[str, ...]
     measurements: tuple[str, ...]
@@ -106,10 +180,8 @@ class PlantModel:
     instantaneous_states: tuple[tuple[str, tuple[float, ...]], ...] = ()
 
     def __post_init__(self) -> None:
-        import control  # here, not at import: validating an experiment file needs no model
-
-        if not isinstance(self.system, control.StateSpace) or not self.system.isctime(strict=True):
-            raise ValueError(f"{self.name}: system must be a continuous-time control.StateSpace")
+        if not isinstance(self.matrices, LabelledSystem):
+            raise ValueError(f"{self.name}: matrices must be a LabelledSystem")
         for role in (
             "control_inputs",
             "exogenous_inputs",
@@ -119,12 +191,12 @@ class PlantModel:
         ):
             object.__setattr__(self, role, tuple(getattr(self, role)))
         inputs = self.control_inputs + self.exogenous_inputs
-        if tuple(self.system.input_labels) != inputs:
+        if self.matrices.inputs != inputs:
             raise ValueError(
-                f"{self.name}: system inputs {self.system.input_labels} must be control_inputs "
+                f"{self.name}: system inputs {list(self.matrices.inputs)} must be control_inputs "
                 f"+ exogenous_inputs {list(inputs)}"
             )
-        outputs = tuple(self.system.output_labels)
+        outputs = self.matrices.outputs
         if outputs[: len(self.measurements)] != self.measurements:
             raise ValueError(
                 f"{self.name}: system outputs {list(outputs)} must start with the measurements "
@@ -138,8 +210,8 @@ class PlantModel:
             raise ValueError(
                 f"{self.name}: formulation must be one of {FORMULATIONS}, got {self.formulation!r}"
             )
-        states = tuple(self.system.state_labels)
-        a, b = np.asarray(self.system.A), np.asarray(self.system.B)
+        states = self.matrices.states
+        a, b = self.matrices.A, self.matrices.B
         for name, coefficients in self.instantaneous_states:
             if name not in states or len(coefficients) != len(inputs):
                 raise ValueError(
@@ -153,10 +225,15 @@ class PlantModel:
                     "(zero row and column of A, zero row of B) and not follow the control"
                 )
 
+    @functools.cached_property
+    def system(self) -> control.StateSpace:
+        """The continuous-time `control.StateSpace` (python-control is imported here)."""
+        return self.matrices.statespace()
+
     @property
     def n_states(self) -> int:
         """Number of states."""
-        return self.system.nstates
+        return self.matrices.nstates
 
     @property
     def n_control(self) -> int:
@@ -176,17 +253,17 @@ class PlantModel:
     @property
     def state_names(self) -> tuple[str, ...]:
         """State names in state-vector order."""
-        return tuple(self.system.state_labels)
+        return self.matrices.states
 
     @property
     def input_names(self) -> tuple[str, ...]:
         """All input names: ``control_inputs + exogenous_inputs``."""
-        return tuple(self.system.input_labels)
+        return self.matrices.inputs
 
     @property
     def output_names(self) -> tuple[str, ...]:
         """All output names; the measurements come first."""
-        return tuple(self.system.output_labels)
+        return self.matrices.outputs
 
     @functools.cached_property
     def _output_positions(self) -> dict[str, int]:
@@ -305,21 +382,12 @@ def l_filter_plant(params: LFilterParameters) -> PlantModel:
     # Outputs: i_err = i_ref - i, i, v_inv.
     c = np.array([[-1.0], [1.0], [0.0]])
     d = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-    import control
-
-    system = control.ss(
-        a,
-        b,
-        c,
-        d,
-        states=["i"],
-        inputs=["v_inv", "i_ref", "v_ac"],
-        outputs=["i_err", "i", "v_inv"],
-        name="l_filter",
+    system = LabelledSystem(
+        a, b, c, d, ["i"], ["v_inv", "i_ref", "v_ac"], ["i_err", "i", "v_inv"], "l_filter"
     )
     return PlantModel(
         name="l_filter",
-        system=system,
+        matrices=system,
         control_inputs=("v_inv",),
         exogenous_inputs=("i_ref", "v_ac"),
         measurements=("i_err",),
@@ -394,21 +462,19 @@ def lcl_grid_following_plant(params: LclParameters) -> PlantModel:
     d = np.zeros((5, 3))
     d[0, 1] = 1.0  # i_err includes i_ref
     d[4, 0] = 1.0  # v_inv passes straight through
-    import control
-
-    system = control.ss(
+    system = LabelledSystem(
         a,
         b,
         c,
         d,
-        states=["i_inv", "v_c", "i_g"],
-        inputs=["v_inv", "i_ref", "v_g"],
-        outputs=["i_err", "i_inv", "v_c", "i_g", "v_inv"],
-        name="lcl_grid_following",
+        ["i_inv", "v_c", "i_g"],
+        ["v_inv", "i_ref", "v_g"],
+        ["i_err", "i_inv", "v_c", "i_g", "v_inv"],
+        "lcl_grid_following",
     )
     return PlantModel(
         name="lcl_grid_following",
-        system=system,
+        matrices=system,
         control_inputs=("v_inv",),
         exogenous_inputs=("i_ref", "v_g"),
         measurements=("i_err",),
@@ -563,21 +629,19 @@ def _grid_forming_model(
     d[0, 1] = 1.0  # v_err includes v_ref
     d[4, 0] = 1.0  # v_inv contains the control input in both formulations
     control_input = "u" if paper else "v_inv"
-    import control
-
-    system = control.ss(
+    system = LabelledSystem(
         a,
         b,
         c,
         d,
-        states=["i_inv", "i", "v"],
-        inputs=[control_input, "v_ref", "i_d"],
-        outputs=["v_err", "i", "i_inv", "v", "v_inv"],
-        name="grid_forming",
+        ["i_inv", "i", "v"],
+        [control_input, "v_ref", "i_d"],
+        ["v_err", "i", "i_inv", "v", "v_inv"],
+        "grid_forming",
     )
     return PlantModel(
         name="grid_forming",
-        system=system,
+        matrices=system,
         control_inputs=(control_input,),
         exogenous_inputs=("v_ref", "i_d"),
         measurements=("v_err", "i", "i_inv"),

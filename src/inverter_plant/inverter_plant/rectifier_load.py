@@ -244,8 +244,8 @@ class RectifierCoupling:
         capacitance = _positive("node_capacitance", node_capacitance, "F")
         n = model.n_states
         self.n_states = n
-        a = np.asarray(model.system.A, dtype=float)
-        b = np.asarray(model.system.B, dtype=float)
+        a = np.asarray(model.matrices.A, dtype=float)
+        b = np.asarray(model.matrices.B, dtype=float)
         rs, r1, c_dc = load.series_resistance, load.load_resistance, load.capacitance
         drop = 2.0 * load.diode_forward_voltage
         self._matrices = {}
@@ -303,7 +303,7 @@ def node_capacitance(model: PlantModel, node_state: str = "v", feed: str = "i_in
     ValueError
         If the model has no such states, or ``d node / d feed`` is not positive.
     """
-    a = np.asarray(model.system.A, dtype=float)
+    a = np.asarray(model.matrices.A, dtype=float)
     coefficient = float(a[model.state_index(node_state), model.state_index(feed)])
     if not coefficient > 0:
         raise ValueError(f"{model.name}: {node_state} is not a capacitor fed by {feed}")

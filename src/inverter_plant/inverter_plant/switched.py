@@ -272,7 +272,7 @@ class SwitchedPlant:
             raise ValueError(f"record_waveform must be a bool, got {record_waveform!r}")
         points = _positive_int("waveform_points_per_sample", waveform_points_per_sample)
 
-        system = model.system
+        system = model.matrices
         n_control = model.n_control
         n_meas = model.n_measurements
         feedthrough = np.asarray(system.D, dtype=float)
