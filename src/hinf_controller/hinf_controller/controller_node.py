@@ -4,15 +4,20 @@ A thin adapter: its parameters are the fields of
 :class:`hinf_controller.config.ControllerConfig` (same names; ``plant_parameters.<field>`` for
 the plant's circuit values, NaN meaning the plant's default), checked through the core when
 they are set; the service ``/hinf_controller/synthesize`` designs a controller from the current
-parameters with :func:`hinf_controller.design.design_controller_guarded` (in a child process,
-waited for by a worker thread, so measurements keep being served), and each measurement is
+parameters with :func:`hinf_controller.design_cache.cached_design` (read from the design cache
+when an earlier synthesis made the same configuration with the same source, else designed by
+:func:`hinf_controller.design.design_controller_guarded` in a child process; waited for by a
+worker thread, so measurements keep being served), and each measurement is
 passed to :meth:`hinf_controller.discrete_controller.DiscreteController.step`. The protocol is
 described in ``docs/protocol.md``.
 
 Extra parameter: ``synthesize_on_start`` (bool, default true) designs a controller from the
 start-up parameters as soon as the node spins. A service request made while the parameters are
 those of the design in place, or of the one running, is answered with that design (the
-synthesis is deterministic; python-control itself is loaded with the first design).
+synthesis is deterministic; python-control itself is loaded with the first design that is
+not read from the cache). The log, the diagnostics and the design's summary (``design_source``
+``"cache"`` or ``"synthesis"``, ``design_cache``: what the cache did) say where a design came
+from; a cache entry that could not be used is ignored with the reason (a warning).
 
 A new design replaces the running controller between two samples, started with
 ``bumpless_start(last_output, last_measurement)`` so that the control output does not jump;
@@ -84,7 +89,7 @@ from inverter_plant.ros_names import (
 from inverter_plant.serialization import json_safe
 
 if TYPE_CHECKING:  # python-control loads with the first design, not at start-up
-    from hinf_controller.design import ControllerDesign
+    from hinf_controller.design_cache import DesignRecord
 
 #: The operating set's fields are the scalar ROS parameters ``operating_set.<field>``.
 OPERATING_SET_PREFIX = "operating_set."
@@ -146,7 +151,7 @@ class _Active:
     """The controller in use and the message layout it expects."""
 
     controller: Any
-    design: ControllerDesign
+    design: DesignRecord
     config: ControllerConfig
     measurement: NamedArray
     control: NamedArray
@@ -466,15 +471,15 @@ class ControllerNode(Node):
         return future
 
     def _synthesis_worker(self, config: ControllerConfig, future: Future, trigger: str) -> None:
-        from hinf_controller.design import DesignError, design_controller_guarded
+        from hinf_controller.design_cache import cached_design
 
         started = time.monotonic()
         try:
-            design: ControllerDesign | str = design_controller_guarded(config)
-        except DesignError as exc:
-            design = str(exc)
+            design: DesignRecord | str = cached_design(config)[0]
         except Exception as exc:  # noqa: BLE001 - reported, never a dead worker
-            design = f"{type(exc).__name__}: {exc}"
+            from hinf_controller.design import DesignError  # loaded by the failed design
+
+            design = str(exc) if isinstance(exc, DesignError) else f"{type(exc).__name__}: {exc}"
         elapsed = time.monotonic() - started
         executor = self.executor
         if executor is None:  # not spun: install from this thread (under the lock)
@@ -485,7 +490,7 @@ class ControllerNode(Node):
     def _finish_synthesis(
         self,
         config: ControllerConfig,
-        design: ControllerDesign | str,
+        design: DesignRecord | str,
         elapsed: float,
         future: Future,
         trigger: str,
@@ -509,11 +514,15 @@ class ControllerNode(Node):
         future.set_result(outcome)
 
     def _install(
-        self, config: ControllerConfig, design: ControllerDesign, elapsed: float, trigger: str
+        self, config: ControllerConfig, design: DesignRecord, elapsed: float, trigger: str
     ) -> dict:
         controller = design.discrete_controller()
         model = config.plant_model()
-        summary = json_safe(design.summary())
+        summary = json_safe(dict(design.summary))
+        cached = design.source == "cache"
+        if design.cache_note.startswith("design cache entry ignored"):
+            self.get_logger().warning(design.cache_note)
+            self._diagnose("warn", short_text(design.cache_note))
         with self._lock:
             residual = None
             swapped_at = None
@@ -529,6 +538,8 @@ class ControllerNode(Node):
                     "synthesis_wall_time": elapsed,
                     "swapped_at_sample": swapped_at,
                     "bumpless_residual": residual,
+                    "design_source": design.source,
+                    "design_cache": design.cache_note,
                     "config": json_safe(config.as_dict()),
                 }
             )
@@ -544,7 +555,8 @@ class ControllerNode(Node):
         stable = summary.get("discrete_stable")
         self._diagnose(
             "ok" if stable else "warn",
-            f"controller designed ({trigger}): {config.law} for {config.plant}, "
+            f"controller {'read from the design cache' if cached else 'designed'} ({trigger}): "
+            f"{config.law} for {config.plant}, "
             f"gamma {summary.get('gamma', 'n/a')}, discrete loop "
             f"{'stable' if stable else 'reported UNSTABLE'}"
             + ("" if swapped_at is None else f", in use from sample {swapped_at}"),
@@ -554,10 +566,12 @@ class ControllerNode(Node):
                 "discrete_order": summary.get("discrete_order"),
                 "discrete_spectral_radius": summary.get("discrete_spectral_radius"),
                 "wall_time": f"{elapsed:.3f}",
+                "design_source": design.source,
             },
         )
         self.get_logger().info(
-            f"controller designed in {elapsed:.2f} s ({trigger}); discrete stable: {stable}"
+            f"controller {'read from the design cache' if cached else 'designed'} in "
+            f"{elapsed:.2f} s ({trigger}); discrete stable: {stable}"
         )
         return summary
 

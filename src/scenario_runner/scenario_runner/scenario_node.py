@@ -649,6 +649,9 @@ class ScenarioNode(Node):
                 ahead.close()
         if mcap is not None:
             add_note(self.report_path, mcap)
+        design_cache = (outcome.design or {}).get("design_cache")
+        if design_cache:  # where the controller's design came from (its cache, or made now)
+            add_note(self.report_path, f"controller: {design_cache}")
         if self._spool is not None:  # the report holds what it held
             self._spool.close()
             self._spool.path.unlink(missing_ok=True)
