@@ -10,8 +10,10 @@ to it):
 - the command: ``run_experiment [EXPERIMENT]`` (the three node processes, the default
   experiment unless given) from launch to exit, and the stages its ``summary.md`` reports
   (each process's start-up, discovery, parameters, synthesis, run, report, figures, MCAP),
-  twice: cold (an empty robustness cache, so the report computes its robustness analysis)
-  and warm (the cache the cold run filled: the analysis is read from it, the report says so).
+  twice: cold (an empty cache folder, so the controller synthesizes and the report computes
+  its robustness analysis, design figures and THD repeats) and warm (the folder the cold run
+  filled: the controller reads its design from the design cache, the report its analysis and
+  preparation from the reports' cache; both say so).
 
 Prints each repetition, then a table of the minimum and the median of each command, of the
 import and of their ratios (the issue's goal: at most 4x), and the 1-minute load average.
@@ -52,9 +54,9 @@ def import_time() -> tuple[float, float]:
 
 def command_time(
     experiment: str | None, composed: bool, cache: str
-) -> tuple[float, int, dict, dict]:
-    """``(wall s, exit code, the report's wall_time stages, its robustness entry)`` of one
-    ``run_experiment`` with the robustness cache in folder `cache`."""
+) -> tuple[float, int, dict, dict, dict]:
+    """``(wall s, exit code, the report's wall_time stages, its robustness entry, its design
+    summary)`` of one ``run_experiment`` with the cache in folder `cache`."""
     command = [str(Path(sys.executable).parent / "run_experiment")]
     if experiment:
         command.append(experiment)
@@ -71,15 +73,16 @@ def command_time(
             env={**os.environ, CACHE_ENV: cache},
         )
         wall = time.perf_counter() - start
-        stages, robustness = {}, {}
+        stages, robustness, design = {}, {}, {}
         metrics = report / "metrics.json"
         if metrics.is_file():
             content = json.loads(metrics.read_text())
             stages = content.get("wall_time") or {}
             robustness = content.get("robustness") or {}
+            design = content.get("design") or {}
         if done.returncode not in (0, 3):
             print(done.stderr[-2000:], file=sys.stderr)
-    return wall, done.returncode, stages, robustness
+    return wall, done.returncode, stages, robustness, design
 
 
 def main() -> None:
@@ -100,7 +103,9 @@ def main() -> None:
         row = {"import s": imports, "import process s": import_wall}
         with tempfile.TemporaryDirectory(prefix="bench_command_cache_") as cache:
             for kind in ("cold", "warm"):
-                wall, code, stages, robustness = command_time(args.experiment, args.composed, cache)
+                wall, code, stages, robustness, design = command_time(
+                    args.experiment, args.composed, cache
+                )
                 row[f"{kind} command s"] = wall
                 row[f"{kind} / import"] = wall / imports
                 seconds = robustness.get("seconds") or {}
@@ -109,7 +114,8 @@ def main() -> None:
                     f"{imports:.2f} s (process {import_wall:.2f} s), ratio {wall / imports:.2f}, "
                     f"load {os.getloadavg()[0]:.1f}; robustness analysis "
                     f"{'read from the cache' if robustness.get('cached') else 'computed'} "
-                    f"({seconds.get('analysis', float('nan')):.2f} s when computed)\n"
+                    f"({seconds.get('analysis', float('nan')):.2f} s when computed); design "
+                    f"from the {design.get('design_source', '?')}\n"
                     f"    stages (s, from the report): "
                     + ", ".join(f"{k} {v:.3g}" for k, v in stages.items() if not _rate(k))
                     + "\n    loop: "

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -142,6 +143,12 @@ class Experiment:
             config.parameters.dc_link_voltage,
             config.computation_delay_samples,
         )
+
+
+def default_report_dir(experiment: str) -> str:
+    """Where an experiment's report goes unless told: ``reports/<experiment>-<timestamp>``."""
+    stem = Path(experiment).stem if experiment.endswith((".yaml", ".yml")) else experiment
+    return str(Path("reports") / f"{stem}-{datetime.now().strftime('%Y%m%d-%H%M%S')}")
 
 
 def experiment_names() -> list[str]:

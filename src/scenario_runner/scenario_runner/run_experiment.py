@@ -59,6 +59,7 @@ from scenario_runner.experiment import (
     DEFAULT_EXPERIMENT,
     Experiment,
     ExperimentError,
+    default_report_dir,
     load_experiment,
 )
 from scenario_runner.outcome import EXIT_INTERRUPTED, EXIT_SCENARIO_DIED, EXIT_USAGE
@@ -231,8 +232,6 @@ def run_processes(
     written from the scenario's spool if the scenario process dies. `command_started` is the
     command's start (:func:`scenario_overrides`).
     """
-    from scenario_runner.scenario_node import FINAL_EVENT_NAME
-
     processes: dict[str, subprocess.Popen] = {}
     started: dict[str, float] = {}
     dead: list[str] = []
@@ -249,6 +248,9 @@ def run_processes(
             )
             started[name] = time.monotonic()
             print(f"run_experiment: {name} pid {processes[name].pid}", file=sys.stderr)
+        # rclpy and the scenario node's module, imported while the nodes start (not before).
+        from scenario_runner.scenario_node import FINAL_EVENT_NAME
+
         scenario = processes["scenario_runner"]
         deadline = time.monotonic() + timeout + START_MARGIN
         stop_at = None
@@ -415,8 +417,6 @@ def main(argv: list[str] | None = None) -> int:
     except ExperimentError as exc:
         print(f"run_experiment: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from scenario_runner.scenario_node import default_report_dir
-
     report_dir = str(Path(args.report_dir or default_report_dir(args.experiment)).resolve())
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None

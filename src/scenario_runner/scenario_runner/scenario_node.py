@@ -49,7 +49,6 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +91,12 @@ from inverter_plant.ros_names import (
 from inverter_plant.sample_loop import SampleLoop
 from scenario_runner import report_cache
 from scenario_runner.closed_loop import Recording
-from scenario_runner.experiment import Experiment, ExperimentError, load_experiment
+from scenario_runner.experiment import (
+    Experiment,
+    ExperimentError,
+    default_report_dir,
+    load_experiment,
+)
 from scenario_runner.mcap_log import McapLog
 from scenario_runner.outcome import ANOMALOUS, FAILED, FINISHED, TRIPPED, RunOutcome
 from scenario_runner.progress import ProgressLine
@@ -113,7 +117,7 @@ _REPLY_RETRY = 0.25
 _REPLY_RETRY_MAX = 3.0
 #: The stages of the report's wall times, in order (s): the command's own start-up (its
 #: imports, the file's validation, the launch); this process's start-up (imports, the node);
-#: loading the experiment here (python-control, for the plant model); discovery of the
+#: loading the experiment here (numpy and scipy only, no python-control); discovery of the
 #: plant's and the controller's parameter services (what remains of their start-up); their
 #: parameters; the synthesis; the run; the MCAP file; the wait for the figures (drawn in a
 #: child while the run goes: only what is not overlapped); the THD; the rest of the report;
@@ -906,12 +910,6 @@ def report_from_spool(
     )
     spool.unlink(missing_ok=True)
     return path
-
-
-def default_report_dir(experiment: str) -> str:
-    """``reports/<experiment>-<timestamp>``."""
-    stem = Path(experiment).stem if experiment.endswith((".yaml", ".yml")) else experiment
-    return str(Path("reports") / f"{stem}-{datetime.now().strftime('%Y%m%d-%H%M%S')}")
 
 
 def run_with_executor(
