@@ -248,9 +248,6 @@ def run_processes(
             )
             started[name] = time.monotonic()
             print(f"run_experiment: {name} pid {processes[name].pid}", file=sys.stderr)
-        # rclpy and the scenario node's module, imported while the nodes start (not before).
-        from scenario_runner.scenario_node import FINAL_EVENT_NAME
-
         scenario = processes["scenario_runner"]
         deadline = time.monotonic() + timeout + START_MARGIN
         stop_at = None
@@ -274,11 +271,7 @@ def run_processes(
                     )
                     if stop_at is None:
                         stop_at = now + NODE_DEATH_GRACE
-            if (
-                stop_at is not None
-                and not interrupted
-                and Path(report_dir, FINAL_EVENT_NAME).exists()
-            ):
+            if stop_at is not None and not interrupted and _final_event_written(report_dir):
                 stop_at = None  # the final event is in: the report is being written
             if stop_at is not None and now >= stop_at:
                 reason = interrupted or f"{dead[0]}; the scenario did not end by itself"
@@ -296,7 +289,7 @@ def run_processes(
             report = _report_from_spool(report_dir, loaded, death)
             code = EXIT_SCENARIO_DIED
         if report:
-            from scenario_runner.report import add_note, note_dead_process
+            from scenario_runner.report_notes import add_note, note_dead_process
 
             for death in dead:
                 note_dead_process(report_dir, death)
@@ -313,6 +306,15 @@ def run_processes(
     finally:
         for process in processes.values():
             stop_process(process)
+
+
+def _final_event_written(report_dir: str) -> bool:
+    """Whether the scenario received the plant's final event (it is writing its report)."""
+    # Imported only when a node died: the command's normal path loads no rclpy, whose import
+    # would take CPU from the three nodes' start-up.
+    from scenario_runner.scenario_node import FINAL_EVENT_NAME
+
+    return Path(report_dir, FINAL_EVENT_NAME).exists()
 
 
 def _report_from_spool(report_dir: str, experiment: Experiment | None, death: str) -> bool:

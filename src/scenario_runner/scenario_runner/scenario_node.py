@@ -102,11 +102,11 @@ from scenario_runner.outcome import ANOMALOUS, FAILED, FINISHED, TRIPPED, RunOut
 from scenario_runner.progress import ProgressLine
 from scenario_runner.report import (
     PreparedReport,
-    add_note,
     draw_time_response,
     prepare_report,
     write_report,
 )
+from scenario_runner.report_notes import add_note
 from scenario_runner.report_robustness import RobustnessJob
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).

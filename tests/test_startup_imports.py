@@ -1,0 +1,86 @@
+"""What the command's and the nodes' start-up import: no python-control (it costs about 2 s
+of CPU with the scipy.signal and matplotlib it pulls in), and state-space systems still
+pickle wherever they are made."""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+
+
+def _modules_loaded(script: str) -> set[str]:
+    """The top-level modules a fresh interpreter has loaded after `script`."""
+    done = subprocess.run(
+        [sys.executable, "-c", script + "\nimport sys\nprint(' '.join(sys.modules))\n"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    return {name.split(".")[0] for name in done.stdout.split()}
+
+
+def test_validating_an_experiment_and_building_its_plant_import_no_python_control():
+    loaded = _modules_loaded(
+        "from scenario_runner.experiment import load_experiment\n"
+        "from scenario_runner.scenario_node import stream_layout, plant_parameters_of\n"
+        "experiment = load_experiment('grid_forming_case_iv')\n"
+        "experiment.build_plant(); stream_layout(experiment, 'run'); "
+        "plant_parameters_of(experiment)\n"
+        "load_experiment('lcl_grid_following').build_plant()\n"
+        "load_experiment('dc_l_filter_pi').build_plant()\n"
+    )
+    assert "control" not in loaded and "matplotlib" not in loaded
+    assert "scenario_runner" in loaded and "rclpy" in loaded
+
+
+def test_the_node_modules_import_no_python_control():
+    loaded = _modules_loaded(
+        "import scenario_runner.run_experiment, inverter_plant.plant_node, "
+        "hinf_controller.controller_node, scenario_runner.scenario_node"
+    )
+    assert "control" not in loaded and "matplotlib" not in loaded
+
+
+def test_the_plant_models_system_is_made_on_first_use():
+    from inverter_plant.models import grid_forming_plant
+    from inverter_plant.parameters import LclParameters
+
+    model = grid_forming_plant(LclParameters())
+    assert "system" not in vars(model)  # not made yet
+    system = model.system
+    assert model.system is system  # made once
+    np.testing.assert_array_equal(system.A, model.matrices.A)
+    assert tuple(system.input_labels) == model.input_names
+    assert tuple(system.output_labels) == model.output_names
+    assert tuple(system.state_labels) == model.state_names
+
+
+def test_a_statespace_pickles_after_guard_was_imported_before_python_control():
+    script = (
+        "import pickle\n"
+        "import hinf_controller.guard\n"
+        "import sys; assert 'control' not in sys.modules\n"
+        "from hinf_controller.design import plant_loop\n"
+        "from hinf_controller.config import ControllerConfig\n"
+        "system = plant_loop(ControllerConfig())\n"
+        "again = pickle.loads(pickle.dumps(system))\n"
+        "assert (again.A == system.A).all() and again.input_labels == system.input_labels\n"
+        "print('ok')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert done.stdout.strip() == "ok", done.stderr
+
+
+def test_a_statespace_pickles_in_this_process():
+    from hinf_controller.config import ControllerConfig
+    from hinf_controller.design import plant_loop
+
+    system = plant_loop(ControllerConfig())
+    again = pickle.loads(pickle.dumps(system))
+    np.testing.assert_array_equal(again.B, system.B)
