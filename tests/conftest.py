@@ -13,8 +13,9 @@ from ros_helpers import Processes, close_context, new_context
 from scenario_runner.report_cache import CACHE_ENV
 from scenario_runner.run_experiment import claim_domain_id
 
-# The reports' robustness analyses and preparations are cached (by default in the user's
-# cache folder): a test session makes each one again, in a folder of its own.
+# The reports' robustness analyses and preparations and the controllers' designs are cached
+# (by default in the user's cache folder): a test session makes each one again, in a folder of
+# its own (within the session, a configuration designed once is read from there).
 if not os.environ.get(CACHE_ENV):
     os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="test-report-cache-")
     atexit.register(shutil.rmtree, os.environ[CACHE_ENV], True)

@@ -118,10 +118,11 @@ _REPLY_RETRY_MAX = 3.0
 #: The stages of the report's wall times, in order (s): the command's own start-up (its
 #: imports, the file's validation, the launch); this process's start-up (imports, the node);
 #: loading the experiment here (numpy and scipy only, no python-control); discovery of the
-#: plant's and the controller's parameter services (what remains of their start-up); their
-#: parameters; the synthesis; the run; the MCAP file; the wait for the figures (drawn in a
-#: child while the run goes: only what is not overlapped); the THD; the rest of the report;
-#: ``total`` from the command's launch to the report written.
+#: plant's and the controller's parameter services, and after the synthesis of their loop
+#: topics (what remains of their start-up); their parameters; the synthesis; the run; the MCAP
+#: file; the wait for the figures (drawn in a child while the run goes: only what is not
+#: overlapped); the THD; the rest of the report; ``total`` from the command's launch to the
+#: report written.
 WALL_STAGES = (
     "command_startup",
     "scenario_startup",
@@ -551,6 +552,26 @@ class ScenarioNode(Node):
             time.sleep(0.02)
         return True
 
+    def _wait_loop_endpoints(self, timeout: float) -> list[str]:
+        """Wait until this node sees the plant's and the controller's endpoints of the loop's
+        topics (and the plant's record publisher); returns what is still missing ([]: all)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = [
+                f"no {role} of {topic}"
+                for topic, role, count in (
+                    (MEASUREMENT_TOPIC, "publisher", self.count_publishers),
+                    (MEASUREMENT_TOPIC, "subscriber", self.count_subscribers),
+                    (CONTROL_TOPIC, "publisher", self.count_publishers),
+                    (CONTROL_TOPIC, "subscriber", self.count_subscribers),
+                    (RECORD_TOPIC, "publisher", self.count_publishers),
+                )
+                if count(topic) == 0
+            ]
+            if not missing or self._abort.is_set() or time.monotonic() > deadline:
+                return missing
+            time.sleep(0.02)
+
     def _set_parameters(self, requests: dict[str, dict[str, Any]], timeout: float) -> str | None:
         """Set each node's parameters at once (the nodes in parallel); None on success, else
         why not."""
@@ -729,6 +750,19 @@ class ScenarioNode(Node):
             reason = f"synthesis failed: {answer.get('error', response.message)}"
             return RunOutcome(FAILED, reason, design=answer), None
         design = answer
+
+        # The loop's topics must be matched before the timeline goes out: the plant gives
+        # its run `controller_timeout` to find the controller, which a design read from the
+        # cache no longer covers (the synthesis used to leave discovery seconds to finish).
+        t0 = time.monotonic()
+        missing = self._wait_loop_endpoints(start_timeout)
+        if missing:
+            reason = (
+                f"the loop's topics were not matched within {start_timeout:g} s: "
+                f"{', '.join(missing)} (is {PLANT_NODE} or {CONTROLLER_NODE} running?)"
+            )
+            return RunOutcome(FAILED, self._abort_reason or reason, design=design), None
+        wall["discovery"] += time.monotonic() - t0
 
         run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
         self._layout = stream_layout(experiment, run_id)
