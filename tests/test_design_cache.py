@@ -166,3 +166,45 @@ def test_the_node_says_its_design_came_from_the_cache(isolated_context, monkeypa
         assert third["config"]["noise_weight"] == 2e-5
     finally:
         harness.close()
+
+
+def test_the_scenario_waits_for_the_loops_endpoints(isolated_context):
+    """A design read from the cache answers at once: the scenario then waits until the loop's
+    topics show both nodes' endpoints before the timeline goes out (bounded, with the reason)."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from inverter_plant.ros_names import (
+        CONTROL_TOPIC,
+        MEASUREMENT_TOPIC,
+        RECORD_QOS,
+        RECORD_TOPIC,
+        STREAM_QOS,
+    )
+    from scenario_runner.scenario_node import ScenarioNode
+
+    scenario = ScenarioNode(context=isolated_context)
+    loop = Node("loop_endpoints", context=isolated_context)
+    try:
+        assert scenario._wait_loop_endpoints(0.1) == [
+            f"no publisher of {MEASUREMENT_TOPIC}",
+            f"no subscriber of {MEASUREMENT_TOPIC}",
+            f"no publisher of {CONTROL_TOPIC}",
+            f"no subscriber of {CONTROL_TOPIC}",
+            f"no publisher of {RECORD_TOPIC}",
+        ]
+        loop.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+        loop.create_subscription(JointState, CONTROL_TOPIC, lambda _: None, STREAM_QOS)
+        loop.create_publisher(Float64MultiArray, RECORD_TOPIC, RECORD_QOS)
+        assert wait_until(lambda: len(scenario._wait_loop_endpoints(0.0)) == 2, 10)
+        assert scenario._wait_loop_endpoints(0.0) == [
+            f"no subscriber of {MEASUREMENT_TOPIC}",
+            f"no publisher of {CONTROL_TOPIC}",
+        ]
+        loop.create_subscription(JointState, MEASUREMENT_TOPIC, lambda _: None, STREAM_QOS)
+        loop.create_publisher(JointState, CONTROL_TOPIC, STREAM_QOS)
+        assert scenario._wait_loop_endpoints(10.0) == []
+    finally:
+        loop.destroy_node()
+        scenario.destroy_node()
