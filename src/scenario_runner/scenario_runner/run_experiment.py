@@ -59,6 +59,7 @@ from scenario_runner.experiment import (
     DEFAULT_EXPERIMENT,
     Experiment,
     ExperimentError,
+    default_report_dir,
     load_experiment,
 )
 from scenario_runner.outcome import EXIT_INTERRUPTED, EXIT_SCENARIO_DIED, EXIT_USAGE
@@ -231,8 +232,6 @@ def run_processes(
     written from the scenario's spool if the scenario process dies. `command_started` is the
     command's start (:func:`scenario_overrides`).
     """
-    from scenario_runner.scenario_node import FINAL_EVENT_NAME
-
     processes: dict[str, subprocess.Popen] = {}
     started: dict[str, float] = {}
     dead: list[str] = []
@@ -272,11 +271,7 @@ def run_processes(
                     )
                     if stop_at is None:
                         stop_at = now + NODE_DEATH_GRACE
-            if (
-                stop_at is not None
-                and not interrupted
-                and Path(report_dir, FINAL_EVENT_NAME).exists()
-            ):
+            if stop_at is not None and not interrupted and _final_event_written(report_dir):
                 stop_at = None  # the final event is in: the report is being written
             if stop_at is not None and now >= stop_at:
                 reason = interrupted or f"{dead[0]}; the scenario did not end by itself"
@@ -294,7 +289,7 @@ def run_processes(
             report = _report_from_spool(report_dir, loaded, death)
             code = EXIT_SCENARIO_DIED
         if report:
-            from scenario_runner.report import add_note, note_dead_process
+            from scenario_runner.report_notes import add_note, note_dead_process
 
             for death in dead:
                 note_dead_process(report_dir, death)
@@ -311,6 +306,15 @@ def run_processes(
     finally:
         for process in processes.values():
             stop_process(process)
+
+
+def _final_event_written(report_dir: str) -> bool:
+    """Whether the scenario received the plant's final event (it is writing its report)."""
+    # Imported only when a node died: the command's normal path loads no rclpy, whose import
+    # would take CPU from the three nodes' start-up.
+    from scenario_runner.scenario_node import FINAL_EVENT_NAME
+
+    return Path(report_dir, FINAL_EVENT_NAME).exists()
 
 
 def _report_from_spool(report_dir: str, experiment: Experiment | None, death: str) -> bool:
@@ -421,8 +425,6 @@ def main(argv: list[str] | None = None) -> int:
     except ExperimentError as exc:
         print(f"run_experiment: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from scenario_runner.scenario_node import default_report_dir
-
     report_dir = str(Path(args.report_dir or default_report_dir(args.experiment)).resolve())
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
