@@ -297,6 +297,25 @@ def test_plant_trips_when_no_control_comes(plant):
     assert harness.diagnosed("no control for sample 0")
 
 
+def test_plant_gives_a_run_its_start_timeout_to_match_the_controller(plant):
+    """The start window is the plant's start_timeout, not its controller_timeout."""
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    assert not set_parameter(node, "start_timeout", 0.0).successful
+    assert set_parameter(node, "start_timeout", 0.5).successful
+    assert set_parameter(node, "controller_timeout", 60.0).successful
+    harness.node.destroy_publisher(harness.control_pub)  # no controller's publisher
+    started = time.monotonic()
+    start_run(harness, "run-alone", l_filter_timeline())
+    (event,) = harness.events("tripped", "run-alone")
+    assert time.monotonic() - started < 5.0
+    assert event["sample"] == 0 and harness.count("measurement") == 0
+    assert event["reason"] == (
+        "run run-alone could not start within 0.5 s: no publisher of /inverter/control "
+        "(controller missing?)"
+    )
+
+
 def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
     node, harness = plant
     assert set_parameter(node, "plant", "l_filter").successful

@@ -1,7 +1,8 @@
 # Parameters of the inverter_plant node (standard --params-file format): the fields of
 # inverter_plant.config.PlantConfig with its defaults, then the node's own (a test checks both).
 # The scenario node overwrites the PlantConfig values from the experiment file before each run;
-# mode, deadline_policy, real_time_factor, controller_timeout and clock_period are only set here.
+# mode, deadline_policy, real_time_factor, controller_timeout, start_timeout and clock_period are
+# only set here.
 inverter_plant:
   ros__parameters:
     plant: grid_forming            # l_filter | lcl_grid_following | grid_forming
@@ -26,4 +27,5 @@ inverter_plant:
     deadline_policy: wait          # free_running, control late: wait (= lock-step) | hold (DSP-like)
     real_time_factor: 0.01         # free_running: simulated s per wall s
     controller_timeout: 2.0        # wall s without a control before the plant trips
+    start_timeout: 15.0            # wall s to match the controller's topics before a run trips
     clock_period: 0.001            # simulated s between /clock messages

@@ -31,8 +31,12 @@ deadline_policy : str
 real_time_factor : double
     Simulated seconds per wall second in free-running mode (default 0.01).
 controller_timeout : double
-    Wall seconds the plant waits for a controller (to subscribe, then for each control) before
-    it trips.
+    Wall seconds the plant waits for each control of a running run before it trips.
+start_timeout : double
+    Wall seconds from a timeline's arrival until the loop's endpoints match (a subscriber of
+    the measurement, a publisher of the control, the recorder when asked for) before the run
+    trips. Separate from ``controller_timeout``: discovery between processes can take
+    seconds, while a missing control is known after a few sample periods.
 clock_period : double
     Simulation seconds between /clock messages.
 
@@ -130,6 +134,7 @@ class PlantSettings:
     deadline_policy: str
     real_time_factor: float
     controller_timeout: float
+    start_timeout: float
     clock_period: float
 
     @property
@@ -144,6 +149,7 @@ NODE_DEFAULTS = {
     "deadline_policy": ("wait", "free-running, control late: wait | hold"),
     "real_time_factor": (0.01, "free-running: sim s per wall s"),
     "controller_timeout": (2.0, "wall s without a control before a trip"),
+    "start_timeout": (15.0, "wall s to match the controller before a run trips"),
     "clock_period": (1e-3, "sim s between /clock messages"),
 }
 
@@ -208,6 +214,7 @@ def plant_settings(values: Mapping[str, Any]) -> PlantSettings:
         deadline_policy=policy,
         real_time_factor=_positive("real_time_factor", values["real_time_factor"]),
         controller_timeout=_positive("controller_timeout", values["controller_timeout"]),
+        start_timeout=_positive("start_timeout", values["start_timeout"]),
         clock_period=_positive("clock_period", values["clock_period"]),
     )
 
@@ -719,6 +726,7 @@ class PlantNode(Node):
         timeout = run.settings.controller_timeout
         if run.state == "waiting":
             self._try_start(run)
+            timeout = run.settings.start_timeout
             if run.state == "waiting" and now - run.created > timeout:
                 missing = []
                 if self._in_process is None:

@@ -751,9 +751,8 @@ class ScenarioNode(Node):
             return RunOutcome(FAILED, reason, design=answer), None
         design = answer
 
-        # The loop's topics must be matched before the timeline goes out: the plant gives
-        # its run `controller_timeout` to find the controller, which a design read from the
-        # cache no longer covers (the synthesis used to leave discovery seconds to finish).
+        # The loop's topics seen before the timeline goes out: a design read from the cache
+        # answers before discovery is done, and a missing node is named here, not as a trip.
         t0 = time.monotonic()
         missing = self._wait_loop_endpoints(start_timeout)
         if missing:
