@@ -552,26 +552,6 @@ class ScenarioNode(Node):
             time.sleep(0.02)
         return True
 
-    def _wait_loop_endpoints(self, timeout: float) -> list[str]:
-        """Wait until this node sees the plant's and the controller's endpoints of the loop's
-        topics (and the plant's record publisher); returns what is still missing ([]: all)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            missing = [
-                f"no {role} of {topic}"
-                for topic, role, count in (
-                    (MEASUREMENT_TOPIC, "publisher", self.count_publishers),
-                    (MEASUREMENT_TOPIC, "subscriber", self.count_subscribers),
-                    (CONTROL_TOPIC, "publisher", self.count_publishers),
-                    (CONTROL_TOPIC, "subscriber", self.count_subscribers),
-                    (RECORD_TOPIC, "publisher", self.count_publishers),
-                )
-                if count(topic) == 0
-            ]
-            if not missing or self._abort.is_set() or time.monotonic() > deadline:
-                return missing
-            time.sleep(0.02)
-
     def _set_parameters(self, requests: dict[str, dict[str, Any]], timeout: float) -> str | None:
         """Set each node's parameters at once (the nodes in parallel); None on success, else
         why not."""
@@ -750,18 +730,6 @@ class ScenarioNode(Node):
             reason = f"synthesis failed: {answer.get('error', response.message)}"
             return RunOutcome(FAILED, reason, design=answer), None
         design = answer
-
-        # The loop's topics seen before the timeline goes out: a design read from the cache
-        # answers before discovery is done, and a missing node is named here, not as a trip.
-        t0 = time.monotonic()
-        missing = self._wait_loop_endpoints(start_timeout)
-        if missing:
-            reason = (
-                f"the loop's topics were not matched within {start_timeout:g} s: "
-                f"{', '.join(missing)} (is {PLANT_NODE} or {CONTROLLER_NODE} running?)"
-            )
-            return RunOutcome(FAILED, self._abort_reason or reason, design=design), None
-        wall["discovery"] += time.monotonic() - t0
 
         run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
         self._layout = stream_layout(experiment, run_id)
