@@ -34,8 +34,30 @@ from scenario_runner.experiment import Experiment  # noqa: E402
 FREQUENCIES = np.logspace(0, 7, 1400)
 
 
+#: Margins of every figure, in inches: room for the tick labels and axis labels (left,
+#: bottom), a title or suptitle (top), and between stacked axes a title plus x tick labels
+#: (``gap``; ``shared_gap`` when the axes share x and only the lowest has tick labels).
+#: Fixed margins instead of ``tight_layout``, which draws every figure once more to measure it
+#: (1.2 s of the 2.8 s a report's design figures took).
+MARGINS_IN = {"left": 0.95, "right": 0.2, "bottom": 0.6, "top": 0.5, "gap": 0.65, "shared_gap": 0.4}
+
+
 def _save(figure, path: Path):
-    figure.tight_layout()
+    width, height = figure.get_size_inches()
+    axes = figure.axes
+    rows = axes[0].get_subplotspec().get_gridspec().nrows if axes else 1
+    shared = len(axes) > 1 and axes[0].get_shared_x_axes().joined(axes[0], axes[-1])
+    gap = MARGINS_IN["shared_gap" if shared else "gap"]
+    top = height - MARGINS_IN["top"]
+    bottom = MARGINS_IN["bottom"]
+    axis_height = (top - bottom - (rows - 1) * gap) / rows
+    figure.subplots_adjust(
+        left=MARGINS_IN["left"] / width,
+        right=1 - MARGINS_IN["right"] / width,
+        bottom=bottom / height,
+        top=top / height,
+        hspace=gap / axis_height,
+    )
     figure.savefig(path, dpi=110)
     plt.close(figure)
     return figure
