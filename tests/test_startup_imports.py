@@ -45,6 +45,21 @@ def test_the_node_modules_import_no_python_control():
     assert "control" not in loaded and "matplotlib" not in loaded
 
 
+def test_the_controller_nodes_synthesis_loads_no_python_control_in_the_node_process():
+    # The synthesis child returns the design's record (plain arrays), not python-control
+    # systems, so the controller node receives a design without loading python-control.
+    loaded = _modules_loaded(
+        "import os; os.environ['INVERTER_REPORT_CACHE'] = 'none'\n"
+        "from hinf_controller.config import ControllerConfig\n"
+        "from hinf_controller.design_cache import cached_design\n"
+        "record, _ = cached_design(ControllerConfig())\n"
+        "assert record.source == 'synthesis' and record.discrete['A'].shape[0] > 0\n"
+        "record.discrete_controller()\n"
+    )
+    assert "control" not in loaded and "slycot" not in loaded
+    assert "hinf_controller" in loaded
+
+
 def test_the_plant_models_system_is_made_on_first_use():
     from inverter_plant.models import grid_forming_plant
     from inverter_plant.parameters import LclParameters

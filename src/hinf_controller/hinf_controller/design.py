@@ -29,12 +29,7 @@ from hinf_controller.discrete_synthesis import (
 )
 from hinf_controller.discretization import DiscretizationReport, discretize_controller
 from hinf_controller.generalized_plant import build_generalized_plant
-from hinf_controller.guard import (
-    ComputationFailed,
-    ComputationTimeout,
-    call_with_timeout,
-    register_statespace_pickling,
-)
+from hinf_controller.guard import register_statespace_pickling
 from hinf_controller.icov import IcovAnalysis, analyze_icov
 from hinf_controller.synthesis import SynthesisOptions, SynthesisResult, synthesize
 from inverter_plant.serialization import json_safe
@@ -300,10 +295,6 @@ def design_controller_guarded(
     DesignError
         With the reason: the child's error, or the time limit.
     """
-    limit = config.synthesis_timeout if timeout is None else timeout
-    try:
-        return call_with_timeout(design_controller, (config,), timeout=limit)
-    except ComputationTimeout as exc:
-        raise DesignError(str(exc)) from exc
-    except ComputationFailed as exc:
-        raise DesignError(f"{exc.exception_type}: {exc}") from exc
+    from hinf_controller.design_cache import run_design_guarded
+
+    return run_design_guarded(design_controller, config, timeout)

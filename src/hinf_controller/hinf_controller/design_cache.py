@@ -124,6 +124,34 @@ def record_of(design: ControllerDesign) -> DesignRecord:
     )
 
 
+def _designed_record(config: ControllerConfig) -> DesignRecord:
+    """`config`'s design as its record (runs in the synthesis child)."""
+    from hinf_controller.design import design_controller
+
+    return record_of(design_controller(config))
+
+
+def run_design_guarded(function, config: ControllerConfig, timeout: float | None = None):
+    """``function(config)`` in a guarded child, stopped after ``config.synthesis_timeout``
+    (or `timeout`); what the child raised, or the time limit, as a ``DesignError``.
+
+    The controller node runs :func:`_designed_record` so: the child returns plain arrays, and
+    the node receives the design without loading python-control (1.5 s of CPU when the
+    child's result carried python-control systems).
+    """
+    from hinf_controller.guard import ComputationFailed, ComputationTimeout, call_with_timeout
+
+    limit = config.synthesis_timeout if timeout is None else timeout
+    try:
+        return call_with_timeout(function, (config,), timeout=limit)
+    except (ComputationTimeout, ComputationFailed) as exc:
+        from hinf_controller.design import DesignError
+
+        if isinstance(exc, ComputationFailed):
+            raise DesignError(f"{exc.exception_type}: {exc}") from exc
+        raise DesignError(str(exc)) from exc
+
+
 def lookup(config: ControllerConfig, folder=None) -> tuple[DesignRecord | None, str | None]:
     """``(record, problem)``: the cached design of `config` or None, and why an entry that is
     there was ignored (None when there is no cache folder or no entry).
@@ -207,9 +235,7 @@ def cached_design(
     record, problem = lookup(config, folder)
     if record is not None:
         return record, time.monotonic() - started
-    from hinf_controller.design import design_controller_guarded
-
-    record = record_of(design_controller_guarded(config, timeout))
+    record = run_design_guarded(_designed_record, config, timeout)
     store(record, config, folder)
     if folder is None:
         note = f"no design cache (`{result_cache.CACHE_ENV}=none`): synthesized"
