@@ -33,6 +33,7 @@ and that **verified** ``beta`` is the bound.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -390,33 +391,65 @@ def parameter_blocks(index: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(index == i) for i in np.unique(index)]
 
 
+@functools.lru_cache(maxsize=64)
+def _packing(index: bytes, n: int, with_g: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where :func:`pack_scalings`'s entries are, for one structure (cached: the optimizers
+    pack and unpack thousands of times per sweep).
+
+    Returns
+    -------
+    gather : numpy.ndarray
+        The packed vector's positions in ``[Re S, Im S, Re G, Im G]`` (each raveled, ``n^2``
+        long; the G parts only `with_g`).
+    flat : numpy.ndarray
+        The raveled positions of the blocks' entries.
+    where : numpy.ndarray
+        ``(2 or 4, flat.size)``: the packed positions of each of those entries' ``Re S, Im
+        S`` (and ``Re G, Im G``).
+    """
+    width = 4 if with_g else 2
+    gather, flat, where, start = [], [], [], 0
+    for block in parameter_blocks(np.frombuffer(index, dtype=int)):
+        positions = (block[:, None] * n + block[None, :]).ravel()
+        gather += [part * n * n + positions for part in range(width)]
+        flat.append(positions)
+        where.append(start + np.arange(positions.size) + positions.size * np.arange(width)[:, None])
+        start += width * positions.size
+    return np.concatenate(gather), np.concatenate(flat), np.concatenate(where, axis=1)
+
+
+def _packing_of(index: np.ndarray, with_g: bool):
+    index = np.ascontiguousarray(index, dtype=int)
+    return _packing(index.tobytes(), index.size, with_g)
+
+
 def pack_scalings(S: np.ndarray, G: np.ndarray | None, index: np.ndarray) -> np.ndarray:
-    """Real vector of the blocks of ``S`` (``D = S^H S``) and, unless None, of ``G``."""
-    parts = []
-    for rows in parameter_blocks(index):
-        where = np.ix_(rows, rows)
-        parts += [S[where].real.ravel(), S[where].imag.ravel()]
-        if G is not None:
-            parts += [G[where].real.ravel(), G[where].imag.ravel()]
-    return np.concatenate(parts)
+    """Real vector of the blocks of ``S`` (``D = S^H S``) and, unless None, of ``G``: per
+    parameter, the real then imaginary parts of ``S``'s block (row-major), then ``G``'s."""
+    gather = _packing_of(index, G is not None)[0]
+    S = np.asarray(S, dtype=complex).ravel()
+    parts = [S.real, S.imag]
+    if G is not None:
+        G = np.asarray(G, dtype=complex).ravel()
+        parts += [G.real, G.imag]
+    return np.concatenate(parts)[gather]
 
 
 def unpack_scalings(p: np.ndarray, index: np.ndarray, with_g: bool):
     """``(S, G)`` of :func:`pack_scalings`'s vector; ``G = (P + P^H) / 2`` of its part ``P``
     (zero without it)."""
     n = np.asarray(index).size
-    S = np.zeros((n, n), complex)
-    G = np.zeros((n, n), complex)
-    k = 0
-    for rows in parameter_blocks(index):
-        r2, where = rows.size**2, np.ix_(rows, rows)
-        S[where] = (p[k : k + r2] + 1j * p[k + r2 : k + 2 * r2]).reshape(rows.size, rows.size)
-        k += 2 * r2
-        if with_g:
-            P = (p[k : k + r2] + 1j * p[k + r2 : k + 2 * r2]).reshape(rows.size, rows.size)
-            G[where] = 0.5 * (P + P.conj().T)
-            k += 2 * r2
-    return S, G
+    _, flat, where = _packing_of(index, with_g)
+    S = np.zeros(n * n, complex)
+    S[flat] = p[where[0]] + 1j * p[where[1]]
+    S = S.reshape(n, n)
+    if not with_g:
+        return S, np.zeros((n, n), complex)
+    P = np.zeros(n * n, complex)
+    P[flat] = p[where[2]] + 1j * p[where[3]]
+    P = P.reshape(n, n)
+    # P is zero off the blocks, so the whole matrix's Hermitian part is the blocks' one.
+    return S, 0.5 * (P + P.conj().T)
 
 
 def scaled_top_eigenvalue(
