@@ -1,6 +1,7 @@
 """H-infinity norms: AB13DD, the pole-adapted sweep and their cross-check."""
 
 import math
+import warnings
 from fractions import Fraction
 
 import control as ct
@@ -328,3 +329,21 @@ def test_modal_response_of_a_discrete_system_agrees_with_lu():
 def test_sweep_refuses_an_unknown_method():
     with pytest.raises(ValueError, match="method"):
         hinf_norm_sweep(second_order(1.0, 0.1), method="hessenberg")
+
+
+def test_modal_response_of_a_defective_matrix_is_lu_without_overflow():
+    """A Jordan block (here z = 0 twice, one eigenvector) has no eigenvector basis: the modal
+    path is skipped instead of inverting a V singular to working precision (its inverse's
+    entries are about 1e291 here, and their squares overflowed in the norms)."""
+    A = np.zeros((4, 4))
+    A[0, 1] = 1.0  # the Jordan block at 0
+    A[2, 2], A[3, 3] = 0.5, 0.9
+    rng = np.random.default_rng(0)
+    sys = ct.ss(A, rng.normal(size=(4, 2)), rng.normal(size=(1, 4)), np.zeros((1, 2)), 1e-4)
+    omega = np.geomspace(1.0, math.pi / 1e-4, 50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        response = norms._ModalResponse(sys, 1e-4)
+        values = response.response(omega)
+    assert response.n_lu == omega.size
+    assert relative_gap(values, norms._FrequencyResponse(sys, 1e-4).response(omega)) < 1e-12
