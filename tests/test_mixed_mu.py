@@ -149,6 +149,39 @@ def test_warm_started_bound_equals_the_plain_bisection_to_its_tolerance(seed):
     assert verified_real_mu_bound(M, bound.D, bound.G) == pytest.approx(bound.bound, rel=1e-9)
 
 
+def _random_case(seed: int):
+    rng = np.random.default_rng(seed)
+    index = np.array([0, 0, 1, 1, 2, 2])
+    M = rng.normal(size=(6, 6)) + 1j * rng.normal(size=(6, 6))
+    return M, index, structured_mu_upper_bound(M, index)[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_local_rounds_alone_reach_the_bisected_bound(seed):
+    # No program at all (max_solves=0): the local rounds from the identity come within rtol
+    # of the LMI bisection (one round of 30 iterations stays up to 50 % above it here).
+    M, index, complex_bound = _random_case(seed)
+    plain = _bisection(M, index, complex_bound, 1e-2)
+    local = real_mu_upper_bound(M, index, upper=complex_bound, rtol=1e-2, max_solves=0)
+    assert local.solves == 0
+    assert local.bound <= plain * (1 + 1e-2)
+    assert verified_real_mu_bound(M, local.D, local.G) == pytest.approx(local.bound, rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_a_new_maximum_above_below_is_bisected_in_two_programs(seed):
+    # `below` 10 % under the bound: infeasible there, then within rtol at (1 - rtol) of the
+    # local bound; seed 0's program returns scalings just above beta, which once made the
+    # bisection ask the same beta until max_solves.
+    M, index, complex_bound = _random_case(seed)
+    rtol = 1e-2
+    plain = _bisection(M, index, complex_bound, rtol)
+    bound = real_mu_upper_bound(M, index, upper=complex_bound, below=0.9 * plain, rtol=rtol)
+    assert bound.solves <= 2
+    assert bound.bound - bound.low <= rtol * bound.bound * (1 + 1e-9)
+    assert bound.bound == pytest.approx(plain, rel=rtol)
+
+
 def test_local_scalings_never_return_a_worse_bound_than_their_start():
     rng = np.random.default_rng(5)
     index = np.array([0, 1, 1, 2])

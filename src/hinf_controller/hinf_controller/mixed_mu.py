@@ -57,6 +57,10 @@ __all__ = [
 #: Bounds that keep the homogeneous LMI bounded (trace of D per row, norm of G).
 _SCALE_LIMIT = 1e6
 
+#: L-BFGS iterations of the local rounds before any program: a cheap one (enough for most
+#: points of a sweep, started from a neighbour's scalings), then longer ones while they gain.
+_LOCAL_ROUNDS = (30, 100, 100, 100)
+
 
 @dataclass(frozen=True)
 class RealMuBound:
@@ -234,6 +238,8 @@ class _Program:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.max_iter = 100
+        # One thread: the programs are small, and the analysis runs beside the stack's run.
+        settings.max_threads = 1
         # A dense supernodal factorization: the PSD blocks make the KKT system dense.
         settings.direct_solve_method = "faer"
         # The bisection needs the sign of t, and the result is verified anyway.
@@ -265,12 +271,13 @@ def real_mu_upper_bound(
     """Verified D-G upper bound of real mu for ``Delta = diag(delta[index])``, real ``delta``.
 
     First the scalings in `starts` (a neighbouring frequency's) are verified and the best one
-    refined by a local optimization of the generalized eigenvalue (:func:`local_scalings`);
-    the semidefinite programs then only decide what that leaves open: with `below`, whether
-    the bound can be brought to ``below (1 + rtol)``; otherwise (or when it cannot) a bisection
-    whose first step is at ``(1 - rtol)`` times the verified bound, so a local optimum that is
-    already within `rtol` costs one program. Every figure returned is verified on its
-    ``(D, G)``.
+    refined by a local optimization of the generalized eigenvalue (:func:`local_scalings`, in
+    rounds while a round gains more than `rtol`: each re-centres the smoothing on the bound
+    reached); the semidefinite programs then only decide what that leaves open: with `below`,
+    first whether the bound can be brought to ``below (1 + rtol)``; otherwise (or when it
+    cannot) a bisection whose first step is at ``(1 - rtol)`` times the verified bound, so a
+    local optimum that is already within `rtol` costs one program. Every figure returned is
+    verified on its ``(D, G)``.
 
     Parameters
     ----------
@@ -337,15 +344,22 @@ def real_mu_upper_bound(
         return _mapped(M, best_D, best_G, scale, 0, upper)
     identity = np.eye(n, dtype=complex)
     start = (identity, np.zeros((n, n), complex)) if best_D is None else (best_D, best_G)
-    keep(*local_scalings(balanced, index, *start))
-    if enough() or best <= 1e-9 * upper:
-        return _mapped(M, best_D, best_G, scale, 0, upper)
+    # The local optimization in rounds, each smoothing at 1 % of the bound it starts from (a
+    # round from far above stalls on its own blur), while a round gains more than rtol.
+    for iterations in _LOCAL_ROUNDS:
+        reached = best
+        keep(*local_scalings(balanced, index, *start, iterations=iterations))
+        if enough() or best <= 1e-9 * upper:
+            return _mapped(M, best_D, best_G, scale, 0, upper)
+        if best_D is None or best > reached * (1 - rtol):
+            break
+        start = (best_D, best_G)
     program = _Program(balanced, index)
     low, solves, step = 0.0, 0, rtol
-    if below is not None and below > best * (1 - rtol):
-        beta = below
-    else:
-        beta = best * (1 - rtol)
+    # With `below`, its question first (most points of a sweep are below its maximum: one
+    # program); once it is infeasible, whether the bound is within rtol (one more).
+    checked_top = below is None or not below > 0
+    beta = below if not checked_top else best * (1 - rtol)
     while solves < max_solves and best > 0:
         solves += 1
         found = program.solve(beta)
@@ -357,12 +371,16 @@ def real_mu_upper_bound(
             keep(*local_scalings(balanced, index, best_D, best_G))
             if enough(rtol):
                 break
-        else:
+        if best > beta:
+            # Nothing proves beta (the solver's answer verifies within its tolerance above
+            # it): beta counts as infeasible, else the next step would ask the same again.
             low = max(low, beta)
         if best - low <= rtol * best * (1 + 1e-9) or best <= 1e-9 * upper:
             break
         if below is not None and low < below < best:
             beta = below
+        elif low > 0 and not checked_top:
+            checked_top, beta = True, best * (1 - rtol)
         elif low > 0:
             beta = 0.5 * (low + best)
         else:
