@@ -92,7 +92,8 @@ def plant_model_at(kind: str, values: Mapping[str, float], formulation: str = "p
     is, so 0 is the models' exact open circuit (:func:`inverter_plant.models.
     grid_forming_plant`)."""
     cls = parameter_class(kind)
-    mapping = {k: v for k, v in values.items() if k in cls.parameter_names()}
+    names = set(cls.parameter_names())
+    mapping = {k: v for k, v in values.items() if k in names}
     return make_plant(kind, cls.from_mapping(mapping), formulation, values.get("load_conductance"))
 
 
@@ -101,8 +102,14 @@ def zoh_plant(model, sample_time: float) -> ct.StateSpace:
     open-circuit load branch's current) ends every interval at its combination of the held
     inputs (:func:`inverter_plant.discrete_plant.settle_instantaneous_states`)."""
     sys = model.system
-    ad, bd = settle_instantaneous_states(model, *zoh_discretize(sys.A, sys.B, sample_time))
-    return ct.ss(ad, bd, sys.C, sys.D, sample_time)
+    return ct.ss(*_zoh_matrices(model, sample_time), sys.C, sys.D, sample_time)
+
+
+def _zoh_matrices(model, sample_time: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(Phi, Gamma)`` of :func:`zoh_plant` without its state-space object (the searches
+    need thousands of them, and building one costs as much as the matrix exponential)."""
+    matrices = model.matrices
+    return settle_instantaneous_states(model, *zoh_discretize(matrices.A, matrices.B, sample_time))
 
 
 @dataclass
@@ -155,6 +162,7 @@ class SampledLoop:
             self._Ck = np.zeros((n_u, 0))
         self.n_plant = model.n_states
         self._lft: LinearFractional | None = None
+        self._parts: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     @property
     def n_parameters(self) -> int:
@@ -179,7 +187,13 @@ class SampledLoop:
     # --- the loop --------------------------------------------------------------------------
 
     def _closed_loop_parts(self, delay: int):
-        """``A_cl = rest + P [Phi, Gamma] Q`` on the state (plant, controller, delay line)."""
+        """``A_cl = rest + P [Phi, Gamma] Q`` on the state (plant, controller, delay line);
+        built once per delay (the searches evaluate thousands of loops), not to be modified."""
+        if delay not in self._parts:
+            self._parts[delay] = self._build_closed_loop_parts(delay)
+        return self._parts[delay]
+
+    def _build_closed_loop_parts(self, delay: int):
         n, nk = self.n_plant, self._Ak.shape[0]
         Cm, Ak, Bk, Ck, Dk = self.measurement_matrix, self._Ak, self._Bk, self._Ck, self._Dk
         size = n + nk + delay
@@ -205,8 +219,8 @@ class SampledLoop:
     def sampled_plant(self, delta: Sequence[float]) -> np.ndarray:
         """``[Phi, Gamma]`` of the stack's plant model, ZOH-sampled, at ``delta``."""
         model = plant_model_at(self.kind, self.values(delta), self.formulation)
-        sampled = zoh_plant(model, self.sample_time)
-        return np.hstack([sampled.A, sampled.B[:, : model.n_control]])
+        ad, bd = _zoh_matrices(model, self.sample_time)
+        return np.hstack([ad, bd[:, : model.n_control]])
 
     def closed_loop_matrix(self, delta: Sequence[float], delay: int) -> np.ndarray:
         """State matrix of the discrete loop at ``delta`` (ZOH plant)."""
@@ -922,11 +936,19 @@ def disk_margins_at_input(loop: SampledLoop, delta, delay: int) -> dict:
     }
 
 
+def _discrete_weights(weights, sample_time: float) -> tuple[ct.StateSpace, ct.StateSpace]:
+    """``(Ws, Wd)`` discretized by Tustin (once per analysis: the same at every point)."""
+    Ws = ct.c2d(ct.ss(weights.sensitivity.tf), sample_time, "tustin")
+    Wd = ct.c2d(ct.ss(weights.disturbance.tf), sample_time, "tustin")
+    return Ws, Wd
+
+
 def _weighted_channel_norms(
-    loop: SampledLoop, delta, delay: int, weights, verify: bool = False
+    loop: SampledLoop, delta, delay: int, discrete_weights, verify: bool = False
 ) -> dict:
     """H-inf norms of ``Ws e`` from the reference and from ``Wd d``, on the discrete loop
-    (AB13DD; with `verify`, also a frequency sweep, the larger kept)."""
+    (AB13DD; with `verify`, also a frequency sweep, the larger kept); `discrete_weights` from
+    :func:`_discrete_weights`."""
 
     model, plant_d = _loop_systems(loop, delta, delay)
     T = loop.sample_time
@@ -947,11 +969,9 @@ def _weighted_channel_norms(
     # The loop's input j is an additive disturbance at plant input j; with the padded
     # controller, inputs n_u.. are the exogenous signals themselves.
     error = ct.ss(closed.A, closed.B, closed.C[:1], closed.D[:1], T)
-    Ws = ct.c2d(ct.ss(weights.sensitivity.tf), T, "tustin")
-    Wd = ct.c2d(ct.ss(weights.disturbance.tf), T, "tustin")
+    Ws, Wd = discrete_weights
     tracking = Ws * ct.ss(error.A, error.B[:, n_u], error.C, error.D[:, n_u], T)
     disturbance = Ws * ct.ss(error.A, error.B[:, n_u + 1], error.C, error.D[:, n_u + 1], T) * Wd
-    result = {}
     result = {}
     for name, sys in (("tracking", tracking), ("disturbance", disturbance)):
         if not verify:
@@ -985,7 +1005,7 @@ def worst_case_performance(
     n = loop.n_parameters
     candidates = [np.zeros(n)] + list(_box_points(n, 1.0)[1 : 1 + 2**n])
     candidates += list(points)
-    weights = loop.config.weights()
+    weights = _discrete_weights(loop.config.weights(), loop.sample_time)
     stable, unstable = [], 0
     for delta in candidates:
         if loop.spectral_radius(delta, delay) >= 1.0:
