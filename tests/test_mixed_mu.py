@@ -214,3 +214,25 @@ def test_scaled_top_eigenvalue_gradient_matches_finite_differences():
             up = mixed_mu.scaled_top_eigenvalue(M, p + h * direction, index, temperature, with_g)
             down = mixed_mu.scaled_top_eigenvalue(M, p - h * direction, index, temperature, with_g)
             assert (up[0] - down[0]) / (2 * h) == pytest.approx(gradient @ direction, rel=1e-5)
+
+
+def test_pack_and_unpack_keep_each_parameter_s_block_for_interleaved_rows():
+    # The LFT's rows interleave the parameters (0, 1, 2, 0, 1, 2, ...): the packed vector
+    # holds, per parameter, S's block then G's, and unpacking gives them back (G Hermitian),
+    # with nothing off the blocks.
+    index = np.array([0, 1, 2, 0, 1, 2, 0, 1, 2, 3, 3])
+    rng = np.random.default_rng(5)
+    n = index.size
+    same = index[:, None] == index[None, :]
+    S = np.where(same, rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n)), 0)
+    P = np.where(same, rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n)), 0)
+    packed = mixed_mu.pack_scalings(S + 7.0 * ~same, P, index)  # off-block entries ignored
+    assert packed.size == 4 * int(np.sum(same))
+    rows = np.flatnonzero(index == 0)
+    assert np.array_equal(packed[:9], S[np.ix_(rows, rows)].real.ravel())
+    assert np.array_equal(packed[9:18], S[np.ix_(rows, rows)].imag.ravel())
+    S_back, G_back = mixed_mu.unpack_scalings(packed, index, with_g=True)
+    assert np.array_equal(S_back, S)
+    assert np.allclose(G_back, 0.5 * (P + P.conj().T), rtol=0, atol=1e-15)
+    S_only, zero = mixed_mu.unpack_scalings(mixed_mu.pack_scalings(S, None, index), index, False)
+    assert np.array_equal(S_only, S) and not np.any(zero)
