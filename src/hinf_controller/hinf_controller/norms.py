@@ -285,8 +285,8 @@ class _ModalResponse:
         try:
             self._poles, V = np.linalg.eig(A)
             # A defective A (a Jordan block: the robust design's weighted loops have one at
-            # z = 0, its controller's two poles there beside the delay line's) has no
-            # eigenvector basis: V is singular to working precision and its inverse overflows.
+            # z = 0, where its controller has two poles) has no eigenvector basis: V is
+            # singular to working precision and its inverse overflows.
             if not np.linalg.cond(V) < 1.0 / np.finfo(float).eps:
                 raise np.linalg.LinAlgError("eigenvector basis singular to working precision")
             W = np.linalg.inv(V)
