@@ -149,6 +149,39 @@ def test_warm_started_bound_equals_the_plain_bisection_to_its_tolerance(seed):
     assert verified_real_mu_bound(M, bound.D, bound.G) == pytest.approx(bound.bound, rel=1e-9)
 
 
+def _random_case(seed: int):
+    rng = np.random.default_rng(seed)
+    index = np.array([0, 0, 1, 1, 2, 2])
+    M = rng.normal(size=(6, 6)) + 1j * rng.normal(size=(6, 6))
+    return M, index, structured_mu_upper_bound(M, index)[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_local_rounds_alone_reach_the_bisected_bound(seed):
+    # No program at all (max_solves=0): the local rounds from the identity come within rtol
+    # of the LMI bisection (one round of 30 iterations stays up to 50 % above it here).
+    M, index, complex_bound = _random_case(seed)
+    plain = _bisection(M, index, complex_bound, 1e-2)
+    local = real_mu_upper_bound(M, index, upper=complex_bound, rtol=1e-2, max_solves=0)
+    assert local.solves == 0
+    assert local.bound <= plain * (1 + 1e-2)
+    assert verified_real_mu_bound(M, local.D, local.G) == pytest.approx(local.bound, rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_a_new_maximum_above_below_is_bisected_in_two_programs(seed):
+    # `below` 10 % under the bound: infeasible there, then within rtol at (1 - rtol) of the
+    # local bound; seed 0's program returns scalings just above beta, which once made the
+    # bisection ask the same beta until max_solves.
+    M, index, complex_bound = _random_case(seed)
+    rtol = 1e-2
+    plain = _bisection(M, index, complex_bound, rtol)
+    bound = real_mu_upper_bound(M, index, upper=complex_bound, below=0.9 * plain, rtol=rtol)
+    assert bound.solves <= 2
+    assert bound.bound - bound.low <= rtol * bound.bound * (1 + 1e-9)
+    assert bound.bound == pytest.approx(plain, rel=rtol)
+
+
 def test_local_scalings_never_return_a_worse_bound_than_their_start():
     rng = np.random.default_rng(5)
     index = np.array([0, 1, 1, 2])
@@ -181,3 +214,25 @@ def test_scaled_top_eigenvalue_gradient_matches_finite_differences():
             up = mixed_mu.scaled_top_eigenvalue(M, p + h * direction, index, temperature, with_g)
             down = mixed_mu.scaled_top_eigenvalue(M, p - h * direction, index, temperature, with_g)
             assert (up[0] - down[0]) / (2 * h) == pytest.approx(gradient @ direction, rel=1e-5)
+
+
+def test_pack_and_unpack_keep_each_parameter_s_block_for_interleaved_rows():
+    # The LFT's rows interleave the parameters (0, 1, 2, 0, 1, 2, ...): the packed vector
+    # holds, per parameter, S's block then G's, and unpacking gives them back (G Hermitian),
+    # with nothing off the blocks.
+    index = np.array([0, 1, 2, 0, 1, 2, 0, 1, 2, 3, 3])
+    rng = np.random.default_rng(5)
+    n = index.size
+    same = index[:, None] == index[None, :]
+    S = np.where(same, rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n)), 0)
+    P = np.where(same, rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n)), 0)
+    packed = mixed_mu.pack_scalings(S + 7.0 * ~same, P, index)  # off-block entries ignored
+    assert packed.size == 4 * int(np.sum(same))
+    rows = np.flatnonzero(index == 0)
+    assert np.array_equal(packed[:9], S[np.ix_(rows, rows)].real.ravel())
+    assert np.array_equal(packed[9:18], S[np.ix_(rows, rows)].imag.ravel())
+    S_back, G_back = mixed_mu.unpack_scalings(packed, index, with_g=True)
+    assert np.array_equal(S_back, S)
+    assert np.allclose(G_back, 0.5 * (P + P.conj().T), rtol=0, atol=1e-15)
+    S_only, zero = mixed_mu.unpack_scalings(mixed_mu.pack_scalings(S, None, index), index, False)
+    assert np.array_equal(S_only, S) and not np.any(zero)

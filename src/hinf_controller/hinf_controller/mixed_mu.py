@@ -33,6 +33,7 @@ and that **verified** ``beta`` is the bound.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -55,6 +56,10 @@ __all__ = [
 
 #: Bounds that keep the homogeneous LMI bounded (trace of D per row, norm of G).
 _SCALE_LIMIT = 1e6
+
+#: L-BFGS iterations of the local rounds before any program: a cheap one (enough for most
+#: points of a sweep, started from a neighbour's scalings), then longer ones while they gain.
+_LOCAL_ROUNDS = (30, 100, 100, 100)
 
 
 @dataclass(frozen=True)
@@ -233,6 +238,8 @@ class _Program:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.max_iter = 100
+        # One thread: the programs are small, and the analysis runs beside the stack's run.
+        settings.max_threads = 1
         # A dense supernodal factorization: the PSD blocks make the KKT system dense.
         settings.direct_solve_method = "faer"
         # The bisection needs the sign of t, and the result is verified anyway.
@@ -264,12 +271,13 @@ def real_mu_upper_bound(
     """Verified D-G upper bound of real mu for ``Delta = diag(delta[index])``, real ``delta``.
 
     First the scalings in `starts` (a neighbouring frequency's) are verified and the best one
-    refined by a local optimization of the generalized eigenvalue (:func:`local_scalings`);
-    the semidefinite programs then only decide what that leaves open: with `below`, whether
-    the bound can be brought to ``below (1 + rtol)``; otherwise (or when it cannot) a bisection
-    whose first step is at ``(1 - rtol)`` times the verified bound, so a local optimum that is
-    already within `rtol` costs one program. Every figure returned is verified on its
-    ``(D, G)``.
+    refined by a local optimization of the generalized eigenvalue (:func:`local_scalings`, in
+    rounds while a round gains more than `rtol`: each re-centres the smoothing on the bound
+    reached); the semidefinite programs then only decide what that leaves open: with `below`,
+    first whether the bound can be brought to ``below (1 + rtol)``; otherwise (or when it
+    cannot) a bisection whose first step is at ``(1 - rtol)`` times the verified bound, so a
+    local optimum that is already within `rtol` costs one program. Every figure returned is
+    verified on its ``(D, G)``.
 
     Parameters
     ----------
@@ -336,15 +344,22 @@ def real_mu_upper_bound(
         return _mapped(M, best_D, best_G, scale, 0, upper)
     identity = np.eye(n, dtype=complex)
     start = (identity, np.zeros((n, n), complex)) if best_D is None else (best_D, best_G)
-    keep(*local_scalings(balanced, index, *start))
-    if enough() or best <= 1e-9 * upper:
-        return _mapped(M, best_D, best_G, scale, 0, upper)
+    # The local optimization in rounds, each smoothing at 1 % of the bound it starts from (a
+    # round from far above stalls on its own blur), while a round gains more than rtol.
+    for iterations in _LOCAL_ROUNDS:
+        reached = best
+        keep(*local_scalings(balanced, index, *start, iterations=iterations))
+        if enough() or best <= 1e-9 * upper:
+            return _mapped(M, best_D, best_G, scale, 0, upper)
+        if best_D is None or best > reached * (1 - rtol):
+            break
+        start = (best_D, best_G)
     program = _Program(balanced, index)
     low, solves, step = 0.0, 0, rtol
-    if below is not None and below > best * (1 - rtol):
-        beta = below
-    else:
-        beta = best * (1 - rtol)
+    # With `below`, its question first (most points of a sweep are below its maximum: one
+    # program); once it is infeasible, whether the bound is within rtol (one more).
+    checked_top = below is None or not below > 0
+    beta = below if not checked_top else best * (1 - rtol)
     while solves < max_solves and best > 0:
         solves += 1
         found = program.solve(beta)
@@ -356,12 +371,16 @@ def real_mu_upper_bound(
             keep(*local_scalings(balanced, index, best_D, best_G))
             if enough(rtol):
                 break
-        else:
+        if best > beta:
+            # Nothing proves beta (the solver's answer verifies within its tolerance above
+            # it): beta counts as infeasible, else the next step would ask the same again.
             low = max(low, beta)
         if best - low <= rtol * best * (1 + 1e-9) or best <= 1e-9 * upper:
             break
         if below is not None and low < below < best:
             beta = below
+        elif low > 0 and not checked_top:
+            checked_top, beta = True, best * (1 - rtol)
         elif low > 0:
             beta = 0.5 * (low + best)
         else:
@@ -390,33 +409,65 @@ def parameter_blocks(index: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(index == i) for i in np.unique(index)]
 
 
+@functools.lru_cache(maxsize=64)
+def _packing(index: bytes, n: int, with_g: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where :func:`pack_scalings`'s entries are, for one structure (cached: the optimizers
+    pack and unpack thousands of times per sweep).
+
+    Returns
+    -------
+    gather : numpy.ndarray
+        The packed vector's positions in ``[Re S, Im S, Re G, Im G]`` (each raveled, ``n^2``
+        long; the G parts only `with_g`).
+    flat : numpy.ndarray
+        The raveled positions of the blocks' entries.
+    where : numpy.ndarray
+        ``(2 or 4, flat.size)``: the packed positions of each of those entries' ``Re S, Im
+        S`` (and ``Re G, Im G``).
+    """
+    width = 4 if with_g else 2
+    gather, flat, where, start = [], [], [], 0
+    for block in parameter_blocks(np.frombuffer(index, dtype=int)):
+        positions = (block[:, None] * n + block[None, :]).ravel()
+        gather += [part * n * n + positions for part in range(width)]
+        flat.append(positions)
+        where.append(start + np.arange(positions.size) + positions.size * np.arange(width)[:, None])
+        start += width * positions.size
+    return np.concatenate(gather), np.concatenate(flat), np.concatenate(where, axis=1)
+
+
+def _packing_of(index: np.ndarray, with_g: bool):
+    index = np.ascontiguousarray(index, dtype=int)
+    return _packing(index.tobytes(), index.size, with_g)
+
+
 def pack_scalings(S: np.ndarray, G: np.ndarray | None, index: np.ndarray) -> np.ndarray:
-    """Real vector of the blocks of ``S`` (``D = S^H S``) and, unless None, of ``G``."""
-    parts = []
-    for rows in parameter_blocks(index):
-        where = np.ix_(rows, rows)
-        parts += [S[where].real.ravel(), S[where].imag.ravel()]
-        if G is not None:
-            parts += [G[where].real.ravel(), G[where].imag.ravel()]
-    return np.concatenate(parts)
+    """Real vector of the blocks of ``S`` (``D = S^H S``) and, unless None, of ``G``: per
+    parameter, the real then imaginary parts of ``S``'s block (row-major), then ``G``'s."""
+    gather = _packing_of(index, G is not None)[0]
+    S = np.asarray(S, dtype=complex).ravel()
+    parts = [S.real, S.imag]
+    if G is not None:
+        G = np.asarray(G, dtype=complex).ravel()
+        parts += [G.real, G.imag]
+    return np.concatenate(parts)[gather]
 
 
 def unpack_scalings(p: np.ndarray, index: np.ndarray, with_g: bool):
     """``(S, G)`` of :func:`pack_scalings`'s vector; ``G = (P + P^H) / 2`` of its part ``P``
     (zero without it)."""
     n = np.asarray(index).size
-    S = np.zeros((n, n), complex)
-    G = np.zeros((n, n), complex)
-    k = 0
-    for rows in parameter_blocks(index):
-        r2, where = rows.size**2, np.ix_(rows, rows)
-        S[where] = (p[k : k + r2] + 1j * p[k + r2 : k + 2 * r2]).reshape(rows.size, rows.size)
-        k += 2 * r2
-        if with_g:
-            P = (p[k : k + r2] + 1j * p[k + r2 : k + 2 * r2]).reshape(rows.size, rows.size)
-            G[where] = 0.5 * (P + P.conj().T)
-            k += 2 * r2
-    return S, G
+    _, flat, where = _packing_of(index, with_g)
+    S = np.zeros(n * n, complex)
+    S[flat] = p[where[0]] + 1j * p[where[1]]
+    S = S.reshape(n, n)
+    if not with_g:
+        return S, np.zeros((n, n), complex)
+    P = np.zeros(n * n, complex)
+    P[flat] = p[where[2]] + 1j * p[where[3]]
+    P = P.reshape(n, n)
+    # P is zero off the blocks, so the whole matrix's Hermitian part is the blocks' one.
+    return S, 0.5 * (P + P.conj().T)
 
 
 def scaled_top_eigenvalue(
