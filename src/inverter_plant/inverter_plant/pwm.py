@@ -29,8 +29,6 @@ Timing (regular-sampled, single-update symmetric PWM, as on a DSP)
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 #: Modulation schemes of the H-bridge.
@@ -53,8 +51,13 @@ def duty_of(command: float, dc_link_voltage: float) -> tuple[float, bool]:
     return duty, False
 
 
+_BIPOLAR_JUMPS = np.array([-1.0, 2.0, -2.0])
+_BIPOLAR_JUMPS.flags.writeable = False
+_UNIPOLAR_JUMPS = np.array([1.0, -1.0, 1.0, -1.0])
+
+
 def carrier_jumps(
-    duty: float, modulation: str, carrier_period: float
+    duty: float | np.ndarray, modulation: str, carrier_period: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Instants (from the carrier peak) and sizes of the jumps of ``v_bridge / Vdc``.
 
@@ -63,8 +66,8 @@ def carrier_jumps(
 
     Parameters
     ----------
-    duty : float
-        ``m`` in [-1, 1].
+    duty : float or ndarray, shape (K,)
+        ``m`` in [-1, 1]; an array gives the jumps of each of its duties.
     modulation : str
         ``bipolar`` or ``unipolar`` (see `MODULATIONS`).
     carrier_period : float
@@ -72,38 +75,41 @@ def carrier_jumps(
 
     Returns
     -------
-    times, jumps : ndarray
-        The switching instants in s within ``[0, Tc)`` and the jump of the normalised bridge
-        voltage at each.
+    times : ndarray, shape (J,) or (K, J)
+        The switching instants in s within ``[0, Tc)`` (``J`` = 3 bipolar, 4 unipolar).
+    jumps : ndarray, shape (J,) or (K, J)
+        The jump of the normalised bridge voltage at each instant. Bipolar: the same for
+        every duty, shape (J,) (broadcast it against `times`) and read-only.
 
     Examples
     --------
     >>> times, jumps = carrier_jumps(0.5, "bipolar", 1.0)
     >>> times.tolist(), jumps.tolist()
     ([0.0, 0.125, 0.875], [-1.0, 2.0, -2.0])
+    >>> carrier_jumps(np.array([0.5, -0.5]), "unipolar", 1.0)[0].tolist()
+    [[0.125, 0.375, 0.625, 0.875], [0.125, 0.375, 0.625, 0.875]]
     """
     tc = carrier_period
+    # The same expressions for a float and an array: np.array(...).T puts the jumps last.
     if modulation == "bipolar":
         # -1 until the falling carrier meets m, +1 until it meets m again rising.
         a = 0.25 * (1.0 - duty) * tc
-        return np.array([0.0, a, tc - a]), np.array([-1.0, 2.0, -2.0])
-    sign = math.copysign(1.0, duty) if duty != 0.0 else 0.0
+        return np.array([0.0 * a, a, tc - a]).T, _BIPOLAR_JUMPS
     magnitude = abs(duty)
     # Leg A switches where the carrier meets m, leg B where it meets -m.
     alpha = 0.25 * (1.0 - magnitude) * tc
     beta = 0.25 * (1.0 + magnitude) * tc
-    return (
-        np.array([alpha, beta, tc - beta, tc - alpha]),
-        sign * np.array([1.0, -1.0, 1.0, -1.0]),
-    )
+    times = np.array([alpha, beta, tc - beta, tc - alpha]).T
+    return times, np.multiply.outer(np.sign(duty), _UNIPOLAR_JUMPS)
 
 
 def period_jumps(
-    duty: float, modulation: str, carrier_period: float, carriers: int
+    duty: float | np.ndarray, modulation: str, carrier_period: float, carriers: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Jumps of ``v_bridge / Vdc`` over a control period of `carriers` carrier periods.
 
-    From level 0 at the start of the control period (see `carrier_jumps`).
+    From level 0 at the start of the control period. As `carrier_jumps`, also for an array
+    of duties (the jumps along the last axis; bipolar jumps of shape ``(J,)``).
 
     Examples
     --------
@@ -117,10 +123,10 @@ def period_jumps(
     tc = carrier_period
     if modulation == "bipolar":
         # Only the first carrier period starts with a jump (from 0 to -1).
-        inner_times, inner_jumps = times[1:], jumps[1:]
-        all_times = [times[:1]] + [inner_times + i * tc for i in range(carriers)]
-        all_jumps = [jumps[:1]] + [inner_jumps] * carriers
+        inner_times, inner_jumps = times[..., 1:], jumps[..., 1:]
+        all_times = [times[..., :1]] + [inner_times + i * tc for i in range(carriers)]
+        all_jumps = [jumps[..., :1]] + [inner_jumps] * carriers
     else:
         all_times = [times + i * tc for i in range(carriers)]
         all_jumps = [jumps] * carriers
-    return np.concatenate(all_times), np.concatenate(all_jumps)
+    return np.concatenate(all_times, axis=-1), np.concatenate(all_jumps, axis=-1)

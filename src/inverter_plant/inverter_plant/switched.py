@@ -25,16 +25,20 @@ B_u)``: a few vectorised complex exponentials, no matrix exponential per step) o
 matrix without a well-conditioned eigenvector basis, by the matrix exponential of
 ``[[A, B_u], [0, 0]] tau``, cached by interval length (constant and saturated duties repeat
 their lengths). A fixed grid of sub-steps would misplace every edge by up to a sub-step and
-cost more: `benchmarks/bench_switched.py` prints the cost per control period of each method.
+cost more: `benchmarks/bench_plant_step.py` prints the cost per control period of each method.
 
 Waveform
 --------
 With ``record_waveform=True`` every `step` also stores all outputs at
 `waveform_points_per_sample` uniformly spaced instants ``k Ts + p Ts / P`` of the period it
 advances over (``p = 0`` is the sampling instant), evaluated exactly from the same formula.
-`waveform` returns them for a THD analysis (`inverter_plant.thd`). The ``v_inv`` output of the
-waveform is the instantaneous bridge voltage at those instants; the pulse edges do not lie on
-the grid, so its sampled spectrum aliases: analyse currents and capacitor voltages.
+A step only keeps ``x_k``, ``w_k`` and the duty; the outputs of up to 256 periods are then
+evaluated together (and before `waveform` returns or `switch_to` changes the model), with
+``G_u(t_p - t_j)`` from the grid's ``e^{A t_m}`` and ``G_u(t_m)`` and one new ``G_u`` per jump
+(see `SwitchedPlant._flush_waveform`). `waveform` returns them for a THD analysis
+(`inverter_plant.thd`). The ``v_inv`` output of the waveform is the instantaneous bridge
+voltage at those instants; the pulse edges do not lie on the grid, so its sampled spectrum
+aliases: analyse currents and capacitor voltages.
 """
 
 from __future__ import annotations
@@ -67,6 +71,10 @@ _MAX_MODAL_CONDITION = 1e6
 _RATIO_TOLERANCE = 1e-9
 # Bound on the cached matrix exponentials of the "expm" method.
 _MAX_CACHE = 20_000
+# Control periods whose waveform is evaluated together (see `SwitchedPlant._flush_waveform`):
+# enough to make the per-call overhead of numpy negligible, few enough to keep the
+# intermediate arrays (block x points x jumps x states, complex) at a few MB.
+_WAVEFORM_BLOCK = 256
 
 
 def _positive_finite(name: str, value: object, unit: str) -> float:
@@ -332,20 +340,35 @@ class SwitchedPlant:
             repeat += power
             power = phi_carrier @ power
         self._carrier_repeat = repeat
+        if self.method == "modal":
+            # The step's whole bridge forcing from the modal sums: Vdc S_N V diag(V^-1 B_u).
+            self._carrier_gain = self.dc_link_voltage * (repeat @ self._modal_to_state)
 
-        # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1.
+        # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1, stacked
+        # as rows p n .. p n + n - 1 so that a block of steps takes them in one product.
         self._wave_offsets = np.arange(points) * (self.sample_time / points)
         n_w = self._n_exogenous
-        self._wave_phi = np.empty((points, n_states, n_states))
-        self._wave_gw = np.empty((points, n_states, n_w))
-        self._wave_ramp = np.empty((points, n_states, n_w))
+        self._wave_phi = np.empty((points * n_states, n_states))
+        self._wave_gu = np.empty((points, n_states))
+        self._wave_gw = np.empty((points * n_states, n_w))
+        self._wave_ramp = np.empty((points * n_states, n_w))
         for p, offset in enumerate(self._wave_offsets):
             phi_p, gamma_p = zoh_discretize(a, b, offset)  # identity and zero at offset 0
-            self._wave_phi[p] = phi_p
-            self._wave_gw[p] = gamma_p[:, 1:]
-            self._wave_ramp[p] = ramp_response(a, self._b_w, offset) / self.sample_time
+            rows = slice(p * n_states, (p + 1) * n_states)
+            self._wave_phi[rows] = phi_p
+            self._wave_gu[p] = gamma_p[:, 0]
+            self._wave_gw[rows] = gamma_p[:, 1:]
+            self._wave_ramp[rows] = ramp_response(a, self._b_w, offset) / self.sample_time
         self._wave_times: list[np.ndarray] = []
         self._wave_values: list[np.ndarray] = []
+        # What `step` keeps of each period for the waveform, evaluated a block at a time by
+        # `_flush_waveform`: sample, duty, x_k, w_k and the ramp of w (zero when held).
+        self._pending_steps = 0
+        self._pending_samples = np.empty(_WAVEFORM_BLOCK)
+        self._pending_duties = np.empty(_WAVEFORM_BLOCK)
+        self._pending_states = np.empty((_WAVEFORM_BLOCK, n_states))
+        self._pending_exogenous = np.empty((_WAVEFORM_BLOCK, n_w))
+        self._pending_ramps = np.zeros((_WAVEFORM_BLOCK, n_w))
 
         self._previous_exogenous: np.ndarray | None = None
         self._state = np.zeros(n_states)
@@ -373,18 +396,21 @@ class SwitchedPlant:
                 )
             return "expm"
         self._eigenvalues = eigenvalues
-        self._vectors = vectors
-        self._modal_b_u = np.linalg.solve(vectors, self._b_u.astype(complex))
+        # G_u(tau) = V diag(V^-1 B_u) weights(tau): the modal weights back to the states.
+        self._modal_to_state = vectors * np.linalg.solve(vectors, self._b_u.astype(complex))
         # Safe divisor for (e^{lambda tau} - 1) / lambda; lambda == 0 gives tau.
         self._zero_eigenvalue = eigenvalues == 0.0
+        self._has_zero_eigenvalue = bool(self._zero_eigenvalue.any())
         self._eigenvalue_divisor = np.where(self._zero_eigenvalue, 1.0, eigenvalues)
         return "modal"
 
     def _modal_weights(self, taus: np.ndarray) -> np.ndarray:
         """``(e^{lambda tau} - 1) / lambda`` for every tau (last axis: the eigenvalues)."""
-        taus = np.asarray(taus, dtype=float)[..., np.newaxis]
+        taus = taus[..., np.newaxis]
         phi = np.expm1(taus * self._eigenvalues) / self._eigenvalue_divisor
-        return np.where(self._zero_eigenvalue, taus, phi)
+        if self._has_zero_eigenvalue:
+            return np.where(self._zero_eigenvalue, taus, phi)
+        return phi
 
     def _gamma_u_expm(self, tau: float) -> np.ndarray:
         """``G_u(tau) = int_0^tau e^{A s} ds B_u`` by a cached matrix exponential."""
@@ -400,19 +426,12 @@ class SwitchedPlant:
             self._expm_cache[tau] = cached
         return cached
 
-    def _forced_response(self, taus: np.ndarray, jumps: np.ndarray) -> np.ndarray:
-        """``sum_j jumps_j G_u(taus[..., j])`` for a stack of lag arrays; shape (..., n)."""
+    def _gamma_u(self, taus: np.ndarray) -> np.ndarray:
+        """``G_u(tau)`` for every tau >= 0 of an array; shape ``taus.shape + (n,)``."""
         if self.method == "modal":
-            weights = self._modal_weights(taus)  # (..., J, n)
-            modal = np.einsum("...jn,j->...n", weights, jumps.astype(complex))
-            return ((modal * self._modal_b_u) @ self._vectors.T).real
-        flat = np.asarray(taus, dtype=float).reshape(-1, taus.shape[-1])
-        result = np.zeros((flat.shape[0], self._n_states))
-        for row, lags in zip(result, flat, strict=True):
-            for lag, jump in zip(lags, jumps, strict=True):
-                if lag > 0.0 and jump != 0.0:
-                    row += jump * self._gamma_u_expm(float(lag))
-        return result.reshape(*taus.shape[:-1], self._n_states)
+            return (self._modal_weights(taus) @ self._modal_to_state.T).real
+        gammas = [self._gamma_u_expm(float(tau)) for tau in taus.reshape(-1)]
+        return np.array(gammas).reshape(*taus.shape, self._n_states)
 
     # --- the modulator --------------------------------------------------------------------
 
@@ -437,12 +456,14 @@ class SwitchedPlant:
         "_expm_cache",
         "method",
         "_eigenvalues",
-        "_vectors",
-        "_modal_b_u",
+        "_modal_to_state",
         "_zero_eigenvalue",
+        "_has_zero_eigenvalue",
         "_eigenvalue_divisor",
         "_carrier_repeat",
+        "_carrier_gain",
         "_wave_phi",
+        "_wave_gu",
         "_wave_gw",
         "_wave_ramp",
     )
@@ -484,6 +505,7 @@ class SwitchedPlant:
             self.carriers_per_sample,
         ):
             raise ValueError("a SwitchedPlant can only switch to a plant of the same bridge")
+        self._flush_waveform()  # the periods before the switch with the model they ran on
         for name in self._MODEL_ATTRIBUTES:
             if name in variant.__dict__:  # the modal ones exist for the modal method only
                 setattr(self, name, variant.__dict__[name])
@@ -611,21 +633,21 @@ class SwitchedPlant:
             if not self._previous_saturated:
                 self.saturation_events += 1
         self._previous_saturated = saturated
-        if self.exogenous_hold == "ramp" and self._previous_exogenous is not None:
-            ramp = w - self._previous_exogenous
-        else:
-            ramp = None
-        self._previous_exogenous = w.copy()
+        ramp = None
+        if self.exogenous_hold == "ramp":
+            if self._previous_exogenous is not None:
+                ramp = w - self._previous_exogenous
+            self._previous_exogenous = w.copy()
 
         if self.record_waveform:
-            self._record(duty, w, ramp)
+            self._queue_waveform(duty, w, ramp)
         times, jumps = carrier_jumps(duty, self.modulation, self._carrier_period)
-        carrier_forcing = self._forced_response(self._carrier_period - times, jumps)
-        next_state = (
-            self._ad @ self._state
-            + self._bd_w @ w
-            + self.dc_link_voltage * (self._carrier_repeat @ carrier_forcing)
-        )
+        lags = self._carrier_period - times
+        if self.method == "modal":  # Vdc S_N G_u(lags) jumps, with the matrices precombined
+            forcing = (self._carrier_gain @ (jumps @ self._modal_weights(lags))).real
+        else:
+            forcing = self.dc_link_voltage * (self._carrier_repeat @ (jumps @ self._gamma_u(lags)))
+        next_state = self._ad @ self._state + self._bd_w @ w + forcing
         if ramp is not None:
             next_state += self._ramp_w @ ramp
         if self._settled.size:  # exactly, not through the modal sums
@@ -635,31 +657,71 @@ class SwitchedPlant:
 
     # --- waveform -----------------------------------------------------------------------------
 
-    def _record(self, duty: float, w: np.ndarray, ramp: np.ndarray | None) -> None:
+    def _queue_waveform(self, duty: float, w: np.ndarray, ramp: np.ndarray | None) -> None:
+        """Keep what the waveform of the period starting now needs (before the state moves)."""
+        row = self._pending_steps
+        self._pending_samples[row] = self.sample
+        self._pending_duties[row] = duty
+        self._pending_states[row] = self._state
+        self._pending_exogenous[row] = w
+        if self.exogenous_hold == "ramp":
+            self._pending_ramps[row] = 0.0 if ramp is None else ramp
+        self._pending_steps = row + 1
+        if self._pending_steps == _WAVEFORM_BLOCK:
+            self._flush_waveform()
+
+    def _flush_waveform(self) -> None:
+        """Evaluate the waveform of the queued periods, all at once, with the current model.
+
+        Per period k (start state x_k) and point p (offset t_p): ``x(t_p) = e^{A t_p} x_k +
+        G_w(t_p) w_k + Vdc sum_j dp_j G_u(t_p - t_j)`` over the jumps at or before t_p, plus
+        the ramp's response; then the outputs with the bridge level at t_p.
+        """
+        steps = self._pending_steps
+        if steps == 0:
+            return
+        self._pending_steps = 0
+        n, offsets = self._n_states, self._wave_offsets
+        points = offsets.size
         times, jumps = period_jumps(
-            duty, self.modulation, self._carrier_period, self.carriers_per_sample
+            self._pending_duties[:steps],
+            self.modulation,
+            self._carrier_period,
+            self.carriers_per_sample,
         )
-        offsets = self._wave_offsets
-        lags = np.maximum(offsets[:, np.newaxis] - times[np.newaxis, :], 0.0)  # (P, J)
+        jumps = np.broadcast_to(jumps, times.shape)  # (K, J)
+        # A jump at t_j acts from the first point at or after it, p_j, with the lag
+        # t_m + (t_{p_j} - t_j) at p = p_j + m. G_u(a + b) = G_u(a) + e^{A a} G_u(b): only the
+        # lead G_u(t_{p_j} - t_j) is new per jump, the rest is the grid's e^{A t_m}, G_u(t_m).
+        first = np.searchsorted(offsets, times)  # (K, J); `points` after the last point
+        lead = np.maximum(offsets[np.minimum(first, points - 1)] - times, 0.0)
+        after_first = (self._gamma_u(lead).reshape(-1, n) @ self._wave_phi.T).reshape(
+            *times.shape, points, n
+        ) + self._wave_gu  # (K, J, m, n)
+        shift = np.arange(points) - first[..., np.newaxis]  # (K, J, P): m = p - p_j
+        # Right-continuous: a jump at t_j belongs to the pulse that starts there.
+        acting = (shift >= 0) * jumps[..., np.newaxis]  # (K, J, P)
+        responses = np.take_along_axis(after_first, np.maximum(shift, 0)[..., np.newaxis], 2)
+        w = self._pending_exogenous[:steps]
         states = (
-            self._wave_phi @ self._state
-            + self._wave_gw @ w
-            + self.dc_link_voltage * self._forced_response(lags, jumps)
+            (self._pending_states[:steps] @ self._wave_phi.T).reshape(steps, points, n)
+            + (w @ self._wave_gw.T).reshape(steps, points, n)
+            + self.dc_link_voltage * np.einsum("kjpn,kjp->kpn", responses, acting)
         )
         if self._settled.size:  # at their value from just after the sampling instant on
-            states[1:, self._settled] = self._settled_w @ w
-        exogenous = np.broadcast_to(w, (offsets.size, w.size))
-        if ramp is not None:
-            states += self._wave_ramp @ ramp
-            exogenous = exogenous + np.multiply.outer(offsets / self.sample_time, ramp)
-        # Right-continuous level: a jump at t_j belongs to the pulse that starts there.
-        level = (offsets[:, np.newaxis] >= times[np.newaxis, :]) @ jumps
-        bridge = self.dc_link_voltage * level
-        outputs = (
-            states @ self._c.T + np.multiply.outer(bridge, self._d_u) + exogenous @ self._d_w.T
-        )
-        self._wave_times.append((self.sample * self.sample_time) + offsets)
-        self._wave_values.append(outputs)
+            states[:, 1:, self._settled] = (w @ self._settled_w.T)[:, np.newaxis, :]
+        exogenous = w[:, np.newaxis, :]
+        if self.exogenous_hold == "ramp":
+            ramps = self._pending_ramps[:steps]
+            states += (ramps @ self._wave_ramp.T).reshape(steps, points, n)
+            exogenous = (
+                exogenous + (offsets / self.sample_time)[:, np.newaxis] * ramps[:, np.newaxis, :]
+            )
+        bridge = self.dc_link_voltage * acting.sum(axis=1)  # (K, P)
+        outputs = states @ self._c.T + bridge[..., np.newaxis] * self._d_u + exogenous @ self._d_w.T
+        sample_times = self._pending_samples[:steps, np.newaxis] * self.sample_time + offsets
+        self._wave_times.append(sample_times.reshape(-1))
+        self._wave_values.append(outputs.reshape(steps * points, -1))
 
     @property
     def waveform_names(self) -> tuple[str, ...]:
@@ -689,6 +751,7 @@ class SwitchedPlant:
         """
         if not self.record_waveform:
             raise RuntimeError("the waveform is only recorded with record_waveform=True")
+        self._flush_waveform()
         if not self._wave_times:
             return np.empty(0), np.empty((0, len(self.waveform_names)))
         return np.concatenate(self._wave_times), np.concatenate(self._wave_values)
@@ -699,5 +762,6 @@ class SwitchedPlant:
 
     def clear_waveform(self) -> None:
         """Drop the recorded waveform (recording continues with the next `step`)."""
+        self._pending_steps = 0
         self._wave_times.clear()
         self._wave_values.clear()
