@@ -311,14 +311,11 @@ class SwitchedPlant:
         self._c = np.array(system.C, dtype=float)
         self._d_u = feedthrough[:, 0].copy()
         self._d_w = feedthrough[:, 1:].copy()
-        self._c_meas = self._c[:n_meas]
-        self._d_meas_w = self._d_w[:n_meas]
         self._carrier_period = self.sample_time / self.carriers_per_sample
 
         # The state transition and the exogenous input over one control period are those of
         # the averaged model: only the bridge voltage is switched.
-        self._ad, bd = settle_instantaneous_states(model, *zoh_discretize(a, b, self.sample_time))
-        self._bd_w = bd[:, 1:].copy()
+        ad, bd = settle_instantaneous_states(model, *zoh_discretize(a, b, self.sample_time))
         # Instantaneous states end each interval, and sit within it, at their input
         # combination (`PlantModel.instantaneous_states`); none in the usual models.
         self._settled = np.array(
@@ -326,7 +323,7 @@ class SwitchedPlant:
         )
         self._settled_w = bd[self._settled, 1:].copy()
         # Response to the per-period ramp (w_k - w_{k-1}) (t - k Ts) / Ts of "ramp".
-        self._ramp_w = ramp_response(a, self._b_w, self.sample_time) / self.sample_time
+        ramp_w = ramp_response(a, self._b_w, self.sample_time) / self.sample_time
 
         self._expm_cache: dict[float, np.ndarray] = {}
         self._requested_method = method
@@ -339,15 +336,36 @@ class SwitchedPlant:
         for _ in range(self.carriers_per_sample):
             repeat += power
             power = phi_carrier @ power
-        self._carrier_repeat = repeat
-        if self.method == "modal":
-            # The step's whole bridge forcing from the modal sums: Vdc S_N V diag(V^-1 B_u).
-            self._carrier_gain = self.dc_link_voltage * (repeat @ self._modal_to_state)
+        n_w = self._n_exogenous
+        # One work vector [f; x_k; w_k; v_bridge; w_k - w_{k-1}] and one product per quantity
+        # (as in `DiscretePlant`). f holds, per method, what the bridge forcing Vdc S_N sum_j
+        # dp_j G_u(Tc - t_j) of a step is linear in, as complex numbers (real and imaginary
+        # parts interleaved): the modal sums sum_j dp_j (e^{lambda (Tc - t_j)} - 1), times
+        # Vdc S_N `_modal_to_state`, or the sum of the G_u themselves, times Vdc S_N. The
+        # ramp slot stays zero with "zoh".
+        self._work = np.zeros(3 * n_states + 2 * n_w + 1)
+        slots = np.cumsum([2 * n_states, n_states, n_w, 1])
+        self._forcing_slot = self._work[: slots[0]].view(complex)  # first: aligned for complex
+        self._state = self._work[slots[0] : slots[1]]
+        self._exogenous_slot = self._work[slots[1] : slots[2]]
+        self._bridge_slot = self._work[slots[2] : slots[3]]
+        self._ramp_slot = self._work[slots[3] :]
+        self._state_and_exogenous = self._work[slots[0] : slots[2]]
+        self._signal_inputs = self._work[slots[0] : slots[3]]
+        gain = self.dc_link_voltage * (
+            repeat @ self._modal_to_state if self.method == "modal" else repeat.astype(complex)
+        )
+        # Re(gain f) = Re(gain) Re(f) - Im(gain) Im(f): the columns of f's interleaved parts.
+        forcing = np.stack([gain.real, -gain.imag], axis=-1).reshape(n_states, 2 * n_states)
+        self._state_update = np.hstack([forcing, ad, bd[:, 1:], np.zeros((n_states, 1)), ramp_w])
+        self._outputs = np.hstack([self._c, self._d_w, self._d_u[:, np.newaxis]])
+        # Measurements: no bridge feedthrough (checked above): they read x_k and w_k only.
+        self._measurements = self._outputs[:n_meas, : n_states + n_w].copy()
+        self._next_state = np.zeros(n_states)
 
         # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1, stacked
         # as rows p n .. p n + n - 1 so that a block of steps takes them in one product.
         self._wave_offsets = np.arange(points) * (self.sample_time / points)
-        n_w = self._n_exogenous
         self._wave_phi = np.empty((points * n_states, n_states))
         self._wave_gu = np.empty((points, n_states))
         self._wave_gw = np.empty((points * n_states, n_w))
@@ -370,8 +388,8 @@ class SwitchedPlant:
         self._pending_exogenous = np.empty((_WAVEFORM_BLOCK, n_w))
         self._pending_ramps = np.zeros((_WAVEFORM_BLOCK, n_w))
 
-        self._previous_exogenous: np.ndarray | None = None
-        self._state = np.zeros(n_states)
+        self._previous_exogenous = np.zeros(n_w)  # w_{k-1} of "ramp", once there is one
+        self._has_previous_exogenous = False
         self._state_view = self._state.view()
         self._state_view.flags.writeable = False
         self._applied_duty = 0.0
@@ -396,21 +414,23 @@ class SwitchedPlant:
                 )
             return "expm"
         self._eigenvalues = eigenvalues
-        # G_u(tau) = V diag(V^-1 B_u) weights(tau): the modal weights back to the states.
-        self._modal_to_state = vectors * np.linalg.solve(vectors, self._b_u.astype(complex))
-        # Safe divisor for (e^{lambda tau} - 1) / lambda; lambda == 0 gives tau.
-        self._zero_eigenvalue = eigenvalues == 0.0
-        self._has_zero_eigenvalue = bool(self._zero_eigenvalue.any())
-        self._eigenvalue_divisor = np.where(self._zero_eigenvalue, 1.0, eigenvalues)
+        # G_u(tau) = V diag(V^-1 B_u / lambda) (e^{lambda tau} - 1), and tau in place of
+        # (e^{lambda tau} - 1) / lambda for lambda == 0: this maps `_modal_weights` to states.
+        zero = eigenvalues == 0.0
+        self._zero_eigenvalue = zero if zero.any() else None
+        divisor = np.where(zero, 1.0, eigenvalues)
+        self._modal_to_state = vectors * (
+            np.linalg.solve(vectors, self._b_u.astype(complex)) / divisor
+        )
         return "modal"
 
     def _modal_weights(self, taus: np.ndarray) -> np.ndarray:
-        """``(e^{lambda tau} - 1) / lambda`` for every tau (last axis: the eigenvalues)."""
+        """``e^{lambda tau} - 1`` (tau for lambda == 0) for every tau; last axis: lambda."""
         taus = taus[..., np.newaxis]
-        phi = np.expm1(taus * self._eigenvalues) / self._eigenvalue_divisor
-        if self._has_zero_eigenvalue:
-            return np.where(self._zero_eigenvalue, taus, phi)
-        return phi
+        weights = np.expm1(taus * self._eigenvalues)
+        if self._zero_eigenvalue is not None:
+            return np.where(self._zero_eigenvalue, taus, weights)
+        return weights
 
     def _gamma_u_expm(self, tau: float) -> np.ndarray:
         """``G_u(tau) = int_0^tau e^{A s} ds B_u`` by a cached matrix exponential."""
@@ -446,22 +466,16 @@ class SwitchedPlant:
         "_c",
         "_d_u",
         "_d_w",
-        "_c_meas",
-        "_d_meas_w",
-        "_ad",
-        "_bd_w",
+        "_state_update",
+        "_outputs",
+        "_measurements",
         "_settled",
         "_settled_w",
-        "_ramp_w",
         "_expm_cache",
         "method",
         "_eigenvalues",
         "_modal_to_state",
         "_zero_eigenvalue",
-        "_has_zero_eigenvalue",
-        "_eigenvalue_divisor",
-        "_carrier_repeat",
-        "_carrier_gain",
         "_wave_phi",
         "_wave_gu",
         "_wave_gw",
@@ -541,20 +555,23 @@ class SwitchedPlant:
         self._delay.reset()
         self._applied_duty = 0.0
         self._previous_saturated = False
-        self._previous_exogenous = None
+        self._has_previous_exogenous = False
+        self._ramp_slot[:] = 0.0
         self.saturated_samples = 0
         self.saturation_events = 0
         self.clear_waveform()
         self.sample = 0
 
     def _exogenous_vector(self, exogenous: np.ndarray) -> np.ndarray:
+        """Check ``w_k`` and put it in the work vector; returns that slot (a view)."""
         values = np.asarray(exogenous, dtype=float)
         if values.shape != (self._n_exogenous,):
             raise ValueError(
                 f"exogenous must have shape ({self._n_exogenous},) for "
                 f"{self.model.exogenous_inputs}, got {values.shape}"
             )
-        return values
+        self._exogenous_slot[:] = values
+        return self._exogenous_slot
 
     def _control_value(self, control: np.ndarray) -> float:
         values = np.asarray(control, dtype=float).reshape(-1)
@@ -580,8 +597,9 @@ class SwitchedPlant:
         ndarray, shape (n_measurements,)
             In ``model.measurements`` order.
         """
-        w = self._exogenous_vector(exogenous)
-        return self._c_meas @ self._state + self._d_meas_w @ w
+        self._exogenous_vector(exogenous)
+        # ndarray.dot: the same BLAS product as ``@`` (bit for bit), with less call overhead.
+        return self._measurements.dot(self._state_and_exogenous)
 
     def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
         """All outputs at sample k; ``v_inv`` is the average bridge voltage of ``[k, k+1)``.
@@ -599,12 +617,13 @@ class SwitchedPlant:
         ndarray, shape (n_outputs,)
             In ``model.output_names`` order.
         """
-        w = self._exogenous_vector(exogenous)
+        self._exogenous_vector(exogenous)
         if control is not None and self.computation_delay_samples == 0:
             voltage = self._duty(self._control_value(control))[0] * self.dc_link_voltage
         else:
             voltage = self.applied_duty * self.dc_link_voltage
-        return self._c @ self._state + self._d_u * voltage + self._d_w @ w
+        self._bridge_slot[0] = voltage
+        return self._outputs.dot(self._signal_inputs)
 
     def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
         """Advance from ``x_k`` to ``x_{k+1}`` through the switching instants of the period.
@@ -633,39 +652,37 @@ class SwitchedPlant:
             if not self._previous_saturated:
                 self.saturation_events += 1
         self._previous_saturated = saturated
-        ramp = None
-        if self.exogenous_hold == "ramp":
-            if self._previous_exogenous is not None:
-                ramp = w - self._previous_exogenous
-            self._previous_exogenous = w.copy()
+        if self.exogenous_hold == "ramp":  # the ramp slot stays zero until there is a w_{k-1}
+            if self._has_previous_exogenous:
+                np.subtract(w, self._previous_exogenous, out=self._ramp_slot)
+            self._previous_exogenous[:] = w
+            self._has_previous_exogenous = True
 
         if self.record_waveform:
-            self._queue_waveform(duty, w, ramp)
+            self._queue_waveform(duty)
         times, jumps = carrier_jumps(duty, self.modulation, self._carrier_period)
         lags = self._carrier_period - times
-        if self.method == "modal":  # Vdc S_N G_u(lags) jumps, with the matrices precombined
-            forcing = (self._carrier_gain @ (jumps @ self._modal_weights(lags))).real
+        if self.method == "modal":
+            self._forcing_slot[:] = jumps @ self._modal_weights(lags)
         else:
-            forcing = self.dc_link_voltage * (self._carrier_repeat @ (jumps @ self._gamma_u(lags)))
-        next_state = self._ad @ self._state + self._bd_w @ w + forcing
-        if ramp is not None:
-            next_state += self._ramp_w @ ramp
+            self._forcing_slot[:] = jumps @ self._gamma_u(lags)
+        self._state_update.dot(self._work, out=self._next_state)
         if self._settled.size:  # exactly, not through the modal sums
-            next_state[self._settled] = self._settled_w @ w
-        self._state[:] = next_state
+            self._next_state[self._settled] = self._settled_w @ w
+        self._state[:] = self._next_state
         self.sample += 1
 
     # --- waveform -----------------------------------------------------------------------------
 
-    def _queue_waveform(self, duty: float, w: np.ndarray, ramp: np.ndarray | None) -> None:
+    def _queue_waveform(self, duty: float) -> None:
         """Keep what the waveform of the period starting now needs (before the state moves)."""
         row = self._pending_steps
         self._pending_samples[row] = self.sample
         self._pending_duties[row] = duty
         self._pending_states[row] = self._state
-        self._pending_exogenous[row] = w
+        self._pending_exogenous[row] = self._exogenous_slot
         if self.exogenous_hold == "ramp":
-            self._pending_ramps[row] = 0.0 if ramp is None else ramp
+            self._pending_ramps[row] = self._ramp_slot
         self._pending_steps = row + 1
         if self._pending_steps == _WAVEFORM_BLOCK:
             self._flush_waveform()
