@@ -380,12 +380,11 @@ class SwitchedPlant:
         self._wave_times: list[np.ndarray] = []
         self._wave_values: list[np.ndarray] = []
         # What `step` keeps of each period for the waveform, evaluated a block at a time by
-        # `_flush_waveform`: sample, duty, x_k, w_k and the ramp of w (zero when held).
+        # `_flush_waveform`: sample, duty, [x_k; w_k] and the ramp of w (zero when held).
         self._pending_steps = 0
         self._pending_samples = np.empty(_WAVEFORM_BLOCK)
         self._pending_duties = np.empty(_WAVEFORM_BLOCK)
-        self._pending_states = np.empty((_WAVEFORM_BLOCK, n_states))
-        self._pending_exogenous = np.empty((_WAVEFORM_BLOCK, n_w))
+        self._pending_states_and_exogenous = np.empty((_WAVEFORM_BLOCK, n_states + n_w))
         self._pending_ramps = np.zeros((_WAVEFORM_BLOCK, n_w))
 
         self._previous_exogenous = np.zeros(n_w)  # w_{k-1} of "ramp", once there is one
@@ -679,8 +678,7 @@ class SwitchedPlant:
         row = self._pending_steps
         self._pending_samples[row] = self.sample
         self._pending_duties[row] = duty
-        self._pending_states[row] = self._state
-        self._pending_exogenous[row] = self._exogenous_slot
+        self._pending_states_and_exogenous[row] = self._state_and_exogenous
         if self.exogenous_hold == "ramp":
             self._pending_ramps[row] = self._ramp_slot
         self._pending_steps = row + 1
@@ -718,10 +716,14 @@ class SwitchedPlant:
         shift = np.arange(points) - first[..., np.newaxis]  # (K, J, P): m = p - p_j
         # Right-continuous: a jump at t_j belongs to the pulse that starts there.
         acting = (shift >= 0) * jumps[..., np.newaxis]  # (K, J, P)
-        responses = np.take_along_axis(after_first, np.maximum(shift, 0)[..., np.newaxis], 2)
-        w = self._pending_exogenous[:steps]
+        # after_first[k, j, max(shift, 0)], as rows of the flattened array (np.take: the fast
+        # gather); where shift < 0 the jump has not acted and `acting` is zero.
+        rows = np.maximum(shift, 0) + (np.arange(times.size) * points).reshape(*times.shape, 1)
+        responses = np.take(after_first.reshape(-1, n), rows, axis=0)  # (K, J, P, n)
+        x = self._pending_states_and_exogenous[:steps, :n]
+        w = self._pending_states_and_exogenous[:steps, n:]
         states = (
-            (self._pending_states[:steps] @ self._wave_phi.T).reshape(steps, points, n)
+            (x @ self._wave_phi.T).reshape(steps, points, n)
             + (w @ self._wave_gw.T).reshape(steps, points, n)
             + self.dc_link_voltage * np.einsum("kjpn,kjp->kpn", responses, acting)
         )

@@ -9,6 +9,7 @@ same columns the scenario node records from the topics.
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -106,7 +107,7 @@ def simulate(experiment: Experiment, design: ControllerDesign) -> Recording:
     count = 0
     while not loop.finished:
         sample, measurement = loop.measurement()
-        if not np.all(np.isfinite(measurement)):
+        if not all(map(math.isfinite, measurement.tolist())):  # floats: 4x np.isfinite
             loop.trip(f"non-finite measurement at sample {sample}")
             break
         rows[count] = loop.apply(controller.step(measurement))
