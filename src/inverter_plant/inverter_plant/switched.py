@@ -337,30 +337,31 @@ class SwitchedPlant:
             repeat += power
             power = phi_carrier @ power
         n_w = self._n_exogenous
-        # One work vector [f; x_k; w_k; v_bridge; w_k - w_{k-1}] and one product per quantity
+        # One work vector [f; x_k; v_bridge; w_k; w_k - w_{k-1}] and one product per quantity
         # (as in `DiscretePlant`). f holds, per method, what the bridge forcing Vdc S_N sum_j
         # dp_j G_u(Tc - t_j) of a step is linear in, as complex numbers (real and imaginary
         # parts interleaved): the modal sums sum_j dp_j (e^{lambda (Tc - t_j)} - 1), times
         # Vdc S_N `_modal_to_state`, or the sum of the G_u themselves, times Vdc S_N. The
         # ramp slot stays zero with "zoh".
         self._work = np.zeros(3 * n_states + 2 * n_w + 1)
-        slots = np.cumsum([2 * n_states, n_states, n_w, 1])
+        slots = np.cumsum([2 * n_states, n_states, 1, n_w])
         self._forcing_slot = self._work[: slots[0]].view(complex)  # first: aligned for complex
         self._state = self._work[slots[0] : slots[1]]
-        self._exogenous_slot = self._work[slots[1] : slots[2]]
-        self._bridge_slot = self._work[slots[2] : slots[3]]
+        self._bridge_slot = self._work[slots[1] : slots[2]]
+        self._exogenous_slot = self._work[slots[2] : slots[3]]
         self._ramp_slot = self._work[slots[3] :]
-        self._state_and_exogenous = self._work[slots[0] : slots[2]]
-        self._signal_inputs = self._work[slots[0] : slots[3]]
+        self._signal_inputs = self._work[slots[0] : slots[3]]  # [x_k; v_bridge; w_k]
         gain = self.dc_link_voltage * (
             repeat @ self._modal_to_state if self.method == "modal" else repeat.astype(complex)
         )
         # Re(gain f) = Re(gain) Re(f) - Im(gain) Im(f): the columns of f's interleaved parts.
         forcing = np.stack([gain.real, -gain.imag], axis=-1).reshape(n_states, 2 * n_states)
-        self._state_update = np.hstack([forcing, ad, bd[:, 1:], np.zeros((n_states, 1)), ramp_w])
-        self._outputs = np.hstack([self._c, self._d_w, self._d_u[:, np.newaxis]])
-        # Measurements: no bridge feedthrough (checked above): they read x_k and w_k only.
-        self._measurements = self._outputs[:n_meas, : n_states + n_w].copy()
+        self._state_update = np.hstack([forcing, ad, np.zeros((n_states, 1)), bd[:, 1:], ramp_w])
+        # Every output from [x; v_bridge; w], at a sample (`signals`) and within the period
+        # (`_flush_waveform`).
+        self._outputs = np.hstack([self._c, self._d_u[:, np.newaxis], self._d_w])
+        # Measurements: the bridge column is zero (checked above), so they read x_k and w_k.
+        self._measurements = self._outputs[:n_meas].copy()
         self._next_state = np.zeros(n_states)
 
         # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1, stacked
@@ -380,11 +381,12 @@ class SwitchedPlant:
         self._wave_times: list[np.ndarray] = []
         self._wave_values: list[np.ndarray] = []
         # What `step` keeps of each period for the waveform, evaluated a block at a time by
-        # `_flush_waveform`: sample, duty, [x_k; w_k] and the ramp of w (zero when held).
+        # `_flush_waveform`: sample, duty, [x_k; v_bridge; w_k] (the bridge column unused) and
+        # the ramp of w (zero when held).
         self._pending_steps = 0
         self._pending_samples = np.empty(_WAVEFORM_BLOCK)
         self._pending_duties = np.empty(_WAVEFORM_BLOCK)
-        self._pending_states_and_exogenous = np.empty((_WAVEFORM_BLOCK, n_states + n_w))
+        self._pending_signal_inputs = np.empty((_WAVEFORM_BLOCK, n_states + 1 + n_w))
         self._pending_ramps = np.zeros((_WAVEFORM_BLOCK, n_w))
 
         self._previous_exogenous = np.zeros(n_w)  # w_{k-1} of "ramp", once there is one
@@ -598,7 +600,7 @@ class SwitchedPlant:
         """
         self._exogenous_vector(exogenous)
         # ndarray.dot: the same BLAS product as ``@`` (bit for bit), with less call overhead.
-        return self._measurements.dot(self._state_and_exogenous)
+        return self._measurements.dot(self._signal_inputs)
 
     def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
         """All outputs at sample k; ``v_inv`` is the average bridge voltage of ``[k, k+1)``.
@@ -678,7 +680,7 @@ class SwitchedPlant:
         row = self._pending_steps
         self._pending_samples[row] = self.sample
         self._pending_duties[row] = duty
-        self._pending_states_and_exogenous[row] = self._state_and_exogenous
+        self._pending_signal_inputs[row] = self._signal_inputs
         if self.exogenous_hold == "ramp":
             self._pending_ramps[row] = self._ramp_slot
         self._pending_steps = row + 1
@@ -720,27 +722,32 @@ class SwitchedPlant:
         # gather); where shift < 0 the jump has not acted and `acting` is zero.
         rows = np.maximum(shift, 0) + (np.arange(times.size) * points).reshape(*times.shape, 1)
         responses = np.take(after_first.reshape(-1, n), rows, axis=0)  # (K, J, P, n)
-        x = self._pending_states_and_exogenous[:steps, :n]
-        w = self._pending_states_and_exogenous[:steps, n:]
-        states = (
+        x = self._pending_signal_inputs[:steps, :n]
+        w = self._pending_signal_inputs[:steps, n + 1 :]
+        # [x(t_p); v_bridge(t_p); w(t_p)] at every period and point, for one product with the
+        # output matrix (two-dimensional: a stack of (P, n) products is a BLAS call a period).
+        inputs = np.empty((steps, points, self._outputs.shape[1]))
+        states = inputs[..., :n]
+        np.add(
             (x @ self._wave_phi.T).reshape(steps, points, n)
-            + (w @ self._wave_gw.T).reshape(steps, points, n)
-            + self.dc_link_voltage * np.einsum("kjpn,kjp->kpn", responses, acting)
+            + (w @ self._wave_gw.T).reshape(steps, points, n),
+            self.dc_link_voltage * np.einsum("kjpn,kjp->kpn", responses, acting),
+            out=states,
         )
         if self._settled.size:  # at their value from just after the sampling instant on
             states[:, 1:, self._settled] = (w @ self._settled_w.T)[:, np.newaxis, :]
-        exogenous = w[:, np.newaxis, :]
+        np.multiply(self.dc_link_voltage, acting.sum(axis=1), out=inputs[..., n])
+        inputs[..., n + 1 :] = w[:, np.newaxis, :]
         if self.exogenous_hold == "ramp":
             ramps = self._pending_ramps[:steps]
             states += (ramps @ self._wave_ramp.T).reshape(steps, points, n)
-            exogenous = (
-                exogenous + (offsets / self.sample_time)[:, np.newaxis] * ramps[:, np.newaxis, :]
-            )
-        bridge = self.dc_link_voltage * acting.sum(axis=1)  # (K, P)
-        outputs = states @ self._c.T + bridge[..., np.newaxis] * self._d_u + exogenous @ self._d_w.T
+            inputs[..., n + 1 :] += (offsets / self.sample_time)[:, np.newaxis] * ramps[
+                :, np.newaxis, :
+            ]
+        outputs = inputs.reshape(steps * points, -1) @ self._outputs.T
         sample_times = self._pending_samples[:steps, np.newaxis] * self.sample_time + offsets
         self._wave_times.append(sample_times.reshape(-1))
-        self._wave_values.append(outputs.reshape(steps * points, -1))
+        self._wave_values.append(outputs)
 
     @property
     def waveform_names(self) -> tuple[str, ...]:
