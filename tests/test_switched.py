@@ -12,17 +12,20 @@ PWM pulse pattern (module docstring of `inverter_plant.switched`):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from inverter_plant.discrete_plant import DiscretePlant
 from inverter_plant.exogenous import SignalStep, Timeline
 from inverter_plant.models import grid_forming_plant, l_filter_plant, lcl_grid_following_plant
 from inverter_plant.parameters import LclParameters, LFilterParameters
 from inverter_plant.protection import ProtectionLimits
+from inverter_plant.pwm import period_jumps
 from inverter_plant.sample_loop import SampleLoop
 from inverter_plant.switched import SwitchedPlant
 from inverter_plant.thd import harmonic_spectrum, thd
@@ -166,6 +169,70 @@ def test_modal_and_matrix_exponential_integration_agree(modulation):
             plant.step(command, [0.0, sine(120.0, k, params.sample_time)])
     np.testing.assert_allclose(plants[0].state, plants[1].state, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(plants[0].waveform()[1], plants[1].waveform()[1], atol=1e-9)
+
+
+def _exact_state(a, x0, pieces):
+    """The state after `pieces` ((duration, constant input B u) each) from x0, by expm each."""
+    n = a.shape[0]
+    x = np.asarray(x0, dtype=float)
+    for duration, forcing in pieces:
+        augmented = np.zeros((n + 1, n + 1))
+        augmented[:n, :n] = a
+        augmented[:n, n] = forcing
+        x = (scipy.linalg.expm(augmented * duration) @ np.append(x, 1.0))[:n]
+    return x
+
+
+@pytest.mark.parametrize("modulation", ["bipolar", "unipolar"])
+def test_waveform_points_are_the_exact_states_across_blocks_reads_and_a_model_switch(modulation):
+    # The waveform is evaluated a block of periods at a time: check its points against a
+    # piecewise-exact integration, around a block boundary (256 periods), a read of the
+    # waveform mid-run and a switch to another model (whose periods must use the new one).
+    params, model = lcl_plant()
+    other = lcl_grid_following_plant(dataclasses.replace(params, grid_inductance=1e-3))
+    ts, vdc = params.sample_time, params.dc_link_voltage
+    plant = SwitchedPlant(
+        model, ts, 0, dc_link_voltage=vdc, modulation=modulation, record_waveform=True
+    )
+    later = plant.variant(other)
+    starts, duties, exogenous = [], [], []
+    for k in range(400):
+        if k == 330:
+            plant.switch_to(later)
+        if k == 150:
+            assert plant.waveform()[0].size == 150 * plant.waveform_points_per_sample
+        command = sine(1.2 * vdc, k, ts)  # saturates near the peaks
+        starts.append(plant.state.copy())
+        duties.append(min(max(command / vdc, -1.0), 1.0))
+        exogenous.append(np.array([0.0, sine(120.0, k, ts)]))
+        plant.step([command], exogenous[-1])
+    assert plant.saturated_samples > 0
+    times, values = plant.waveform()
+    points = plant.waveform_points_per_sample
+    assert times.size == 400 * points
+    np.testing.assert_allclose(times, np.arange(times.size) * plant.waveform_time_step, atol=1e-15)
+    scale = np.abs(values).max(axis=0)  # each output's range: every one moves here
+    carrier = ts / plant.carriers_per_sample
+    for k in (0, 149, 150, 255, 256, 257, 329, 330, 399):
+        system = (model if k < 330 else other).matrices
+        a, b, c, d = (np.asarray(m, dtype=float) for m in (system.A, system.B, system.C, system.D))
+        instants, jumps = period_jumps(duties[k], modulation, carrier, plant.carriers_per_sample)
+        levels = np.cumsum(np.broadcast_to(jumps, instants.shape))
+        held = b[:, 1:] @ exogenous[k]
+        for p in (0, 1, points // 2, points - 1):
+            offset = p * ts / points
+            before = instants < offset  # the jumps inside [0, offset)
+            bounds = [0.0, *instants[before], offset]
+            level = [0.0, *levels[before]]  # level 0 before the period's first jump
+            pieces = [
+                (end - start, b[:, 0] * vdc * value + held)
+                for start, end, value in zip(bounds[:-1], bounds[1:], level, strict=True)
+            ]
+            state = _exact_state(a, starts[k], pieces)
+            acted = instants <= offset  # right-continuous bridge level at the point
+            bridge = vdc * levels[acted][-1] if acted.any() else 0.0
+            expected = c @ state + d[:, 0] * bridge + d[:, 1:] @ exogenous[k]
+            np.testing.assert_allclose(values[k * points + p] / scale, expected / scale, atol=1e-11)
 
 
 # --- switched plant: exact cases ----------------------------------------------------------

@@ -724,8 +724,8 @@ class SwitchedPlant:
         responses = np.take(after_first.reshape(-1, n), rows, axis=0)  # (K, J, P, n)
         x = self._pending_signal_inputs[:steps, :n]
         w = self._pending_signal_inputs[:steps, n + 1 :]
-        # [x(t_p); v_bridge(t_p); w(t_p)] at every period and point, for one product with the
-        # output matrix (two-dimensional: a stack of (P, n) products is a BLAS call a period).
+        # [x(t_p); v_bridge(t_p); w(t_p)] at every period and point: one product with the
+        # output matrix gives every output.
         inputs = np.empty((steps, points, self._outputs.shape[1]))
         states = inputs[..., :n]
         np.add(
