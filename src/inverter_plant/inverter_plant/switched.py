@@ -384,9 +384,9 @@ class SwitchedPlant:
         # `_flush_waveform`: sample, duty, [x_k; v_bridge; w_k] (the bridge column unused) and
         # the ramp of w (zero when held).
         self._pending_steps = 0
-        self._pending_samples = np.empty(_WAVEFORM_BLOCK)
-        self._pending_duties = np.empty(_WAVEFORM_BLOCK)
-        self._pending_signal_inputs = np.empty((_WAVEFORM_BLOCK, n_states + 1 + n_w))
+        self._pending_samples = np.zeros(_WAVEFORM_BLOCK)
+        self._pending_duties = np.zeros(_WAVEFORM_BLOCK)
+        self._pending_signal_inputs = np.zeros((_WAVEFORM_BLOCK, n_states + 1 + n_w))
         self._pending_ramps = np.zeros((_WAVEFORM_BLOCK, n_w))
 
         self._previous_exogenous = np.zeros(n_w)  # w_{k-1} of "ramp", once there is one
