@@ -72,8 +72,8 @@ _RATIO_TOLERANCE = 1e-9
 # Bound on the cached matrix exponentials of the "expm" method.
 _MAX_CACHE = 20_000
 # Control periods whose waveform is evaluated together (see `SwitchedPlant._flush_waveform`):
-# enough to make the per-call overhead of numpy negligible, few enough to keep the
-# intermediate arrays (block x points x jumps x states, complex) at a few MB.
+# enough to make the per-call overhead of numpy negligible, few enough to keep the largest
+# intermediate arrays (periods x jumps x points x states) near 1 MB for the shipped plants.
 _WAVEFORM_BLOCK = 256
 
 
@@ -364,8 +364,8 @@ class SwitchedPlant:
         self._measurements = self._outputs[:n_meas].copy()
         self._next_state = np.zeros(n_states)
 
-        # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1, stacked
-        # as rows p n .. p n + n - 1 so that a block of steps takes them in one product.
+        # Fixed waveform grid: e^{A t_p}, G_u(t_p) and G_w(t_p) at t_p = p Ts / P, p = 0..P-1;
+        # the matrices stacked as rows p n .. p n + n - 1 (one product for a block of steps).
         self._wave_offsets = np.arange(points) * (self.sample_time / points)
         self._wave_phi = np.empty((points * n_states, n_states))
         self._wave_gu = np.empty((points, n_states))
