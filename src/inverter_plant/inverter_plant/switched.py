@@ -25,16 +25,20 @@ B_u)``: a few vectorised complex exponentials, no matrix exponential per step) o
 matrix without a well-conditioned eigenvector basis, by the matrix exponential of
 ``[[A, B_u], [0, 0]] tau``, cached by interval length (constant and saturated duties repeat
 their lengths). A fixed grid of sub-steps would misplace every edge by up to a sub-step and
-cost more: `benchmarks/bench_switched.py` prints the cost per control period of each method.
+cost more: `benchmarks/bench_plant_step.py` prints the cost per control period of each method.
 
 Waveform
 --------
 With ``record_waveform=True`` every `step` also stores all outputs at
 `waveform_points_per_sample` uniformly spaced instants ``k Ts + p Ts / P`` of the period it
 advances over (``p = 0`` is the sampling instant), evaluated exactly from the same formula.
-`waveform` returns them for a THD analysis (`inverter_plant.thd`). The ``v_inv`` output of the
-waveform is the instantaneous bridge voltage at those instants; the pulse edges do not lie on
-the grid, so its sampled spectrum aliases: analyse currents and capacitor voltages.
+A step only keeps ``x_k``, ``w_k`` and the duty; the outputs of up to 256 periods are then
+evaluated together (and before `waveform` returns or `switch_to` changes the model), with
+``G_u(t_p - t_j)`` from the grid's ``e^{A t_m}`` and ``G_u(t_m)`` and one new ``G_u`` per jump
+(see `SwitchedPlant._flush_waveform`). `waveform` returns them for a THD analysis
+(`inverter_plant.thd`). The ``v_inv`` output of the waveform is the instantaneous bridge
+voltage at those instants; the pulse edges do not lie on the grid, so its sampled spectrum
+aliases: analyse currents and capacitor voltages.
 """
 
 from __future__ import annotations
@@ -67,6 +71,10 @@ _MAX_MODAL_CONDITION = 1e6
 _RATIO_TOLERANCE = 1e-9
 # Bound on the cached matrix exponentials of the "expm" method.
 _MAX_CACHE = 20_000
+# Control periods whose waveform is evaluated together (see `SwitchedPlant._flush_waveform`):
+# enough to make the per-call overhead of numpy negligible, few enough to keep the largest
+# intermediate arrays (periods x jumps x points x states) near 1 MB for the shipped plants.
+_WAVEFORM_BLOCK = 256
 
 
 def _positive_finite(name: str, value: object, unit: str) -> float:
@@ -303,14 +311,11 @@ class SwitchedPlant:
         self._c = np.array(system.C, dtype=float)
         self._d_u = feedthrough[:, 0].copy()
         self._d_w = feedthrough[:, 1:].copy()
-        self._c_meas = self._c[:n_meas]
-        self._d_meas_w = self._d_w[:n_meas]
         self._carrier_period = self.sample_time / self.carriers_per_sample
 
         # The state transition and the exogenous input over one control period are those of
         # the averaged model: only the bridge voltage is switched.
-        self._ad, bd = settle_instantaneous_states(model, *zoh_discretize(a, b, self.sample_time))
-        self._bd_w = bd[:, 1:].copy()
+        ad, bd = settle_instantaneous_states(model, *zoh_discretize(a, b, self.sample_time))
         # Instantaneous states end each interval, and sit within it, at their input
         # combination (`PlantModel.instantaneous_states`); none in the usual models.
         self._settled = np.array(
@@ -318,7 +323,7 @@ class SwitchedPlant:
         )
         self._settled_w = bd[self._settled, 1:].copy()
         # Response to the per-period ramp (w_k - w_{k-1}) (t - k Ts) / Ts of "ramp".
-        self._ramp_w = ramp_response(a, self._b_w, self.sample_time) / self.sample_time
+        ramp_w = ramp_response(a, self._b_w, self.sample_time) / self.sample_time
 
         self._expm_cache: dict[float, np.ndarray] = {}
         self._requested_method = method
@@ -331,24 +336,61 @@ class SwitchedPlant:
         for _ in range(self.carriers_per_sample):
             repeat += power
             power = phi_carrier @ power
-        self._carrier_repeat = repeat
-
-        # Fixed waveform grid: e^{A t_p} and G_w(t_p) at t_p = p Ts / P, p = 0..P-1.
-        self._wave_offsets = np.arange(points) * (self.sample_time / points)
         n_w = self._n_exogenous
-        self._wave_phi = np.empty((points, n_states, n_states))
-        self._wave_gw = np.empty((points, n_states, n_w))
-        self._wave_ramp = np.empty((points, n_states, n_w))
+        # One work vector [f; x_k; v_bridge; w_k; w_k - w_{k-1}] and one product per quantity
+        # (as in `DiscretePlant`). f holds, per method, what the bridge forcing Vdc S_N sum_j
+        # dp_j G_u(Tc - t_j) of a step is linear in, as complex numbers (real and imaginary
+        # parts interleaved): the modal sums sum_j dp_j (e^{lambda (Tc - t_j)} - 1), times
+        # Vdc S_N `_modal_to_state`, or the sum of the G_u themselves, times Vdc S_N. The
+        # ramp slot stays zero with "zoh".
+        self._work = np.zeros(3 * n_states + 2 * n_w + 1)
+        slots = np.cumsum([2 * n_states, n_states, 1, n_w])
+        self._forcing_slot = self._work[: slots[0]].view(complex)  # first: aligned for complex
+        self._state = self._work[slots[0] : slots[1]]
+        self._bridge_slot = self._work[slots[1] : slots[2]]
+        self._exogenous_slot = self._work[slots[2] : slots[3]]
+        self._ramp_slot = self._work[slots[3] :]
+        self._signal_inputs = self._work[slots[0] : slots[3]]  # [x_k; v_bridge; w_k]
+        gain = self.dc_link_voltage * (
+            repeat @ self._modal_to_state if self.method == "modal" else repeat.astype(complex)
+        )
+        # Re(gain f) = Re(gain) Re(f) - Im(gain) Im(f): the columns of f's interleaved parts.
+        forcing = np.stack([gain.real, -gain.imag], axis=-1).reshape(n_states, 2 * n_states)
+        self._state_update = np.hstack([forcing, ad, np.zeros((n_states, 1)), bd[:, 1:], ramp_w])
+        # Every output from [x; v_bridge; w], at a sample (`signals`) and within the period
+        # (`_flush_waveform`).
+        self._outputs = np.hstack([self._c, self._d_u[:, np.newaxis], self._d_w])
+        # Measurements: the bridge column is zero (checked above), so they read x_k and w_k.
+        self._measurements = self._outputs[:n_meas].copy()
+        self._next_state = np.zeros(n_states)
+
+        # Fixed waveform grid: e^{A t_p}, G_u(t_p) and G_w(t_p) at t_p = p Ts / P, p = 0..P-1;
+        # the matrices stacked as rows p n .. p n + n - 1 (one product for a block of steps).
+        self._wave_offsets = np.arange(points) * (self.sample_time / points)
+        self._wave_phi = np.empty((points * n_states, n_states))
+        self._wave_gu = np.empty((points, n_states))
+        self._wave_gw = np.empty((points * n_states, n_w))
+        self._wave_ramp = np.empty((points * n_states, n_w))
         for p, offset in enumerate(self._wave_offsets):
             phi_p, gamma_p = zoh_discretize(a, b, offset)  # identity and zero at offset 0
-            self._wave_phi[p] = phi_p
-            self._wave_gw[p] = gamma_p[:, 1:]
-            self._wave_ramp[p] = ramp_response(a, self._b_w, offset) / self.sample_time
+            rows = slice(p * n_states, (p + 1) * n_states)
+            self._wave_phi[rows] = phi_p
+            self._wave_gu[p] = gamma_p[:, 0]
+            self._wave_gw[rows] = gamma_p[:, 1:]
+            self._wave_ramp[rows] = ramp_response(a, self._b_w, offset) / self.sample_time
         self._wave_times: list[np.ndarray] = []
         self._wave_values: list[np.ndarray] = []
+        # What `step` keeps of each period for the waveform, evaluated a block at a time by
+        # `_flush_waveform`: sample, duty, [x_k; v_bridge; w_k] (the bridge column unused) and
+        # the ramp of w (zero when held).
+        self._pending_steps = 0
+        self._pending_samples = np.zeros(_WAVEFORM_BLOCK)
+        self._pending_duties = np.zeros(_WAVEFORM_BLOCK)
+        self._pending_signal_inputs = np.zeros((_WAVEFORM_BLOCK, n_states + 1 + n_w))
+        self._pending_ramps = np.zeros((_WAVEFORM_BLOCK, n_w))
 
-        self._previous_exogenous: np.ndarray | None = None
-        self._state = np.zeros(n_states)
+        self._previous_exogenous = np.zeros(n_w)  # w_{k-1} of "ramp", once there is one
+        self._has_previous_exogenous = False
         self._state_view = self._state.view()
         self._state_view.flags.writeable = False
         self._applied_duty = 0.0
@@ -373,18 +415,23 @@ class SwitchedPlant:
                 )
             return "expm"
         self._eigenvalues = eigenvalues
-        self._vectors = vectors
-        self._modal_b_u = np.linalg.solve(vectors, self._b_u.astype(complex))
-        # Safe divisor for (e^{lambda tau} - 1) / lambda; lambda == 0 gives tau.
-        self._zero_eigenvalue = eigenvalues == 0.0
-        self._eigenvalue_divisor = np.where(self._zero_eigenvalue, 1.0, eigenvalues)
+        # G_u(tau) = V diag(V^-1 B_u / lambda) (e^{lambda tau} - 1), and tau in place of
+        # (e^{lambda tau} - 1) / lambda for lambda == 0: this maps `_modal_weights` to states.
+        zero = eigenvalues == 0.0
+        self._zero_eigenvalue = zero if zero.any() else None
+        divisor = np.where(zero, 1.0, eigenvalues)
+        self._modal_to_state = vectors * (
+            np.linalg.solve(vectors, self._b_u.astype(complex)) / divisor
+        )
         return "modal"
 
     def _modal_weights(self, taus: np.ndarray) -> np.ndarray:
-        """``(e^{lambda tau} - 1) / lambda`` for every tau (last axis: the eigenvalues)."""
-        taus = np.asarray(taus, dtype=float)[..., np.newaxis]
-        phi = np.expm1(taus * self._eigenvalues) / self._eigenvalue_divisor
-        return np.where(self._zero_eigenvalue, taus, phi)
+        """``e^{lambda tau} - 1`` (tau for lambda == 0) for every tau; last axis: lambda."""
+        taus = taus[..., np.newaxis]
+        weights = np.expm1(taus * self._eigenvalues)
+        if self._zero_eigenvalue is not None:
+            return np.where(self._zero_eigenvalue, taus, weights)
+        return weights
 
     def _gamma_u_expm(self, tau: float) -> np.ndarray:
         """``G_u(tau) = int_0^tau e^{A s} ds B_u`` by a cached matrix exponential."""
@@ -400,19 +447,12 @@ class SwitchedPlant:
             self._expm_cache[tau] = cached
         return cached
 
-    def _forced_response(self, taus: np.ndarray, jumps: np.ndarray) -> np.ndarray:
-        """``sum_j jumps_j G_u(taus[..., j])`` for a stack of lag arrays; shape (..., n)."""
+    def _gamma_u(self, taus: np.ndarray) -> np.ndarray:
+        """``G_u(tau)`` for every tau >= 0 of an array; shape ``taus.shape + (n,)``."""
         if self.method == "modal":
-            weights = self._modal_weights(taus)  # (..., J, n)
-            modal = np.einsum("...jn,j->...n", weights, jumps.astype(complex))
-            return ((modal * self._modal_b_u) @ self._vectors.T).real
-        flat = np.asarray(taus, dtype=float).reshape(-1, taus.shape[-1])
-        result = np.zeros((flat.shape[0], self._n_states))
-        for row, lags in zip(result, flat, strict=True):
-            for lag, jump in zip(lags, jumps, strict=True):
-                if lag > 0.0 and jump != 0.0:
-                    row += jump * self._gamma_u_expm(float(lag))
-        return result.reshape(*taus.shape[:-1], self._n_states)
+            return (self._modal_weights(taus) @ self._modal_to_state.T).real
+        gammas = [self._gamma_u_expm(float(tau)) for tau in taus.reshape(-1)]
+        return np.array(gammas).reshape(*taus.shape, self._n_states)
 
     # --- the modulator --------------------------------------------------------------------
 
@@ -427,22 +467,18 @@ class SwitchedPlant:
         "_c",
         "_d_u",
         "_d_w",
-        "_c_meas",
-        "_d_meas_w",
-        "_ad",
-        "_bd_w",
+        "_state_update",
+        "_outputs",
+        "_measurements",
         "_settled",
         "_settled_w",
-        "_ramp_w",
         "_expm_cache",
         "method",
         "_eigenvalues",
-        "_vectors",
-        "_modal_b_u",
+        "_modal_to_state",
         "_zero_eigenvalue",
-        "_eigenvalue_divisor",
-        "_carrier_repeat",
         "_wave_phi",
+        "_wave_gu",
         "_wave_gw",
         "_wave_ramp",
     )
@@ -484,6 +520,7 @@ class SwitchedPlant:
             self.carriers_per_sample,
         ):
             raise ValueError("a SwitchedPlant can only switch to a plant of the same bridge")
+        self._flush_waveform()  # the periods before the switch with the model they ran on
         for name in self._MODEL_ATTRIBUTES:
             if name in variant.__dict__:  # the modal ones exist for the modal method only
                 setattr(self, name, variant.__dict__[name])
@@ -519,20 +556,23 @@ class SwitchedPlant:
         self._delay.reset()
         self._applied_duty = 0.0
         self._previous_saturated = False
-        self._previous_exogenous = None
+        self._has_previous_exogenous = False
+        self._ramp_slot[:] = 0.0
         self.saturated_samples = 0
         self.saturation_events = 0
         self.clear_waveform()
         self.sample = 0
 
     def _exogenous_vector(self, exogenous: np.ndarray) -> np.ndarray:
+        """Check ``w_k`` and put it in the work vector; returns that slot (a view)."""
         values = np.asarray(exogenous, dtype=float)
         if values.shape != (self._n_exogenous,):
             raise ValueError(
                 f"exogenous must have shape ({self._n_exogenous},) for "
                 f"{self.model.exogenous_inputs}, got {values.shape}"
             )
-        return values
+        self._exogenous_slot[:] = values
+        return self._exogenous_slot
 
     def _control_value(self, control: np.ndarray) -> float:
         values = np.asarray(control, dtype=float).reshape(-1)
@@ -558,8 +598,9 @@ class SwitchedPlant:
         ndarray, shape (n_measurements,)
             In ``model.measurements`` order.
         """
-        w = self._exogenous_vector(exogenous)
-        return self._c_meas @ self._state + self._d_meas_w @ w
+        self._exogenous_vector(exogenous)
+        # ndarray.dot: the same BLAS product as ``@`` (bit for bit), with less call overhead.
+        return self._measurements.dot(self._signal_inputs)
 
     def signals(self, exogenous: np.ndarray, control: np.ndarray | None = None) -> np.ndarray:
         """All outputs at sample k; ``v_inv`` is the average bridge voltage of ``[k, k+1)``.
@@ -577,12 +618,13 @@ class SwitchedPlant:
         ndarray, shape (n_outputs,)
             In ``model.output_names`` order.
         """
-        w = self._exogenous_vector(exogenous)
+        self._exogenous_vector(exogenous)
         if control is not None and self.computation_delay_samples == 0:
             voltage = self._duty(self._control_value(control))[0] * self.dc_link_voltage
         else:
             voltage = self.applied_duty * self.dc_link_voltage
-        return self._c @ self._state + self._d_u * voltage + self._d_w @ w
+        self._bridge_slot[0] = voltage
+        return self._outputs.dot(self._signal_inputs)
 
     def step(self, control: np.ndarray, exogenous: np.ndarray) -> None:
         """Advance from ``x_k`` to ``x_{k+1}`` through the switching instants of the period.
@@ -611,54 +653,100 @@ class SwitchedPlant:
             if not self._previous_saturated:
                 self.saturation_events += 1
         self._previous_saturated = saturated
-        if self.exogenous_hold == "ramp" and self._previous_exogenous is not None:
-            ramp = w - self._previous_exogenous
-        else:
-            ramp = None
-        self._previous_exogenous = w.copy()
+        if self.exogenous_hold == "ramp":  # the ramp slot stays zero until there is a w_{k-1}
+            if self._has_previous_exogenous:
+                np.subtract(w, self._previous_exogenous, out=self._ramp_slot)
+            self._previous_exogenous[:] = w
+            self._has_previous_exogenous = True
 
         if self.record_waveform:
-            self._record(duty, w, ramp)
+            self._queue_waveform(duty)
         times, jumps = carrier_jumps(duty, self.modulation, self._carrier_period)
-        carrier_forcing = self._forced_response(self._carrier_period - times, jumps)
-        next_state = (
-            self._ad @ self._state
-            + self._bd_w @ w
-            + self.dc_link_voltage * (self._carrier_repeat @ carrier_forcing)
-        )
-        if ramp is not None:
-            next_state += self._ramp_w @ ramp
+        lags = self._carrier_period - times
+        if self.method == "modal":
+            self._forcing_slot[:] = jumps @ self._modal_weights(lags)
+        else:
+            self._forcing_slot[:] = jumps @ self._gamma_u(lags)
+        self._state_update.dot(self._work, out=self._next_state)
         if self._settled.size:  # exactly, not through the modal sums
-            next_state[self._settled] = self._settled_w @ w
-        self._state[:] = next_state
+            self._next_state[self._settled] = self._settled_w @ w
+        self._state[:] = self._next_state
         self.sample += 1
 
     # --- waveform -----------------------------------------------------------------------------
 
-    def _record(self, duty: float, w: np.ndarray, ramp: np.ndarray | None) -> None:
+    def _queue_waveform(self, duty: float) -> None:
+        """Keep what the waveform of the period starting now needs (before the state moves)."""
+        row = self._pending_steps
+        self._pending_samples[row] = self.sample
+        self._pending_duties[row] = duty
+        self._pending_signal_inputs[row] = self._signal_inputs
+        if self.exogenous_hold == "ramp":
+            self._pending_ramps[row] = self._ramp_slot
+        self._pending_steps = row + 1
+        if self._pending_steps == _WAVEFORM_BLOCK:
+            self._flush_waveform()
+
+    def _flush_waveform(self) -> None:
+        """Evaluate the waveform of the queued periods, all at once, with the current model.
+
+        Per period k (start state x_k) and point p (offset t_p): ``x(t_p) = e^{A t_p} x_k +
+        G_w(t_p) w_k + Vdc sum_j dp_j G_u(t_p - t_j)`` over the jumps at or before t_p, plus
+        the ramp's response; then the outputs with the bridge level at t_p.
+        """
+        steps = self._pending_steps
+        if steps == 0:
+            return
+        self._pending_steps = 0
+        n, offsets = self._n_states, self._wave_offsets
+        points = offsets.size
         times, jumps = period_jumps(
-            duty, self.modulation, self._carrier_period, self.carriers_per_sample
+            self._pending_duties[:steps],
+            self.modulation,
+            self._carrier_period,
+            self.carriers_per_sample,
         )
-        offsets = self._wave_offsets
-        lags = np.maximum(offsets[:, np.newaxis] - times[np.newaxis, :], 0.0)  # (P, J)
-        states = (
-            self._wave_phi @ self._state
-            + self._wave_gw @ w
-            + self.dc_link_voltage * self._forced_response(lags, jumps)
+        jumps = np.broadcast_to(jumps, times.shape)  # (K, J)
+        # A jump at t_j acts from the first point at or after it, p_j, with the lag
+        # t_m + (t_{p_j} - t_j) at p = p_j + m. G_u(a + b) = G_u(a) + e^{A a} G_u(b): only the
+        # lead G_u(t_{p_j} - t_j) is new per jump, the rest is the grid's e^{A t_m}, G_u(t_m).
+        first = np.searchsorted(offsets, times)  # (K, J); `points` after the last point
+        lead = np.maximum(offsets[np.minimum(first, points - 1)] - times, 0.0)
+        after_first = (self._gamma_u(lead).reshape(-1, n) @ self._wave_phi.T).reshape(
+            *times.shape, points, n
+        ) + self._wave_gu  # (K, J, m, n)
+        shift = np.arange(points) - first[..., np.newaxis]  # (K, J, P): m = p - p_j
+        # Right-continuous: a jump at t_j belongs to the pulse that starts there.
+        acting = (shift >= 0) * jumps[..., np.newaxis]  # (K, J, P)
+        # after_first[k, j, max(shift, 0)], as rows of the flattened array (np.take: the fast
+        # gather); where shift < 0 the jump has not acted and `acting` is zero.
+        rows = np.maximum(shift, 0) + (np.arange(times.size) * points).reshape(*times.shape, 1)
+        responses = np.take(after_first.reshape(-1, n), rows, axis=0)  # (K, J, P, n)
+        x = self._pending_signal_inputs[:steps, :n]
+        w = self._pending_signal_inputs[:steps, n + 1 :]
+        # [x(t_p); v_bridge(t_p); w(t_p)] at every period and point: one product with the
+        # output matrix gives every output.
+        inputs = np.empty((steps, points, self._outputs.shape[1]))
+        states = inputs[..., :n]
+        np.add(
+            (x @ self._wave_phi.T).reshape(steps, points, n)
+            + (w @ self._wave_gw.T).reshape(steps, points, n),
+            self.dc_link_voltage * np.einsum("kjpn,kjp->kpn", responses, acting),
+            out=states,
         )
         if self._settled.size:  # at their value from just after the sampling instant on
-            states[1:, self._settled] = self._settled_w @ w
-        exogenous = np.broadcast_to(w, (offsets.size, w.size))
-        if ramp is not None:
-            states += self._wave_ramp @ ramp
-            exogenous = exogenous + np.multiply.outer(offsets / self.sample_time, ramp)
-        # Right-continuous level: a jump at t_j belongs to the pulse that starts there.
-        level = (offsets[:, np.newaxis] >= times[np.newaxis, :]) @ jumps
-        bridge = self.dc_link_voltage * level
-        outputs = (
-            states @ self._c.T + np.multiply.outer(bridge, self._d_u) + exogenous @ self._d_w.T
-        )
-        self._wave_times.append((self.sample * self.sample_time) + offsets)
+            states[:, 1:, self._settled] = (w @ self._settled_w.T)[:, np.newaxis, :]
+        np.multiply(self.dc_link_voltage, acting.sum(axis=1), out=inputs[..., n])
+        inputs[..., n + 1 :] = w[:, np.newaxis, :]
+        if self.exogenous_hold == "ramp":
+            ramps = self._pending_ramps[:steps]
+            states += (ramps @ self._wave_ramp.T).reshape(steps, points, n)
+            inputs[..., n + 1 :] += (offsets / self.sample_time)[:, np.newaxis] * ramps[
+                :, np.newaxis, :
+            ]
+        outputs = inputs.reshape(steps * points, -1) @ self._outputs.T
+        sample_times = self._pending_samples[:steps, np.newaxis] * self.sample_time + offsets
+        self._wave_times.append(sample_times.reshape(-1))
         self._wave_values.append(outputs)
 
     @property
@@ -689,6 +777,7 @@ class SwitchedPlant:
         """
         if not self.record_waveform:
             raise RuntimeError("the waveform is only recorded with record_waveform=True")
+        self._flush_waveform()
         if not self._wave_times:
             return np.empty(0), np.empty((0, len(self.waveform_names)))
         return np.concatenate(self._wave_times), np.concatenate(self._wave_values)
@@ -699,5 +788,6 @@ class SwitchedPlant:
 
     def clear_waveform(self) -> None:
         """Drop the recorded waveform (recording continues with the next `step`)."""
+        self._pending_steps = 0
         self._wave_times.clear()
         self._wave_values.clear()
