@@ -268,25 +268,30 @@ class SampledLoop:
 # --- structured singular value --------------------------------------------------------------
 
 
-def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-    """Complex-mu upper bound with diagonal D-scaling, every row its own scalar.
+def mu_upper_bound(M: np.ndarray) -> tuple[float, np.ndarray]:
+    """Complex-mu upper bound with diagonal D-scaling, every row its own scalar, in closed form.
 
-    ``min_d sigma_max(exp(d) M exp(-d))`` over real diagonal ``d``: valid for any structure
-    whose blocks are scalars (repeated or not, real or complex), and the most conservative of
-    the bounds here (diagonal D only); the starting point of :func:`structured_mu_upper_bound`.
+    ``sigma_max(exp(d) M exp(-d))`` at the Perron-Frobenius scaling of ``P = |M| + eps``
+    (``eps`` a 1e-12 of the largest entry, so ``P`` is positive and its Perron vectors are):
+    with right and left Perron vectors ``x``, ``y`` of ``P``, ``exp(2 d) = y / x`` makes ``v =
+    sqrt(x y)`` a right and left Perron vector of ``B = exp(d) P exp(-d)``, so ``B^T B v =
+    rho(P)^2 v`` and ``sigma_max(B) = rho(P)``; as ``|exp(d) M exp(-d)| <= B`` entrywise, the
+    bound is at most ``rho(P)``. Valid for any structure whose blocks are scalars (repeated or
+    not, real or complex); the most conservative bound here (diagonal D, through ``|M|``), the
+    starting point of :func:`structured_mu_upper_bound`. No optimization: the full-block one
+    that follows does better than an optimized diagonal D anyway.
 
     Parameters
     ----------
     M : numpy.ndarray
         Square complex matrix.
-    start : numpy.ndarray, optional
-        Initial ``d``.
 
     Returns
     -------
     bound : float
+        ``sigma_max`` at the scaling returned (or unscaled, if that is lower).
     d : numpy.ndarray
-        The scaling reached.
+        The scaling (median 0, clipped to +-15).
 
     Examples
     --------
@@ -297,33 +302,22 @@ def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[floa
     n = M.shape[0]
     if n == 0:
         return 0.0, np.zeros(0)
-
-    def value_and_gradient(d):
-        scale = np.exp(d)
-        u, s, vh = np.linalg.svd(M * scale[:, None] / scale[None, :])
-        return s[0], s[0] * (np.abs(u[:, 0]) ** 2 - np.abs(vh[0]) ** 2)
-
-    if start is None or start.size != n:
-        # Osborne balancing of |M| as the starting point.
-        absolute = np.abs(M)
-        d = np.zeros(n)
-        for _ in range(30):
-            scale = np.exp(d)
-            scaled = absolute * scale[:, None] / scale[None, :]
-            rows = np.linalg.norm(scaled, axis=1) + 1e-300
-            cols = np.linalg.norm(scaled, axis=0) + 1e-300
-            # Half of the Osborne step for all rows at once (the full step oscillates).
-            d = np.clip(d + 0.25 * np.log(cols / rows), -30.0, 30.0)
-    else:
-        d = start.copy()
+    absolute = np.abs(M)
+    positive = absolute + 1e-12 * max(float(absolute.max()), 1e-300)
+    vectors = []
+    for matrix in (positive, positive.T):
+        eigenvalues, eigenvectors = np.linalg.eig(matrix)
+        # The Perron vector has one sign: its absolute value drops rounding's stray signs.
+        vectors.append(np.abs(eigenvectors[:, np.argmax(eigenvalues.real)]) + 1e-300)
+    right, left = vectors
+    d = 0.5 * np.log(left / right)
+    d = np.clip(d - np.median(d), -15.0, 15.0)
+    scale = np.exp(d)
+    scaled = float(np.linalg.norm(M * scale[:, None] / scale[None, :], 2))
     unscaled = float(np.linalg.norm(M, 2))
-    result = scipy.optimize.minimize(
-        value_and_gradient, d, jac=True, method="BFGS", options={"maxiter": 100}
-    )
-    # Keep the best of: no scaling, the start, the optimizer's last point.
-    candidates = [(unscaled, np.zeros(n)), (value_and_gradient(d)[0], d), (result.fun, result.x)]
-    best, best_d = min(candidates, key=lambda item: item[0])
-    return float(best), np.clip(best_d - np.median(best_d), -15.0, 15.0)
+    if unscaled < scaled:
+        return unscaled, np.zeros(n)
+    return scaled, d
 
 
 def structured_mu_upper_bound(
