@@ -16,7 +16,7 @@ from hinf_controller.lft import (
     radau_sampled_plant,
     radau_zoh_residual,
 )
-from hinf_controller.mixed_mu import real_mu_upper_bound
+from hinf_controller.mixed_mu import real_mu_upper_bound, unpack_scalings
 from hinf_controller.norms import frequency_response_lu
 from hinf_controller.robust_stability import (
     SampledLoop,
@@ -126,6 +126,82 @@ def test_mu_bounds_on_matrices_with_known_mu():
     # complex delta reaches it.
     assert real_mu_upper_bound(np.array([[3j]]), np.array([0]), upper=3.0).bound < 0.05
     assert structured_mu_upper_bound(np.array([[3j]]), np.array([0]))[0] == pytest.approx(3.0)
+
+
+def _complex_mu_lower_bound(M: np.ndarray, index: np.ndarray, points: int = 60) -> float:
+    """``max rho(M diag(exp(j phi)[index]))`` over a grid of phases (the first one fixed at
+    0: a common phase changes no spectral radius), refined locally from the grid's best:
+    complex mu of repeated scalars is at least this (``delta = exp(j phi) / rho`` is
+    singular)."""
+    blocks = int(index.max()) + 1
+
+    def radius(phases):
+        phi = np.concatenate([[0.0], phases])
+        return float(np.max(np.abs(np.linalg.eigvals(M * np.exp(1j * phi)[index][None, :]))))
+
+    grid = np.linspace(0.0, 2 * math.pi, points, endpoint=False)
+    candidates = np.array(np.meshgrid(*[grid] * (blocks - 1))).reshape(blocks - 1, -1).T
+    start = max(candidates, key=radius)
+    found = scipy.optimize.minimize(lambda p: -radius(p), start, method="Nelder-Mead")
+    return max(radius(start), -float(found.fun))
+
+
+def test_diagonal_bound_is_the_perron_root_on_a_positive_matrix():
+    # M > 0 entrywise: mu = rho(M) (Delta = I reaches it, the Perron scaling proves it),
+    # however unbalanced M is.
+    rng = np.random.default_rng(3)
+    spread = np.diag(np.geomspace(1e-3, 1e3, 4))
+    M = spread @ rng.uniform(0.1, 1.0, size=(4, 4)) @ np.linalg.inv(spread)
+    bound, d = mu_upper_bound(M)
+    assert bound == pytest.approx(max(abs(np.linalg.eigvals(M))), rel=1e-7)
+    scale = np.exp(d)
+    assert np.linalg.norm(M * scale[:, None] / scale[None, :], 2) == pytest.approx(bound)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_diagonal_bound_lies_between_mu_and_the_perron_root_of_abs(seed):
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3))
+    index = np.arange(3)
+    bound, d = mu_upper_bound(M)
+    assert _complex_mu_lower_bound(M, index) <= bound * (1 + 1e-9)
+    assert bound <= max(abs(np.linalg.eigvals(np.abs(M)))) * (1 + 1e-9)
+    scale = np.exp(d)
+    assert np.linalg.norm(M * scale[:, None] / scale[None, :], 2) == pytest.approx(bound)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_full_block_bound_is_exact_for_three_complex_scalars(seed):
+    # Three non-repeated complex scalars (2 s + f <= 3): the D-scaling bound is mu itself,
+    # so the optimized bound must come down to the brute-force value (within its 1 %
+    # smoothing), from the looser diagonal start.
+    rng = np.random.default_rng(seed)
+    spread = np.diag([1e-2, 1.0, 1e2])  # unbalanced: the start and the rounds must undo it
+    M = spread @ (rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3))) @ np.linalg.inv(spread)
+    index = np.arange(3)
+    exact = _complex_mu_lower_bound(M, index)
+    bound, packed = structured_mu_upper_bound(M, index)
+    assert exact * (1 - 1e-9) <= bound <= exact * 1.01
+    assert bound <= mu_upper_bound(M)[0] * (1 + 1e-12)
+    # The packed scalings prove the bound (the same figure on the returned S).
+    S = unpack_scalings(packed, index, with_g=False)[0]
+    assert np.linalg.norm(S @ M @ np.linalg.inv(S), 2) == pytest.approx(bound, rel=1e-9)
+
+
+def test_full_block_bound_is_valid_for_repeated_scalars():
+    # Repeated complex scalars: between the brute-force lower bound and the diagonal bound,
+    # with a warm start from a neighbouring matrix as the sweep gives it.
+    rng = np.random.default_rng(5)
+    index = np.array([0, 0, 1, 1, 2])
+    M = rng.normal(size=(5, 5)) + 1j * rng.normal(size=(5, 5))
+    near = M + 0.01 * rng.normal(size=(5, 5))
+    for start in (None, structured_mu_upper_bound(near, index)[1]):
+        bound, packed = structured_mu_upper_bound(M, index, start)
+        assert _complex_mu_lower_bound(M, index, points=40) <= bound * (1 + 1e-9)
+        assert bound <= mu_upper_bound(M)[0] * (1 + 1e-12)
+        S = unpack_scalings(packed, index, with_g=False)[0]
+        assert np.all(S[np.ix_([0, 1], [2, 3, 4])] == 0)  # block-diagonal: commutes with Delta
+        assert np.linalg.norm(S @ M @ np.linalg.inv(S), 2) == pytest.approx(bound, rel=1e-9)
 
 
 def test_first_order_loop_with_one_uncertain_gain():

@@ -87,6 +87,11 @@ __all__ = [
 ]
 
 
+#: L-BFGS-B iterations of the complex bound's rounds (each re-balanced on the best scaling so
+#: far; they stop once a round gains less than 1 %).
+_COMPLEX_ROUNDS = (20, 20, 20, 20)
+
+
 def plant_model_at(kind: str, values: Mapping[str, float], formulation: str = "physical"):
     """The stack's plant model at physical values; ``load_conductance`` (S) is passed as it
     is, so 0 is the models' exact open circuit (:func:`inverter_plant.models.
@@ -272,7 +277,7 @@ def mu_upper_bound(M: np.ndarray) -> tuple[float, np.ndarray]:
     """Complex-mu upper bound with diagonal D-scaling, every row its own scalar, in closed form.
 
     ``sigma_max(exp(d) M exp(-d))`` at the Perron-Frobenius scaling of ``P = |M| + eps``
-    (``eps`` a 1e-12 of the largest entry, so ``P`` is positive and its Perron vectors are):
+    (``eps = 1e-9 rho(|M|) / n``, so ``P`` is positive and its Perron vectors are):
     with right and left Perron vectors ``x``, ``y`` of ``P``, ``exp(2 d) = y / x`` makes ``v =
     sqrt(x y)`` a right and left Perron vector of ``B = exp(d) P exp(-d)``, so ``B^T B v =
     rho(P)^2 v`` and ``sigma_max(B) = rho(P)``; as ``|exp(d) M exp(-d)| <= B`` entrywise, the
@@ -303,7 +308,11 @@ def mu_upper_bound(M: np.ndarray) -> tuple[float, np.ndarray]:
     if n == 0:
         return 0.0, np.zeros(0)
     absolute = np.abs(M)
-    positive = absolute + 1e-12 * max(float(absolute.max()), 1e-300)
+    # eps relative to rho(|M|), not to the largest entry: a badly balanced M has entries far
+    # above its spectral radius, and eps raises rho(P) by up to n eps.
+    radius = float(np.max(np.abs(np.linalg.eigvals(absolute))))
+    eps = 1e-9 * radius / n if radius > 0 else 1e-12 * max(float(absolute.max()), 1e-300)
+    positive = absolute + eps
     vectors = []
     for matrix in (positive, positive.T):
         eigenvalues, eigenvectors = np.linalg.eig(matrix)
@@ -324,7 +333,6 @@ def structured_mu_upper_bound(
     M: np.ndarray,
     index: np.ndarray,
     start: np.ndarray | None = None,
-    iterations: int = 40,
 ) -> tuple[float, np.ndarray]:
     """Complex-mu upper bound for repeated scalar blocks with full-block D-scalings.
 
@@ -336,9 +344,14 @@ def structured_mu_upper_bound(
 
     ``beta^2`` is minimized as the largest eigenvalue of ``S^-T M^H D M S^-1`` with
     ``D = S^T S``, ``S`` real block-diagonal (:func:`hinf_controller.mixed_mu.
-    scaled_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (at most
-    ``2 iterations`` evaluations: the time budget of one design's analysis, not convergence,
-    sets the effort). Any ``D`` reached gives a valid bound; the optimization only tightens it.
+    scaled_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (1 % of
+    the round's start), in rounds (:data:`_COMPLEX_ROUNDS`) while a round lowers ``beta^2`` by
+    more than 1 %. Each round optimizes a factor ``R`` of ``S = R S_0`` from ``R = I`` on the
+    matrix balanced by the best ``S_0`` so far, ``S_0 M S_0^-1``: in ``S``'s own coordinates
+    the entries of a widely spread scaling differ by orders of magnitude and L-BFGS stalls
+    (measured on the grid-forming sweeps: 40 iterations there end up to 50 % above these
+    rounds). Any ``D`` reached gives a valid bound; the figure returned is the exact
+    eigenvalue of the final ``S`` on `M` itself.
 
     Parameters
     ----------
@@ -348,8 +361,6 @@ def structured_mu_upper_bound(
         Parameter of each row.
     start : numpy.ndarray, optional
         Packed scalings from a previous call (a neighbouring frequency).
-    iterations : int
-        L-BFGS-B iterations.
 
     Returns
     -------
@@ -371,35 +382,47 @@ def structured_mu_upper_bound(
     index = np.asarray(index)
     # Real blocks of S (D = S^T S real): the packing's imaginary parts stay at zero.
     real_part = pack_scalings(np.ones((n, n)), None, index) != 0
+    identity = pack_scalings(np.eye(n), None, index)[real_part]
 
-    def top(q, temperature=0.0):
+    def top(matrix, q, temperature=0.0):
         p = np.zeros(real_part.size)
         p[real_part] = q
-        value, gradient, exact = scaled_top_eigenvalue(M, p, index, temperature, with_g=False)
+        value, gradient, exact = scaled_top_eigenvalue(matrix, p, index, temperature, False)
         return value, gradient[real_part], exact
 
+    def scaling(q):
+        p = np.zeros(real_part.size)
+        p[real_part] = q
+        return unpack_scalings(p, index, with_g=False)[0].real
+
     # The diagonal complex-mu scaling, and the warm start when given: the better one first.
-    _, d = mu_upper_bound(M)
-    p = pack_scalings(np.diag(np.exp(d)), None, index)[real_part]
-    best = top(p)[2]
+    S = np.diag(np.exp(mu_upper_bound(M)[1]))
+    best = top(M, pack_scalings(S, None, index)[real_part])[2]
     if start is not None and start.size == real_part.size:
-        warm = top(start[real_part])[2]
+        warm = top(M, start[real_part])[2]
         if warm < best:
-            p, best = start[real_part], warm
-    best_p = p
-    temperature = 0.01 * max(abs(best), 1e-12)
-    result = scipy.optimize.minimize(
-        lambda q: top(q, temperature)[:2],
-        p,
-        jac=True,
-        method="L-BFGS-B",
-        options={"maxiter": iterations, "maxfun": 2 * iterations},
-    )
-    exact = top(result.x)[2]
-    if exact < best:
-        best, best_p = exact, result.x
+            S, best = scaling(start[real_part]), warm
+    for iterations in _COMPLEX_ROUNDS:
+        reached = best
+        balanced = S @ M @ np.linalg.inv(S)
+        temperature = 0.01 * max(abs(best), 1e-12)
+        result = scipy.optimize.minimize(
+            lambda q, balanced=balanced: top(balanced, q, temperature)[:2],
+            identity,
+            jac=True,
+            method="L-BFGS-B",
+            options={"maxiter": iterations, "maxfun": 2 * iterations},
+        )
+        candidate = scaling(result.x) @ S
+        # A common factor changes no bound: kept near 1 so rounds do not drift in magnitude.
+        candidate *= math.sqrt(n) / np.linalg.norm(candidate)
+        exact = top(M, pack_scalings(candidate, None, index)[real_part])[2]
+        if exact < best:
+            best, S = exact, candidate
+        if not best < reached * 0.99:
+            break
     packed = np.zeros(real_part.size)
-    packed[real_part] = best_p
+    packed[real_part] = pack_scalings(S, None, index)[real_part]
     return math.sqrt(max(best, 0.0)), packed
 
 
