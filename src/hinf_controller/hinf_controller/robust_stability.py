@@ -406,8 +406,12 @@ def structured_mu_upper_bound(
         reached = best
         balanced = S @ M @ np.linalg.inv(S)
         temperature = 0.01 * max(abs(best), 1e-12)
+
+        def smoothed(q, balanced=balanced, temperature=temperature):
+            return top(balanced, q, temperature)[:2]
+
         result = scipy.optimize.minimize(
-            lambda q, balanced=balanced: top(balanced, q, temperature)[:2],
+            smoothed,
             identity,
             jac=True,
             method="L-BFGS-B",
