@@ -87,6 +87,11 @@ __all__ = [
 ]
 
 
+#: L-BFGS-B iterations of the complex bound's rounds (each re-balanced on the best scaling so
+#: far; they stop once a round gains less than 1 %).
+_COMPLEX_ROUNDS = (20, 20, 20, 20)
+
+
 def plant_model_at(kind: str, values: Mapping[str, float], formulation: str = "physical"):
     """The stack's plant model at physical values; ``load_conductance`` (S) is passed as it
     is, so 0 is the models' exact open circuit (:func:`inverter_plant.models.
@@ -268,25 +273,30 @@ class SampledLoop:
 # --- structured singular value --------------------------------------------------------------
 
 
-def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-    """Complex-mu upper bound with diagonal D-scaling, every row its own scalar.
+def mu_upper_bound(M: np.ndarray) -> tuple[float, np.ndarray]:
+    """Complex-mu upper bound with diagonal D-scaling, every row its own scalar, in closed form.
 
-    ``min_d sigma_max(exp(d) M exp(-d))`` over real diagonal ``d``: valid for any structure
-    whose blocks are scalars (repeated or not, real or complex), and the most conservative of
-    the bounds here (diagonal D only); the starting point of :func:`structured_mu_upper_bound`.
+    ``sigma_max(exp(d) M exp(-d))`` at the Perron-Frobenius scaling of ``P = |M| + eps``
+    (``eps = 1e-9 rho(|M|) / n``, so ``P`` is positive and its Perron vectors are):
+    with right and left Perron vectors ``x``, ``y`` of ``P``, ``exp(2 d) = y / x`` makes ``v =
+    sqrt(x y)`` a right and left Perron vector of ``B = exp(d) P exp(-d)``, so ``B^T B v =
+    rho(P)^2 v`` and ``sigma_max(B) = rho(P)``; as ``|exp(d) M exp(-d)| <= B`` entrywise, the
+    bound is at most ``rho(P)``. Valid for any structure whose blocks are scalars (repeated or
+    not, real or complex); the most conservative bound here (diagonal D, through ``|M|``), the
+    starting point of :func:`structured_mu_upper_bound`. No optimization: the full-block one
+    that follows does better than an optimized diagonal D anyway.
 
     Parameters
     ----------
     M : numpy.ndarray
         Square complex matrix.
-    start : numpy.ndarray, optional
-        Initial ``d``.
 
     Returns
     -------
     bound : float
+        ``sigma_max`` at the scaling returned (or unscaled, if that is lower).
     d : numpy.ndarray
-        The scaling reached.
+        The scaling (median 0, clipped to +-15).
 
     Examples
     --------
@@ -297,40 +307,32 @@ def mu_upper_bound(M: np.ndarray, start: np.ndarray | None = None) -> tuple[floa
     n = M.shape[0]
     if n == 0:
         return 0.0, np.zeros(0)
-
-    def value_and_gradient(d):
-        scale = np.exp(d)
-        u, s, vh = np.linalg.svd(M * scale[:, None] / scale[None, :])
-        return s[0], s[0] * (np.abs(u[:, 0]) ** 2 - np.abs(vh[0]) ** 2)
-
-    if start is None or start.size != n:
-        # Osborne balancing of |M| as the starting point.
-        absolute = np.abs(M)
-        d = np.zeros(n)
-        for _ in range(30):
-            scale = np.exp(d)
-            scaled = absolute * scale[:, None] / scale[None, :]
-            rows = np.linalg.norm(scaled, axis=1) + 1e-300
-            cols = np.linalg.norm(scaled, axis=0) + 1e-300
-            # Half of the Osborne step for all rows at once (the full step oscillates).
-            d = np.clip(d + 0.25 * np.log(cols / rows), -30.0, 30.0)
-    else:
-        d = start.copy()
+    absolute = np.abs(M)
+    # eps relative to rho(|M|), not to the largest entry: a badly balanced M has entries far
+    # above its spectral radius, and eps raises rho(P) by up to n eps.
+    radius = float(np.max(np.abs(np.linalg.eigvals(absolute))))
+    eps = 1e-9 * radius / n if radius > 0 else 1e-12 * max(float(absolute.max()), 1e-300)
+    positive = absolute + eps
+    vectors = []
+    for matrix in (positive, positive.T):
+        eigenvalues, eigenvectors = np.linalg.eig(matrix)
+        # The Perron vector has one sign: its absolute value drops rounding's stray signs.
+        vectors.append(np.abs(eigenvectors[:, np.argmax(eigenvalues.real)]) + 1e-300)
+    right, left = vectors
+    d = 0.5 * np.log(left / right)
+    d = np.clip(d - np.median(d), -15.0, 15.0)
+    scale = np.exp(d)
+    scaled = float(np.linalg.norm(M * scale[:, None] / scale[None, :], 2))
     unscaled = float(np.linalg.norm(M, 2))
-    result = scipy.optimize.minimize(
-        value_and_gradient, d, jac=True, method="BFGS", options={"maxiter": 100}
-    )
-    # Keep the best of: no scaling, the start, the optimizer's last point.
-    candidates = [(unscaled, np.zeros(n)), (value_and_gradient(d)[0], d), (result.fun, result.x)]
-    best, best_d = min(candidates, key=lambda item: item[0])
-    return float(best), np.clip(best_d - np.median(best_d), -15.0, 15.0)
+    if unscaled < scaled:
+        return unscaled, np.zeros(n)
+    return scaled, d
 
 
 def structured_mu_upper_bound(
     M: np.ndarray,
     index: np.ndarray,
     start: np.ndarray | None = None,
-    iterations: int = 40,
 ) -> tuple[float, np.ndarray]:
     """Complex-mu upper bound for repeated scalar blocks with full-block D-scalings.
 
@@ -342,9 +344,14 @@ def structured_mu_upper_bound(
 
     ``beta^2`` is minimized as the largest eigenvalue of ``S^-T M^H D M S^-1`` with
     ``D = S^T S``, ``S`` real block-diagonal (:func:`hinf_controller.mixed_mu.
-    scaled_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (at most
-    ``2 iterations`` evaluations: the time budget of one design's analysis, not convergence,
-    sets the effort). Any ``D`` reached gives a valid bound; the optimization only tightens it.
+    scaled_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (1 % of
+    the round's start), in rounds (:data:`_COMPLEX_ROUNDS`) while a round lowers ``beta^2`` by
+    more than 1 %. Each round optimizes a factor ``R`` of ``S = R S_0`` from ``R = I`` on the
+    matrix balanced by the best ``S_0`` so far, ``S_0 M S_0^-1``: in ``S``'s own coordinates
+    the entries of a widely spread scaling differ by orders of magnitude and L-BFGS stalls
+    (measured on the grid-forming sweeps: 40 iterations there end up to 50 % above these
+    rounds). Any ``D`` reached gives a valid bound; the figure returned is the exact
+    eigenvalue of the final ``S`` on `M` itself.
 
     Parameters
     ----------
@@ -354,8 +361,6 @@ def structured_mu_upper_bound(
         Parameter of each row.
     start : numpy.ndarray, optional
         Packed scalings from a previous call (a neighbouring frequency).
-    iterations : int
-        L-BFGS-B iterations.
 
     Returns
     -------
@@ -377,35 +382,51 @@ def structured_mu_upper_bound(
     index = np.asarray(index)
     # Real blocks of S (D = S^T S real): the packing's imaginary parts stay at zero.
     real_part = pack_scalings(np.ones((n, n)), None, index) != 0
+    identity = pack_scalings(np.eye(n), None, index)[real_part]
 
-    def top(q, temperature=0.0):
+    def top(matrix, q, temperature=0.0):
         p = np.zeros(real_part.size)
         p[real_part] = q
-        value, gradient, exact = scaled_top_eigenvalue(M, p, index, temperature, with_g=False)
+        value, gradient, exact = scaled_top_eigenvalue(matrix, p, index, temperature, False)
         return value, gradient[real_part], exact
 
+    def scaling(q):
+        p = np.zeros(real_part.size)
+        p[real_part] = q
+        return unpack_scalings(p, index, with_g=False)[0].real
+
     # The diagonal complex-mu scaling, and the warm start when given: the better one first.
-    _, d = mu_upper_bound(M)
-    p = pack_scalings(np.diag(np.exp(d)), None, index)[real_part]
-    best = top(p)[2]
+    S = np.diag(np.exp(mu_upper_bound(M)[1]))
+    best = top(M, pack_scalings(S, None, index)[real_part])[2]
     if start is not None and start.size == real_part.size:
-        warm = top(start[real_part])[2]
+        warm = top(M, start[real_part])[2]
         if warm < best:
-            p, best = start[real_part], warm
-    best_p = p
-    temperature = 0.01 * max(abs(best), 1e-12)
-    result = scipy.optimize.minimize(
-        lambda q: top(q, temperature)[:2],
-        p,
-        jac=True,
-        method="L-BFGS-B",
-        options={"maxiter": iterations, "maxfun": 2 * iterations},
-    )
-    exact = top(result.x)[2]
-    if exact < best:
-        best, best_p = exact, result.x
+            S, best = scaling(start[real_part]), warm
+    for iterations in _COMPLEX_ROUNDS:
+        reached = best
+        balanced = S @ M @ np.linalg.inv(S)
+        temperature = 0.01 * max(abs(best), 1e-12)
+
+        def smoothed(q, balanced=balanced, temperature=temperature):
+            return top(balanced, q, temperature)[:2]
+
+        result = scipy.optimize.minimize(
+            smoothed,
+            identity,
+            jac=True,
+            method="L-BFGS-B",
+            options={"maxiter": iterations, "maxfun": 2 * iterations},
+        )
+        candidate = scaling(result.x) @ S
+        # A common factor changes no bound: kept near 1 so rounds do not drift in magnitude.
+        candidate *= math.sqrt(n) / np.linalg.norm(candidate)
+        exact = top(M, pack_scalings(candidate, None, index)[real_part])[2]
+        if exact < best:
+            best, S = exact, candidate
+        if not best < reached * 0.99:
+            break
     packed = np.zeros(real_part.size)
-    packed[real_part] = best_p
+    packed[real_part] = pack_scalings(S, None, index)[real_part]
     return math.sqrt(max(best, 0.0)), packed
 
 
