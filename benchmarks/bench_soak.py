@@ -78,9 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     report_dir = Path(args.keep).resolve() if args.keep else work / "report"
     path = soak_experiment(work, args.samples)
     expected = load_experiment(path).timeline.end_sample + 1
-    env = ros_environment()
-    placement = cpu_placement() or {}
     params = find_params_dir()
+    env = ros_environment(params_dir=params)
+    placement = cpu_placement() or {}
     processes: dict[str, subprocess.Popen] = {}
     memory: dict[str, dict] = {}
     log = open(work / "nodes.log", "w")  # noqa: SIM115 - closed below

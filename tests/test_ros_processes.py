@@ -329,6 +329,38 @@ def test_cpu_placement_puts_the_ring_on_one_cpu():
     assert placement["scenario_runner"] == cpus - {max(cpus)}
 
 
+def test_the_node_processes_get_the_shipped_dds_profile_and_fast_dds_reads_it(ros_env, tmp_path):
+    import subprocess
+
+    from scenario_runner.run_experiment import (
+        DDS_PROFILE,
+        DDS_PROFILE_ENV,
+        find_params_dir,
+        ros_environment,
+    )
+
+    params = find_params_dir()
+    env = ros_environment(ros_env, params_dir=params)
+    assert env[DDS_PROFILE_ENV] == str(params.resolve() / DDS_PROFILE)
+    mine = {"ROS_DOMAIN_ID": "1", DDS_PROFILE_ENV: "/elsewhere.xml"}
+    assert ros_environment(mine, params_dir=params)[DDS_PROFILE_ENV] == "/elsewhere.xml"
+    assert DDS_PROFILE_ENV not in ros_environment({"ROS_DOMAIN_ID": "1"})
+    # Fast DDS reads the file when a participant is made: a profile it cannot parse prints
+    # XMLPARSER errors (checked with a broken copy, so that the check itself can fail).
+    script = "import rclpy; rclpy.init(); rclpy.create_node('probe').destroy_node(); print('ok')"
+    broken = tmp_path / "broken.xml"
+    broken.write_text((params / DDS_PROFILE).read_text().replace("<count>40", "<count>forty"))
+    for profile, parses in ((params / DDS_PROFILE, True), (broken, False)):
+        done = subprocess.run(
+            [sys.executable, "-c", script],
+            env={**env, DDS_PROFILE_ENV: str(profile)},
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert ("XMLPARSER" not in done.stdout + done.stderr) == parses, done.stderr
+
+
 # --- parameters and synthesis during a run --------------------------------------------------
 
 

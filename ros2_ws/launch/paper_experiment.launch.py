@@ -12,12 +12,19 @@ Arguments: ``experiment`` (a shipped experiment's name or a YAML path; default
 ``params_dir`` (default: ``../params`` next to this file). The launch ends when the scenario
 node has written its report. Set ``ROS_DOMAIN_ID`` and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` yourself if other ROS users share the network.
+Unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set, the nodes get the params directory's Fast DDS
+profile (``fastdds_discovery.xml``: its comment says why), as with ``run_experiment``.
 """
 
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    RegisterEventHandler,
+    SetEnvironmentVariable,
+)
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
@@ -25,6 +32,7 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 PARAMS_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "params"))
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # what Fast DDS 2.14 (Jazzy) reads
 
 
 def generate_launch_description():
@@ -56,11 +64,19 @@ def generate_launch_description():
         ],
         output="screen",
     )
+    profile = []
+    if not os.environ.get(DDS_PROFILE_ENV):
+        profile = [
+            SetEnvironmentVariable(
+                DDS_PROFILE_ENV, PathJoinSubstitution([params_dir, "fastdds_discovery.xml"])
+            )
+        ]
     return LaunchDescription(
         [
             DeclareLaunchArgument("experiment", default_value="grid_forming_case_iv"),
             DeclareLaunchArgument("report_dir", default_value=""),
             DeclareLaunchArgument("params_dir", default_value=PARAMS_DIR),
+            *profile,
             plant,
             controller,
             scenario,

@@ -125,12 +125,24 @@ def claim_domain_id(low: int = 1, high: int = 101, keep: bool = False) -> int:
     return candidates[0]
 
 
-def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment for the node processes (domain id and localhost discovery set)."""
+#: The Fast DDS profile of the stack's processes, in the params directory (its comment says
+#: why: a process that starts late is discovered within 0.1 s instead of up to 3 s).
+DDS_PROFILE = "fastdds_discovery.xml"
+#: The variable Fast DDS 2.14 (ROS 2 Jazzy) reads its default profile file from.
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def ros_environment(
+    base: dict[str, str] | None = None, params_dir: Path | None = None
+) -> dict[str, str]:
+    """The environment for the node processes: domain id, localhost discovery and, given
+    `params_dir`, its Fast DDS profile (:data:`DDS_PROFILE`); each only where not set."""
     env = dict(os.environ if base is None else base)
     if not env.get("ROS_DOMAIN_ID"):
         env["ROS_DOMAIN_ID"] = str(claim_domain_id())
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if params_dir is not None and (Path(params_dir) / DDS_PROFILE).is_file():
+        env.setdefault(DDS_PROFILE_ENV, str(Path(params_dir).resolve() / DDS_PROFILE))
     # The nodes print their logs as they go.
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
@@ -348,7 +360,7 @@ def run_composed(
     (`PlantNode.serve_controller_in_process`): no DDS delivery on the lock-step path, the
     sample topics still published while something subscribes to them.
     """
-    os.environ.update(ros_environment())
+    os.environ.update(ros_environment(params_dir=params_dir))
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -432,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.composed:
             code = run_composed(args.experiment, report_dir, args.timeout, params_dir, started)
         else:
-            env = ros_environment()
+            env = ros_environment(params_dir=params_dir)
             placement = cpu_placement(not args.no_pin)
             code = run_processes(
                 args.experiment,
