@@ -38,7 +38,7 @@ from scenario_runner.run_experiment import (
     node_command,
     ros_environment,
     scenario_overrides,
-    stop_process,
+    stop_processes,
 )
 from scenario_runner.scenario_node import FINAL_EVENT_NAME, SPOOL_NAME
 
@@ -112,8 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.05)
         code = scenario.wait(600)
     finally:
-        for process in processes.values():
-            stop_process(process)
+        stop_processes(processes.values())
         log.close()
     metrics = json.loads((report_dir / "metrics.json").read_text())
     recorded = metrics["samples_recorded"]

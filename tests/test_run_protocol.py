@@ -78,3 +78,58 @@ def test_deadline_misses_count_each_sample_once():
     misses.late(5, 0.002)
     misses.late(4, 0.010)  # sample 4's control arrived at last
     assert misses.as_dict() == {"policy": "hold", "missed": 2, "worst_lateness_s": 0.010}
+
+
+_STOPPED_CHILD = """
+import pathlib, signal, sys, time
+mine, other, code = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2]), int(sys.argv[3])
+def on_int(*_):
+    mine.write_text("INT")
+    deadline = time.monotonic() + 20
+    while not other.exists() and time.monotonic() < deadline:  # the other got its SIGINT too
+        time.sleep(0.01)
+    sys.exit(code if other.exists() else 9)
+signal.signal(signal.SIGINT, on_int)
+if len(sys.argv) > 4:
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(int(sys.argv[4])))
+print("ready", flush=True)
+while True:
+    time.sleep(0.1)
+"""
+
+
+def test_stop_processes_signals_every_process_before_waiting_and_escalates(tmp_path):
+    import subprocess
+    import sys
+
+    from scenario_runner.run_experiment import stop_processes
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    # Each child exits (3 and 4) only once both have their SIGINT: stopping them one after
+    # the other would leave the first waiting for the second, past its grace.
+    children = [
+        subprocess.Popen(
+            [sys.executable, "-c", _STOPPED_CHILD, str(mine), str(other), str(code)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for mine, other, code in ((a, b, 3), (b, a, 4))
+    ]
+    stubborn = subprocess.Popen(  # ignores SIGINT: SIGTERM ends it with 5
+        [
+            sys.executable,
+            "-c",
+            _STOPPED_CHILD,
+            str(tmp_path / "c"),
+            str(tmp_path / "never"),
+            "0",
+            "5",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    for process in (*children, stubborn):
+        assert process.stdout.readline().strip() == "ready"
+    codes = stop_processes([*children, stubborn], grace=(3.0, 10.0))
+    assert codes[:2] == [3, 4]
+    assert codes[2] == 5 and (tmp_path / "c").read_text() == "INT"

@@ -199,17 +199,31 @@ def _yaml_string(text: str) -> str:
 
 def stop_process(process: subprocess.Popen, grace=STOP_GRACE) -> int | None:
     """End one process by its pid: SIGINT, then SIGTERM, then SIGKILL; returns its code."""
+    return stop_processes([process], grace)[0]
+
+
+def stop_processes(processes, grace=STOP_GRACE) -> list[int | None]:
+    """End processes by their pids, all at once: SIGINT to each, then SIGTERM to those still
+    running after ``grace[0]`` s, SIGKILL after ``grace[1]`` s more; returns their codes.
+
+    At once, because each node's shutdown (its DDS participant, its guarded child) takes a
+    few tenths of a second that need not add up.
+    """
+    processes = list(processes)
     for signum, wait in ((signal.SIGINT, grace[0]), (signal.SIGTERM, grace[1])):
-        if process.poll() is not None:
-            return process.returncode
-        process.send_signal(signum)
-        try:
-            return process.wait(wait)
-        except subprocess.TimeoutExpired:
-            pass
-    if process.poll() is None:
-        process.kill()
-    return process.wait(5.0)
+        running = [process for process in processes if process.poll() is None]
+        for process in running:
+            process.send_signal(signum)
+        deadline = time.monotonic() + wait
+        for process in running:
+            try:
+                process.wait(max(deadline - time.monotonic(), 0.0))
+            except subprocess.TimeoutExpired:
+                pass
+    for process in processes:
+        if process.poll() is None:
+            process.kill()
+    return [process.wait(5.0) for process in processes]
 
 
 def cpu_placement(pin: bool = True) -> dict[str, set[int]] | None:
@@ -316,8 +330,7 @@ def run_processes(
             stop_process(scenario, SCENARIO_STOP_GRACE)  # SIGINT: it writes its report
         return EXIT_INTERRUPTED
     finally:
-        for process in processes.values():
-            stop_process(process)
+        stop_processes(processes.values())
 
 
 def _final_event_written(report_dir: str) -> bool:
