@@ -45,6 +45,8 @@ FULL = os.environ.get("INVERTER_FULL_RUNS") == "1"
 #: Wall seconds a whole run may take here (start-up, two syntheses, the run, the report; a
 #: shared 2-core machine under load takes minutes).
 RUN_LIMIT = 600.0 if FULL else 400.0
+#: Wall seconds for the test's watcher to see the node processes' publishers.
+START_LIMIT = 120.0
 
 
 def experiment_file(tmp_path: Path, name: str, edit=None) -> Path:
@@ -95,9 +97,17 @@ def reference_run(path: Path):
     return experiment, design, simulate(experiment, design)
 
 
-def run_three_processes(processes, experiment: Path, report_dir: Path, **plant):
+def run_three_processes(processes, experiment: Path, report_dir: Path, watcher=None, **plant):
     plant_process = processes.plant(**plant)
     controller_process = processes.controller()
+    if watcher is not None:
+        # The watcher must see the sample topics' publishers before the run starts: the three
+        # nodes find each other within 0.1-1 s, and a short run could end before the watcher
+        # (this process's participant) matched them.
+        seen = wait_until(
+            lambda: all(watcher.node.count_publishers(t) for t in watcher.streams), START_LIMIT
+        )
+        assert seen, f"the watcher saw no publisher of {list(watcher.streams)}\n{processes.logs()}"
     scenario = processes.scenario(experiment, report_dir)
     return plant_process, controller_process, scenario
 
@@ -203,7 +213,7 @@ def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path,
     path = experiment_file(tmp_path, shipped.get(name, name), edit)
     experiment, design, reference = reference_run(path)
     report_dir = tmp_path / "report"
-    _, _, scenario = run_three_processes(processes, path, report_dir)
+    _, _, scenario = run_three_processes(processes, path, report_dir, watcher=watcher)
     code = wait_scenario(processes, scenario)
     metrics, summary, ros = report(report_dir)
     assert ros is not None, processes.logs()
