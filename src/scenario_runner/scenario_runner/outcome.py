@@ -18,6 +18,10 @@ ANOMALOUS = "finished_with_anomalies"
 #: died (the report written by run_experiment from its spool), 130 an interrupted command.
 EXIT_CODES = {FINISHED: 0, TRIPPED: 1, ANOMALOUS: 3, FAILED: 4}
 EXIT_USAGE, EXIT_SCENARIO_DIED, EXIT_INTERRUPTED = 2, 5, 130
+#: The file the scenario node writes in the report folder once it needs nothing more from the
+#: plant and the controller (the run's rows and the controller's counters are in):
+#: ``run_experiment`` then stops those two while the report is made.
+NODES_DONE_NAME = "record.spool.nodes_done"
 
 
 @dataclass

@@ -12,13 +12,18 @@ naming the file, the field and the rule (exit code 2).
 
 The command picks a ROS domain for its children (``ROS_DOMAIN_ID``: a random free one in
 1..101 unless already set) and keeps discovery on this machine
-(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless already set). It starts ``inverter_plant``,
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless already set), and gives them the params
+directory's Fast DDS profile (``FASTRTPS_DEFAULT_PROFILES_FILE``: :data:`DDS_PROFILE`, unless
+already set). It starts ``inverter_plant``,
 ``hinf_controller`` and ``scenario_runner`` as three processes, each with ``--ros-args
 --params-file <params-dir>/<node>.yaml`` (``plant.yaml``, ``controller.yaml``,
 ``scenario.yaml``; the directory is ``ros2_ws/params``, found by walking up from the current
-directory and from this file), waits for the scenario to end (bounded), then ends the other
-two by their process ids (SIGINT, then SIGTERM and SIGKILL after a bound). It prints each
-child's pid.
+directory and from this file), and waits for the scenario to end (bounded). The plant and
+the controller get SIGINT as soon as the scenario needs nothing more from them (it says so by
+a file, ``outcome.NODES_DONE_NAME``, once the run's rows and the controller's counters are
+in), so that they end while the report is made; whatever still runs when the scenario has
+ended is ended by its process id (SIGINT, then SIGTERM and SIGKILL after a bound). It prints
+each child's pid.
 
 When the plant or the controller process dies during the run, the scenario is left to end
 by itself for up to `NODE_DEATH_GRACE` seconds (a dead controller trips the plant after its
@@ -62,7 +67,12 @@ from scenario_runner.experiment import (
     default_report_dir,
     load_experiment,
 )
-from scenario_runner.outcome import EXIT_INTERRUPTED, EXIT_SCENARIO_DIED, EXIT_USAGE
+from scenario_runner.outcome import (
+    EXIT_INTERRUPTED,
+    EXIT_SCENARIO_DIED,
+    EXIT_USAGE,
+    NODES_DONE_NAME,
+)
 
 #: The node processes: (name, module, params file).
 NODES = (
@@ -278,15 +288,23 @@ def run_processes(
         deadline = time.monotonic() + timeout + START_MARGIN
         stop_at = None
         interrupted = None
+        loop_nodes = ("inverter_plant", "hinf_controller")
+        released = False  # the scenario needs nothing more from the loop's two nodes
         while scenario.poll() is None:
             now = time.monotonic()
             if now > deadline and interrupted is None:
                 interrupted = f"the scenario did not end within {timeout + START_MARGIN:g} s"
                 stop_at = now
-            for name in ("inverter_plant", "hinf_controller"):
+            if not released and Path(report_dir, NODES_DONE_NAME).exists():
+                # They end while the scenario makes the report; their exits are no deaths.
+                released = True
+                for name in loop_nodes:
+                    if processes[name].poll() is None:
+                        processes[name].send_signal(signal.SIGINT)
+            for name in loop_nodes:
                 process = processes[name]
                 code = process.poll()
-                if code is not None and name not in reported:
+                if code is not None and name not in reported and not released:
                     reported.add(name)
                     death = describe_exit(name, process.pid, code, now - started[name])
                     dead.append(death)

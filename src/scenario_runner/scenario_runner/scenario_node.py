@@ -98,7 +98,14 @@ from scenario_runner.experiment import (
     load_experiment,
 )
 from scenario_runner.mcap_log import McapLog
-from scenario_runner.outcome import ANOMALOUS, FAILED, FINISHED, TRIPPED, RunOutcome
+from scenario_runner.outcome import (
+    ANOMALOUS,
+    FAILED,
+    FINISHED,
+    NODES_DONE_NAME,
+    TRIPPED,
+    RunOutcome,
+)
 from scenario_runner.progress import ProgressLine
 from scenario_runner.report import (
     PreparedReport,
@@ -661,6 +668,7 @@ class ScenarioNode(Node):
             self._spool.close()
             self._spool.path.unlink(missing_ok=True)
             Path(report_dir, FINAL_EVENT_NAME).unlink(missing_ok=True)
+            Path(report_dir, NODES_DONE_NAME).unlink(missing_ok=True)
             self._spool = None
         self.get_logger().info(
             f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''}; "
@@ -785,6 +793,7 @@ class ScenarioNode(Node):
             deadline = time.monotonic() + _COUNTERS_GRACE
             while self._controller_final is None and time.monotonic() < deadline:
                 time.sleep(0.01)
+            Path(report_dir, NODES_DONE_NAME).touch()  # run_experiment may stop those two now
         self._collect_diagnostics = False
         self._recorder = None
         recorder.decode()
