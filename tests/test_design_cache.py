@@ -166,3 +166,16 @@ def test_the_node_says_its_design_came_from_the_cache(isolated_context, monkeypa
         assert third["config"]["noise_weight"] == 2e-5
     finally:
         harness.close()
+
+
+def test_a_hit_says_who_made_the_entry(tmp_path, stored, config):
+    _, good = stored
+    design_cache.store(good, config, tmp_path, made_by="the test's synthesis")
+    record, _ = design_cache.lookup(config, tmp_path)
+    assert record.made_by.startswith("the test's synthesis at ")
+    assert f"made by {record.made_by} for the same configuration and source" in record.cache_note
+    # A record that does not say (one stored before records kept it).
+    key = design_cache.design_key(config)
+    result_cache.write(tmp_path, key, dataclasses.replace(good, made_by=""))
+    record, _ = design_cache.lookup(config, tmp_path)
+    assert "made by an earlier synthesis for the same configuration" in record.cache_note

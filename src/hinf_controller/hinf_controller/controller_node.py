@@ -558,7 +558,8 @@ class ControllerNode(Node):
 
         started = time.monotonic()
         try:
-            design: DesignRecord | str = cached_design(config)[0]
+            made_by = "the hinf_controller node's synthesis child"
+            design: DesignRecord | str = cached_design(config, made_by=made_by)[0]
         except Exception as exc:  # noqa: BLE001 - reported, never a dead worker
             from hinf_controller.design import DesignError  # loaded by the failed design
 

@@ -63,6 +63,8 @@ class DesignRecord:
     cache_note : str
         What the cache did, one sentence for logs, diagnostics and the report.
     format : int
+    made_by : str
+        Who stored it and when (``""``: not said; records stored before it was kept).
     """
 
     key_content: dict
@@ -72,6 +74,7 @@ class DesignRecord:
     source: str = "synthesis"
     cache_note: str = ""
     format: int = RECORD_FORMAT
+    made_by: str = ""
 
     def discrete_controller(self) -> DiscreteController:
         """A fresh per-sample implementation of the sampled controller."""
@@ -191,21 +194,31 @@ def lookup(config: ControllerConfig, folder=None) -> tuple[DesignRecord | None, 
         return None, f"design cache entry ignored: {where} is not a controller ({exc})"
     note = (
         f"the design was read from the design cache ({folder}, key {key[:16]}...), made by "
-        f"an earlier synthesis of the same configuration with the same source; "
+        f"{stored.made_by or 'an earlier synthesis'} for the same configuration and source; "
         f"`{result_cache.CACHE_ENV}=none` synthesizes again"
     )
     return dataclasses.replace(stored, source="cache", cache_note=note), None
 
 
-def store(record: DesignRecord, config: ControllerConfig, folder=None) -> None:
-    """Keep `record` as `config`'s design (nothing without a cache folder)."""
+def store(record: DesignRecord, config: ControllerConfig, folder=None, made_by: str = "") -> None:
+    """Keep `record` as `config`'s design (nothing without a cache folder); `made_by` names
+    who made it (the time is added), for the note of a later read."""
     folder = result_cache.cache_dir() if folder is None else folder
-    clean = dataclasses.replace(record, source="synthesis", cache_note="")
+    when = time.strftime("%Y-%m-%d %H:%M:%S")
+    clean = dataclasses.replace(
+        record,
+        source="synthesis",
+        cache_note="",
+        made_by=f"{made_by or 'a synthesis'} at {when}",
+    )
     result_cache.write(folder, design_key(config), clean)
 
 
 def cached_design(
-    config: ControllerConfig, timeout: float | None = None, folder=None
+    config: ControllerConfig,
+    timeout: float | None = None,
+    folder=None,
+    made_by: str = "a synthesis child",
 ) -> tuple[DesignRecord, float]:
     """`config`'s design from the cache, else designed in a guarded child and stored.
 
@@ -216,6 +229,8 @@ def cached_design(
         The synthesis child's limit (default ``config.synthesis_timeout``).
     folder : path, optional
         The cache folder (default :func:`inverter_plant.result_cache.cache_dir`).
+    made_by : str
+        Who designs it on a miss, kept with the entry (:func:`store`).
 
     Returns
     -------
@@ -236,7 +251,7 @@ def cached_design(
     if record is not None:
         return record, time.monotonic() - started
     record = run_design_guarded(_designed_record, config, timeout)
-    store(record, config, folder)
+    store(record, config, folder, made_by)
     if folder is None:
         note = f"no design cache (`{result_cache.CACHE_ENV}=none`): synthesized"
     else:
