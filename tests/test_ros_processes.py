@@ -527,10 +527,19 @@ def test_free_running_run_waits_for_late_controls_and_equals_lockstep(processes,
 # --- faults: injected messages, killed processes --------------------------------------------
 
 
-def inject_measurement(node, sample: int, run_id: str) -> None:
+def measurement_injector(node):
+    """A publisher of measurements from outside the loop, made before the node processes start:
+    matched with the controller in their first discovery. (A publisher made mid-run may see
+    the controller's subscription before the controller has matched it, and a best-effort
+    message it sends then is dropped.)"""
     from sensor_msgs.msg import JointState
 
-    publisher = node.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+    return node.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+
+
+def inject_measurement(publisher, sample: int, run_id: str) -> None:
+    from sensor_msgs.msg import JointState
+
     assert wait_until(lambda: publisher.get_subscription_count() > 0, 10)
     message = JointState(name=["sample", "v_err", "i", "i_inv"], position=[float(sample), 0, 0, 0])
     message.header.frame_id = run_id
@@ -548,13 +557,14 @@ def test_a_reset_injected_mid_run_is_refused_and_the_run_is_not_clean(
     path = experiment_file(tmp_path, "grid_forming_case_iv", longer)
     experiment, _, reference = reference_run(path)
     report_dir = tmp_path / "report"
+    injector = measurement_injector(watcher.node)
     _, _, scenario = run_three_processes(processes, path, report_dir)
     assert wait_until(lambda: watcher.seen("started") and watcher.sim_time >= 0.1, 300), (
         processes.logs()
     )
     (run_id,) = {e["run_id"] for e in watcher.events if e["event"] == "started"}
-    inject_measurement(watcher.node, 0, "")  # a reset from nowhere
-    inject_measurement(watcher.node, 0, run_id)  # a reset claiming to be the run
+    inject_measurement(injector, 0, "")  # a reset from nowhere
+    inject_measurement(injector, 0, run_id)  # a reset claiming to be the run
     assert not watcher.seen("finished"), "the run ended before the injection"
     assert wait_scenario(processes, scenario) == 3, processes.logs()
     metrics, summary, ros = report(report_dir)
