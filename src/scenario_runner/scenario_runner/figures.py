@@ -18,6 +18,8 @@ matplotlib.use("Agg")  # files only: no display on CI or over ssh
 import control as ct  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.ticker import NullLocator  # noqa: E402
 
 from hinf_controller.design import ControllerDesign  # noqa: E402
 from hinf_controller.discrete_synthesis import discrete_generalized_plant  # noqa: E402
@@ -32,6 +34,8 @@ from scenario_runner.closed_loop import Recording  # noqa: E402
 from scenario_runner.experiment import Experiment  # noqa: E402
 
 FREQUENCIES = np.logspace(0, 7, 1400)
+#: The grid lines' opacity.
+GRID_ALPHA = 0.3
 
 
 #: Margins of every figure, in inches: room for the tick labels and axis labels (left,
@@ -42,7 +46,35 @@ FREQUENCIES = np.logspace(0, 7, 1400)
 MARGINS_IN = {"left": 0.95, "right": 0.2, "bottom": 0.6, "top": 0.5, "gap": 0.65, "shared_gap": 0.4}
 
 
+def _minor_log_grid(axis) -> None:
+    """The minor grid of a log x axis as one line collection, without minor ticks.
+
+    Matplotlib makes each minor tick an object of its own (a tick line and a label each):
+    seven decades of them cost 40 % of a Bode figure's drawing. The lines drawn here are the
+    minor grid those ticks drew (at 2..9 times each power of ten, in the grid's style).
+    """
+    low, high = axis.get_xlim()
+    decades = range(math.floor(math.log10(low)), math.ceil(math.log10(high)))
+    lines = [
+        [(x, 0.0), (x, 1.0)]
+        for x in (m * 10.0**k for k in decades for m in range(2, 10))
+        if low < x < high
+    ]
+    axis.xaxis.set_minor_locator(NullLocator())
+    grid = {
+        "colors": matplotlib.rcParams["grid.color"],
+        "linewidths": matplotlib.rcParams["grid.linewidth"],
+        "alpha": GRID_ALPHA,
+    }
+    # x in data, y in axes coordinates: from the bottom to the top whatever the y limits.
+    collection = LineCollection(lines, transform=axis.get_xaxis_transform(), zorder=0.5, **grid)
+    axis.add_collection(collection, autolim=False)
+
+
 def _save(figure, path: Path):
+    for axis in figure.axes:
+        if axis.get_xscale() == "log":
+            _minor_log_grid(axis)
     width, height = figure.get_size_inches()
     axes = figure.axes
     rows = axes[0].get_subplotspec().get_gridspec().nrows if axes else 1
@@ -127,7 +159,7 @@ def plot_time_response(recording: Recording, experiment: Experiment, path: Path)
         _mark_steps(axis, experiment)
     for axis in axes:
         axis.legend(loc="upper right", fontsize=8)
-        axis.grid(True, alpha=0.3)
+        axis.grid(True, alpha=GRID_ALPHA)
     if recording.trip_reason:
         figure.suptitle(f"TRIPPED: {recording.trip_reason}", color="red")
     return _save(figure, path)
@@ -160,7 +192,7 @@ def plot_weights(weights: ProblemWeights, path: Path):
     axis.set_ylabel("magnitude (dB)")
     axis.set_title("weighting functions")
     axis.legend()
-    axis.grid(True, which="both", alpha=0.3)
+    axis.grid(True, alpha=GRID_ALPHA)
     return _save(figure, path)
 
 
@@ -191,7 +223,7 @@ def plot_controller_channels(design: ControllerDesign, path: Path):
     phase.set_xlabel("frequency (rad/s)")
     for axis in (magnitude, phase):
         axis.legend(fontsize=8)
-        axis.grid(True, which="both", alpha=0.3)
+        axis.grid(True, alpha=GRID_ALPHA)
     return _save(figure, path)
 
 
@@ -226,7 +258,7 @@ def plot_loops(design: ControllerDesign, path: Path):
     closed_axis.set_ylim(-60, 20)
     for axis in (open_axis, closed_axis):
         axis.legend(fontsize=8)
-        axis.grid(True, which="both", alpha=0.3)
+        axis.grid(True, alpha=GRID_ALPHA)
     return _save(figure, path)
 
 
@@ -298,7 +330,7 @@ def plot_specification(design: ControllerDesign, path: Path):
         axis.semilogx(frequencies, db(bound), "--", label=label)
         axis.set_ylabel("dB")
         axis.legend(fontsize=8)
-        axis.grid(True, which="both", alpha=0.3)
+        axis.grid(True, alpha=GRID_ALPHA)
     sampled = "; sampled loop, to Nyquist" if sample_time else ""
     axes[0].set_title(f"specification: achieved maps, gamma/|W| (gamma = {gamma:.4g}{sampled})")
     axes[-1].set_xlabel("frequency (rad/s)")
@@ -328,7 +360,7 @@ def plot_comparison(recordings: dict[str, Recording], experiment: Experiment, pa
     for axis in (tracking, control):
         _mark_steps(axis, experiment)
         axis.legend(fontsize=8)
-        axis.grid(True, alpha=0.3)
+        axis.grid(True, alpha=GRID_ALPHA)
     return _save(figure, path)
 
 
