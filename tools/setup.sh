@@ -13,4 +13,8 @@ for pkg in inverter_plant hinf_controller scenario_runner; do
   # ament-style [develop] script_dir in setup.cfg, which colcon needs).
   pip install --no-deps --no-build-isolation --use-pep517 -e "src/$pkg"
 done
+# The packages' bytecode, once: an editable install writes none, and where
+# PYTHONDONTWRITEBYTECODE is set every process would compile the modules it imports again
+# (about 0.1 s of CPU in each node process). Python checks each file against its source.
+.venv/bin/python -m compileall -q src >/dev/null
 echo "setup: .venv ready ($(.venv/bin/python --version))"
