@@ -12,6 +12,8 @@ import math
 import multiprocessing
 import operator
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -465,6 +467,43 @@ def test_a_niced_child_runs_niced_until_released():
         assert guarded.call(os.sched_getaffinity, (0,), timeout=30) == {
             sorted(os.sched_getaffinity(0))[0]
         }
+
+
+_FORKSERVER_CPUS_SCRIPT = """
+import json, os
+from pathlib import Path
+from hinf_controller.guard import GuardedProcess
+every = os.sched_getaffinity(0)
+os.sched_setaffinity(0, {min(every)})  # this process (its only thread) on one CPU
+with GuardedProcess(cpus=every) as guarded:
+    child = guarded.call(os.sched_getaffinity, (0,), timeout=60)
+    guarded.set_cpus({max(every)})
+    moved = guarded.call(os.sched_getaffinity, (0,), timeout=60)
+    # The forkserver this call started: a child process of this one.
+    server = [
+        int(pid)
+        for pid in Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read_text().split()
+        if b"forkserver" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    ]
+    mine = os.sched_getaffinity(0)
+    print(json.dumps([sorted(c) for c in (child, moved, os.sched_getaffinity(server[0]), mine)]))
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_a_guarded_child_and_its_forkserver_run_on_the_cpus_asked_for():
+    """A process pinned to one CPU starts a child (and its forkserver, whose imports come first)
+    on every CPU, then moves the child; the process's own CPUs are as they were."""
+    every = sorted(os.sched_getaffinity(0))
+    done = subprocess.run(
+        [sys.executable, "-c", _FORKSERVER_CPUS_SCRIPT],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    child, moved, server, caller = json.loads(done.stdout)
+    assert (child, moved, server, caller) == (every, [every[-1]], every, [every[0]])
 
 
 def test_an_exception_in_the_child_becomes_computation_failed_with_its_type():

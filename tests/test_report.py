@@ -2,6 +2,7 @@
 
 import copy
 import json
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -228,3 +229,40 @@ def test_discrete_design_figures_are_drawn_on_its_sampled_loop(discrete_design, 
         "K3 (i_inv)",
         "-K3",
     ]
+
+
+def test_share_design_keeps_the_design_the_controller_node_then_reads(
+    grid_forming_run, tmp_path, monkeypatch
+):
+    """The report's child designs the controller once and keeps its record in the design cache:
+    the controller node's lookup reads that record (the same matrices as its own synthesis
+    would make) and says who made it; a second share finds it there; no cache folder or a
+    failed design stores nothing."""
+    from hinf_controller import design_cache
+    from inverter_plant.result_cache import CACHE_ENV
+    from scenario_runner.report import share_design
+
+    experiment, design, _ = grid_forming_run
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    assert design_cache.lookup(experiment.controller) == (None, None)
+    assert share_design(experiment) == (
+        "the report's child designed the controller and kept it in the design cache"
+    )
+    record, _ = design_cache.cached_design(experiment.controller)
+    assert record.source == "cache"
+    assert f"made by the scenario_runner node's report child (pid {os.getpid()}) at " in (
+        record.cache_note
+    )
+    own = design_cache.record_of(design)
+    for name in "ABCD":
+        np.testing.assert_array_equal(record.discrete[name], own.discrete[name])
+    assert record.summary["gamma"] == own.summary["gamma"]
+    assert share_design(experiment) == "the controller's design was in the design cache already"
+
+    failing = replace(experiment, controller=experiment.controller.replace(noise_weight=0.0))
+    shared = share_design(failing)
+    assert shared.startswith("the report's child could not design the controller (")
+    assert "D21" in shared
+    assert design_cache.lookup(failing.controller) == (None, None)
+    monkeypatch.setenv(CACHE_ENV, "none")
+    assert share_design(experiment).startswith("no design cache")

@@ -326,6 +326,33 @@ def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):
     assert np.array_equal(results["composed"].data, results["processes"].data)
 
 
+def test_a_cold_command_designs_the_controller_once(processes, tmp_path):
+    """An empty design cache: the scenario's report child designs the controller and keeps it
+    there, the controller node reads it (no synthesis child of its own, so python-control is
+    imported once), the report says both, and the run equals the simulation."""
+    from hinf_controller import design_cache
+    from inverter_plant.result_cache import CACHE_ENV
+
+    cache = tmp_path / "cache"
+    processes.env = {**processes.env, CACHE_ENV: str(cache)}
+    path = experiment_file(tmp_path, "grid_forming_case_iv", quarter_length)
+    experiment, design, reference = reference_run(path)
+    report_dir = tmp_path / "report"
+    command = [sys.executable, "-m", "scenario_runner.run_experiment", str(path)]
+    command += ["--report-dir", str(report_dir), "--params-dir", str(REPO / "ros2_ws/params")]
+    runner = processes.start_command("run_experiment", command)
+    assert wait_scenario(processes, runner) == 0, processes.logs()
+    metrics, _, recording = report(report_dir)
+    assert_same_run(recording, reference)
+    made = metrics["design"]
+    assert made["design_source"] == "cache", made
+    assert "made by the scenario_runner node's report child (pid " in made["design_cache"]
+    assert made["gamma"] == design.summary()["gamma"]
+    page = (report_dir / "report.md").read_text()
+    assert "the report's child designed the controller and kept it in the design cache" in page
+    assert design_cache.lookup(experiment.controller, cache)[0] is not None
+
+
 def test_cpu_placement_puts_the_ring_on_one_cpu():
     from scenario_runner.run_experiment import cpu_placement
 

@@ -48,7 +48,12 @@ def generate_launch_description():
         package="hinf_controller",
         executable="controller_node",
         name="hinf_controller",
-        parameters=[PathJoinSubstitution([params_dir, "controller.yaml"])],
+        # As with run_experiment: the scenario asks for the experiment's design (which its
+        # report child makes and keeps in the design cache), none is made at start-up.
+        parameters=[
+            PathJoinSubstitution([params_dir, "controller.yaml"]),
+            {"synthesize_on_start": False},
+        ],
         output="screen",
     )
     scenario = Node(

@@ -138,6 +138,9 @@ class GuardedProcess:
         The child's nice value when it starts, if above this process's (background work that
         must not take a CPU from this process's own: up to 19); :meth:`set_niceness` changes
         it later.
+    cpus : set of int, optional
+        The CPUs of the child, and of the forkserver if this call starts it (the server's
+        imports then use them too); default: this process's. :meth:`set_cpus` changes them.
 
     Examples
     --------
@@ -147,9 +150,12 @@ class GuardedProcess:
     (4.0, 3.0)
     """
 
-    def __init__(self, preload: Sequence[str] = (), niceness: int = 0):
+    def __init__(
+        self, preload: Sequence[str] = (), niceness: int = 0, cpus: set[int] | None = None
+    ):
         self.preload = tuple(preload)
         self.niceness = int(niceness)
+        self.cpus = None if cpus is None else set(cpus)
         self._process = None
         self._connection = None
 
@@ -173,9 +179,19 @@ class GuardedProcess:
         context.set_forkserver_preload(list(dict.fromkeys(modules)))
         parent, child = context.Pipe()
         self._process = context.Process(target=_serve, args=(child, self.niceness))
-        self._process.start()
+        # A forkserver started now inherits the CPUs of this thread (Linux: per thread).
+        previous = os.sched_getaffinity(0) if self.cpus else None
+        try:
+            if previous is not None:
+                os.sched_setaffinity(0, self.cpus)
+            self._process.start()
+        finally:
+            if previous is not None:
+                os.sched_setaffinity(0, previous)
         child.close()
         self._connection = parent
+        if self.cpus:  # a forkserver started earlier may have had other CPUs
+            self.set_cpus(self.cpus)
 
     def call(
         self,
@@ -238,17 +254,25 @@ class GuardedProcess:
             return False
         return True
 
+    def set_cpus(self, cpus: set[int]) -> bool:
+        """Run the child (and one started later) on `cpus`; False if the system refused
+        (CPUs this process may not use) or there is no child."""
+        self.cpus = set(cpus)
+        pid = self.pid
+        if pid is None:
+            return False
+        try:
+            os.sched_setaffinity(pid, self.cpus)
+        except OSError:  # gone, or CPUs this process may not use: stay
+            return False
+        return True
+
     def release(self, cpus: set[int] | None = None) -> None:
         """Let the child run as this process does: at its nice value (when the system allows
         lowering it) and, given `cpus`, on those CPUs; no child: a later one starts so."""
         self.set_niceness(os.getpriority(os.PRIO_PROCESS, 0))
-        pid = self.pid
-        if pid is None or cpus is None:
-            return
-        try:
-            os.sched_setaffinity(pid, cpus)
-        except OSError:  # gone, or CPUs this process may not use: stay
-            pass
+        if cpus is not None:
+            self.set_cpus(cpus)
 
     def kill(self) -> None:
         """End the child now (if there is one) and reap it."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,14 +151,58 @@ def prepared_key(experiment: Experiment) -> str:
     return report_cache.content_key("prepare_report", content)
 
 
+#: The design this process made last, by its design cache key: :func:`share_design` makes it
+#: and :func:`prepare_report`, called next in the same child, draws it.
+_made: dict[str, Any] = {}
+
+
+def _design_of(config):
+    from hinf_controller.design import design_controller
+    from hinf_controller.design_cache import design_key
+
+    key = design_key(config)
+    if key not in _made:
+        design = design_controller(config)
+        _made.clear()
+        _made[key] = design
+    return _made[key]
+
+
+def share_design(experiment: Experiment) -> str:
+    """Make the experiment's design here (a child of the scenario node) and keep its record in
+    the controllers' design cache, so that the controller node reads it from there; returns
+    what was done, one sentence.
+
+    The report's child imports python-control for its figures anyway; the controller node's
+    own synthesis child would import it once more (about 1.4 s of CPU) on the command's
+    critical path. Nothing is stored without a cache folder or when the design fails (the
+    controller then designs it itself and reports its own error).
+    """
+    from hinf_controller import design_cache
+    from inverter_plant import result_cache
+
+    if result_cache.cache_dir() is None:
+        return "no design cache: the controller node designs its controller itself"
+    config = experiment.controller
+    if design_cache.lookup(config)[0] is not None:
+        return "the controller's design was in the design cache already"
+    try:
+        design = _design_of(config)
+    except Exception as exc:  # noqa: BLE001 - the controller node reports its own failure
+        return f"the report's child could not design the controller ({type(exc).__name__}: {exc})"
+    made_by = f"the scenario_runner node's report child (pid {os.getpid()})"
+    design_cache.store(design_cache.record_of(design), config, made_by=made_by)
+    return "the report's child designed the controller and kept it in the design cache"
+
+
 def _prepare(experiment: Experiment, folder: Path) -> PreparedReport:
-    from hinf_controller.design import DesignError, design_controller
+    from hinf_controller.design import DesignError
     from scenario_runner.power_quality import THD_MAX_SIMULATED_S, simulated_thd
 
     prepared = PreparedReport()
     at = time.monotonic()
     try:
-        prepared.design = design_controller(experiment.controller)
+        prepared.design = _design_of(experiment.controller)
     except DesignError as exc:
         prepared.notes.append(f"no design figures: re-making the design in process failed: {exc}")
         return prepared

@@ -163,16 +163,24 @@ class RobustnessJob:
         Seconds the child may take.
     niceness : int
         The child's nice value until :meth:`release` (0: as this process).
+    cpus : set of int, optional
+        The child's CPUs until :meth:`confine` or :meth:`release` (default: this process's).
     """
 
-    def __init__(self, experiment, timeout: float = REPORT_TIMEOUT, niceness: int = 0):
+    def __init__(
+        self,
+        experiment,
+        timeout: float = REPORT_TIMEOUT,
+        niceness: int = 0,
+        cpus: set[int] | None = None,
+    ):
         self._controller = experiment.controller.as_dict()
         folder = report_cache.cache_dir()
         self._cache = None if folder is None else str(folder)
         self._timeout = timeout
         self._result: dict | None = None
         self._started = time.monotonic()
-        self._guarded = GuardedProcess(niceness=niceness)
+        self._guarded = GuardedProcess(niceness=niceness, cpus=cpus)
         self._thread = threading.Thread(target=self._work, name="robustness", daemon=True)
         self._thread.start()
 
@@ -188,6 +196,10 @@ class RobustnessJob:
             result = {"error": f"{type(exc).__name__}: {exc}"}
         result["elapsed_since_start"] = time.monotonic() - self._started
         self._result = result
+
+    def confine(self, cpus: set[int]) -> None:
+        """The run starts: the child runs on `cpus` only (the run's own CPU stays free)."""
+        self._guarded.set_cpus(cpus)
 
     def release(self, cpus: set[int] | None = None) -> None:
         """The run is over: the child runs at this process's nice value (on `cpus` if

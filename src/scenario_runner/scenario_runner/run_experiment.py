@@ -18,12 +18,13 @@ already set). It starts ``inverter_plant``,
 ``hinf_controller`` and ``scenario_runner`` as three processes, each with ``--ros-args
 --params-file <params-dir>/<node>.yaml`` (``plant.yaml``, ``controller.yaml``,
 ``scenario.yaml``; the directory is ``ros2_ws/params``, found by walking up from the current
-directory and from this file), and waits for the scenario to end (bounded). The plant and
-the controller get SIGINT as soon as the scenario needs nothing more from them (it says so by
-a file, ``outcome.NODES_DONE_NAME``, once the run's rows and the controller's counters are
-in), so that they end while the report is made; whatever still runs when the scenario has
-ended is ended by its process id (SIGINT, then SIGTERM and SIGKILL after a bound). It prints
-each child's pid.
+directory and from this file; the controller with ``-p synthesize_on_start:=false``: the
+scenario asks for the experiment's design), and waits for the scenario to end (bounded). The
+plant and the controller get SIGINT as soon as the scenario needs nothing more from them (it
+says so by a file, ``outcome.NODES_DONE_NAME``, once the run's rows and the controller's
+counters are in), so that they end while the report is made; whatever still runs when the
+scenario has ended is ended by its process id (SIGINT, then SIGTERM and SIGKILL after a
+bound). It prints each child's pid.
 
 When the plant or the controller process dies during the run, the scenario is left to end
 by itself for up to `NODE_DEATH_GRACE` seconds (a dead controller trips the plant after its
@@ -50,6 +51,7 @@ from __future__ import annotations
 import argparse
 import fcntl
 import functools
+import json
 import os
 import random
 import signal
@@ -80,6 +82,10 @@ NODES = (
     ("hinf_controller", "hinf_controller.controller_node", "controller.yaml"),
     ("scenario_runner", "scenario_runner.scenario_node", "scenario.yaml"),
 )
+#: The controller's ``-p`` values: no design of the params file's values at start-up, since
+#: the scenario sets the experiment's and asks for its design (which the scenario's report
+#: child makes and keeps in the design cache: the controller reads it from there).
+CONTROLLER_OVERRIDES = {"synthesize_on_start": False}
 #: Wall seconds a node gets to end after SIGINT, then after SIGTERM.
 STOP_GRACE = (5.0, 3.0)
 #: Wall seconds the scenario gets to write its report after SIGINT, then after SIGTERM.
@@ -277,6 +283,8 @@ def run_processes(
             overrides = None
             if name == "scenario_runner":
                 overrides = scenario_overrides(experiment, report_dir, timeout, command_started)
+            elif name == "hinf_controller":
+                overrides = {k: json.dumps(v) for k, v in CONTROLLER_OVERRIDES.items()}
             cpus = (placement or {}).get(name)
             pin = None if cpus is None else functools.partial(os.sched_setaffinity, 0, cpus)
             processes[name] = subprocess.Popen(
@@ -406,7 +414,10 @@ def run_composed(
     stop = init_ros(args)
     nodes = []
     try:
-        plant, controller = PlantNode(), ControllerNode()
+        plant = PlantNode()
+        controller = ControllerNode(
+            parameter_overrides=[Parameter(k, value=v) for k, v in CONTROLLER_OVERRIDES.items()]
+        )
         nodes += [plant, controller]
         plant.serve_controller_in_process(controller)
         scenario = ScenarioNode(

@@ -3,7 +3,9 @@
 Steps, each with a bounded wait: load the experiment; set the plant node's and the controller
 node's parameters from it (``/<node>/set_parameters_atomically``; a refusal aborts with the
 reason); call ``/hinf_controller/synthesize`` (bounded by the experiment's
-``synthesis_timeout`` plus ``synthesis_margin``; a failure aborts); publish the timeline;
+``synthesis_timeout`` plus ``synthesis_margin``; a failure aborts), once this node's report
+child has put the design in the design cache if it was not there (the controller then reads
+it: one design, one python-control import per command); publish the timeline;
 record the plant's ``/inverter/record`` blocks (every signal of every sample) and every other
 topic of the run until the plant's ``finished`` or ``tripped`` event (or ``run_timeout``);
 write the report folder (:mod:`scenario_runner.report`) and the run's MCAP file. The process exits
@@ -26,11 +28,12 @@ means ``reports/<experiment>-<timestamp>``), ``run_timeout`` (wall s for the run
 
 The report's wall times cover the whole command, from its launch to the report written
 (:data:`WALL_STAGES`). While the plant and the controller start, are set and synthesize, and
-while the run goes, this node re-makes the design, draws the design's figures and simulates
-the THD repeats in a guarded child process (on this process's CPUs, not the run's, and at
-nice :data:`BACKGROUND_NICENESS` until the run is over, as the robustness analysis's child:
-a composed run shares this process's CPUs), and draws the time response there while it
-writes the MCAP file. What depends on the experiment alone is read from the reports' cache
+while the run goes, this node makes the design (for the controller too, see above), draws the
+design's figures and simulates the THD repeats in a guarded child process (on every CPU of
+the command until the run starts, then on this process's CPUs, not the run's; at nice
+:data:`BACKGROUND_NICENESS` once the design is made and until the run is over, as the
+robustness analysis's child: a composed run shares this process's CPUs), and draws the time
+response there while it writes the MCAP file. What depends on the experiment alone is read from the reports' cache
 when an earlier report made it (:mod:`scenario_runner.report_cache`).
 
 :meth:`ScenarioNode.run` blocks: call it from a thread other than the one spinning the node.
@@ -111,6 +114,7 @@ from scenario_runner.report import (
     PreparedReport,
     draw_time_response,
     prepare_report,
+    share_design,
     write_report,
 )
 from scenario_runner.report_notes import add_note
@@ -374,17 +378,34 @@ class _ReportAhead:
     controller start, synthesize and run; after the run it may use every CPU (the run's is
     free) and draws the time response (:func:`scenario_runner.report.draw_time_response`)
     while this process writes the MCAP file.
+
+    With `share_design`, the child first makes the design at this process's nice value and
+    keeps it in the design cache (:func:`scenario_runner.report.share_design`), for the
+    controller node to read: :meth:`wait_design` waits for that. The child (and its
+    forkserver, whose imports come first) runs on `cpus` until :meth:`confine`.
     """
 
-    def __init__(self, experiment: Experiment, folder: str, timeout: float):
+    def __init__(
+        self,
+        experiment: Experiment,
+        folder: str,
+        timeout: float,
+        share_design: bool = False,
+        cpus: set[int] | None = None,
+    ):
         from hinf_controller.guard import GuardedProcess
 
         self._guarded = GuardedProcess(
-            preload=("scenario_runner.figures",), niceness=BACKGROUND_NICENESS
+            preload=("scenario_runner.figures",),
+            niceness=0 if share_design else BACKGROUND_NICENESS,
+            cpus=cpus,
         )
         self._timeout = timeout
         self._prepared: PreparedReport | None = None
         self._notes: list[str] = []
+        self._design_shared = threading.Event()
+        if not share_design:
+            self._design_shared.set()
         self._thread = self._start(self._prepare, experiment, folder)
 
     @staticmethod
@@ -404,9 +425,22 @@ class _ReportAhead:
             return None
 
     def _prepare(self, experiment: Experiment, folder: str) -> None:
+        if not self._design_shared.is_set():
+            try:
+                shared = self._call(share_design, (experiment,))
+                if shared is not None:
+                    self._notes.append(f"controller design: {shared}")
+            finally:
+                self._guarded.set_niceness(BACKGROUND_NICENESS)
+                self._design_shared.set()
         cache = report_cache.cache_dir()
         args = (experiment, folder, None if cache is None else str(cache))
         self._prepared = self._call(prepare_report, args)
+
+    def wait_design(self, timeout: float) -> bool:
+        """Wait until the design is in the design cache, or known not to be put there
+        (at most `timeout` s); False if the wait ran out."""
+        return self._design_shared.wait(timeout)
 
     def _draw(self, preparing, folder: str, experiment: Experiment, recording) -> None:
         preparing.join(self._timeout)
@@ -432,6 +466,10 @@ class _ReportAhead:
         if prepared is not None:
             prepared.notes += self._notes
         return prepared
+
+    def confine(self, cpus: set[int]) -> None:
+        """The run starts: the child runs on `cpus` only."""
+        self._guarded.set_cpus(cpus)
 
     def release_cpus(self, cpus: set[int] | None) -> None:
         """Let the child run at this process's nice value, on `cpus` (the run is over)."""
@@ -619,11 +657,13 @@ class ScenarioNode(Node):
             limit = experiment.controller.synthesis_timeout + float(
                 self._parameter("synthesis_margin")
             )
-            ahead = _ReportAhead(experiment, report_dir, limit)
-            # its ~13 s overlap the run
-            robustness = RobustnessJob(experiment, niceness=BACKGROUND_NICENESS)
-            outcome, recorder = self._run(experiment, wall, report_dir)
+            # Until the run starts, the report's children may use the CPUs of the plant and
+            # the controller, which wait for the scenario then.
             cpus = _command_cpus()
+            share = _design_to_share(experiment)
+            ahead = _ReportAhead(experiment, report_dir, limit, share, cpus)
+            robustness = RobustnessJob(experiment, niceness=BACKGROUND_NICENESS, cpus=cpus)
+            outcome, recorder = self._run(experiment, wall, report_dir, ahead, robustness)
             ahead.release_cpus(cpus)
             robustness.release(cpus)
         outcome.wall_time = wall
@@ -696,7 +736,12 @@ class ScenarioNode(Node):
         )
 
     def _run(
-        self, experiment: Experiment, wall: dict, report_dir: str
+        self,
+        experiment: Experiment,
+        wall: dict,
+        report_dir: str,
+        ahead: _ReportAhead,
+        robustness: RobustnessJob,
     ) -> tuple[RunOutcome, _Recorder | None]:
         start_timeout = float(self._parameter("start_timeout"))
         t0 = time.monotonic()  # discovery: what remains of the other nodes' start-up
@@ -725,6 +770,8 @@ class ScenarioNode(Node):
         if not self._wait_service(self._synthesize, start_timeout):
             reason = f"{SYNTHESIZE_SERVICE} is not available (is {CONTROLLER_NODE} running?)"
             return RunOutcome(FAILED, self._abort_reason or reason), None
+        # The report's child makes the design: the controller then reads it from the cache.
+        ahead.wait_design(limit)
         response = self._wait_future(self._synthesize.call_async(Trigger.Request()), limit)
         wall["synthesis"] = time.monotonic() - t0
         if response is None:
@@ -739,6 +786,9 @@ class ScenarioNode(Node):
             return RunOutcome(FAILED, reason, design=answer), None
         design = answer
 
+        own = os.sched_getaffinity(0)  # the run's CPU stays the plant's and the controller's
+        ahead.confine(own)
+        robustness.confine(own)
         run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
         self._layout = stream_layout(experiment, run_id)
         recorder = _Recorder(self._layout.record_names, experiment.timeline.end_sample)
@@ -883,6 +933,16 @@ class ScenarioNode(Node):
                     except ValueError:
                         pass
         return latest
+
+
+def _design_to_share(experiment: Experiment) -> bool:
+    """Whether the report's child should design the controller for the controller node: a
+    design cache is kept and does not hold this design (read here without python-control)."""
+    from hinf_controller import design_cache
+
+    if report_cache.cache_dir() is None:
+        return False
+    return design_cache.lookup(experiment.controller)[0] is None
 
 
 def _command_cpus() -> set[int] | None:
