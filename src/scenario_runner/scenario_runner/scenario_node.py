@@ -33,8 +33,8 @@ design's figures and simulates the THD repeats in a guarded child process (on ev
 the command until the run starts, then on this process's CPUs, not the run's; at nice
 :data:`BACKGROUND_NICENESS` once the design is made and until the run is over, as the
 robustness analysis's child: a composed run shares this process's CPUs), and draws the time
-response there while it writes the MCAP file. What depends on the experiment alone is read from the reports' cache
-when an earlier report made it (:mod:`scenario_runner.report_cache`).
+response there while it writes the MCAP file. What depends on the experiment alone is read
+from the reports' cache when an earlier report made it (:mod:`scenario_runner.report_cache`).
 
 :meth:`ScenarioNode.run` blocks: call it from a thread other than the one spinning the node.
 """
