@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 
 import pytest
 
@@ -168,7 +169,10 @@ def test_a_second_preparation_of_the_same_experiment_is_read_from_the_cache(tmp_
     assert again.figures == first.figures
     for name in first.figures:  # the same files, written into the new report's folder
         assert (tmp_path / "again" / name).read_bytes() == (tmp_path / "first" / name).read_bytes()
-    assert again.design.summary() == first.design.summary()
+    assert again.design_summary == first.design_summary and first.design_summary["gamma"] > 0
+    # What the scenario node receives holds no python-control system (it would load it).
+    sent = pickle.dumps(first)
+    assert b"control.statesp" not in sent and b"_rebuild_statespace" not in sent
     assert any("read from the reports' cache" in note for note in again.notes)
     assert not any("cache" in note for note in first.notes)
     other = experiment.with_controller(

@@ -7,6 +7,7 @@ from __future__ import annotations
 import pickle
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +59,48 @@ def test_the_controller_nodes_synthesis_loads_no_python_control_in_the_node_proc
     )
     assert "control" not in loaded and "slycot" not in loaded
     assert "hinf_controller" in loaded
+
+
+def _prepared_run(folder: str):
+    """(In a child) the case IV run's preparation, recording and robustness analysis."""
+    from hinf_controller.design import design_controller
+    from scenario_runner.closed_loop import simulate
+    from scenario_runner.experiment import load_experiment
+    from scenario_runner.report import prepare_report
+    from scenario_runner.report_robustness import report_robustness
+
+    experiment = load_experiment("grid_forming_case_iv")
+    design = design_controller(experiment.controller)
+    return (
+        prepare_report(experiment, folder),
+        simulate(experiment, design),
+        report_robustness(experiment.controller.as_dict(), None),
+        design.summary(),
+    )
+
+
+def test_the_scenario_writes_a_prepared_report_without_python_control(tmp_path):
+    # What the report's children send back (preparation, robustness) holds no python-control
+    # system, and writing the report from them loads none (1.4 s of CPU after a run).
+    loaded = _modules_loaded(
+        "import os; os.environ['INVERTER_REPORT_CACHE'] = 'none'\n"
+        "from hinf_controller.guard import call_with_timeout\n"
+        "from scenario_runner.experiment import load_experiment\n"
+        "from scenario_runner.outcome import FINISHED, RunOutcome\n"
+        "from scenario_runner.report import write_report\n"
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "from test_startup_imports import _prepared_run\n"
+        f"folder = {str(tmp_path)!r}\n"
+        "prepared, recording, robustness, design = call_with_timeout(\n"
+        "    _prepared_run, (folder,), timeout=300)\n"
+        "experiment = load_experiment('grid_forming_case_iv')\n"
+        "outcome = RunOutcome(FINISHED, design=design)\n"
+        "write_report(folder, experiment, recording, outcome, prepared=prepared,\n"
+        "             robustness=robustness)\n"
+    )
+    assert "control" not in loaded and "matplotlib" not in loaded
+    page = (tmp_path / "report.md").read_text()
+    assert "figures/controller.png" in page and "gamma" in page
 
 
 def test_the_plant_models_system_is_made_on_first_use():

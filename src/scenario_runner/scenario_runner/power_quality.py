@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hinf_controller.design import DesignError, design_controller_guarded
 from inverter_plant.serialization import json_safe
 from inverter_plant.thd import thd
 from scenario_runner.closed_loop import Recording, simulate
@@ -234,7 +233,8 @@ def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=N
     ----------
     experiment : Experiment
     recording : Recording
-    design : ControllerDesign
+    design : ControllerDesign or None
+        For the implementations `ahead` does not hold (None: each must be there).
     ahead : dict, optional
         Implementation to its :func:`simulated_thd`, computed beforehand (the scenario node's
         :class:`scenario_runner.report.PreparedReport`); the others are simulated here.
@@ -264,6 +264,8 @@ def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=N
             entry = _thd_of_run(experiment, recording, "the recorded run", implementation)
         elif ahead is not None and implementation in ahead:
             entry = ahead[implementation]
+        elif design is None:
+            raise ValueError(f"no design to repeat the run on the {implementation} model with")
         else:
             entry = simulated_thd(experiment, design, implementation)
         result["sources"][implementation] = entry["source"]
@@ -343,7 +345,7 @@ def thd_if_applicable(
             f"no THD: the run simulates {simulated:g} s, more than the {THD_MAX_SIMULATED_S:g} s "
             "an in-process repeat on the other implementation is allowed"
         )
-    if design is None:
+    if design is None and not ahead:
         return None, "no THD: no design to repeat the run with"
     try:
         return thd_comparison(experiment, recording, design, ahead), ""
@@ -362,6 +364,8 @@ def variant_row(experiment: Experiment, variant: str, changes: dict, implementat
         "implementation": implementation,
         "note": "",
     }
+    from hinf_controller.design import DesignError, design_controller_guarded
+
     try:
         design = design_controller_guarded(experiment.controller)
     except DesignError as exc:

@@ -58,13 +58,14 @@ def remake_design(experiment: Experiment, outcome: RunOutcome | None, notes: lis
         notes.append(f"no design figures: re-making the design in process failed: {exc}")
         return None
     if outcome is not None:
-        _check_remade(design, outcome, notes)
+        _check_remade(design.summary(), outcome, notes)
     return design
 
 
-def _check_remade(design, outcome: RunOutcome, notes: list[str]) -> None:
+def _check_remade(summary: dict, outcome: RunOutcome, notes: list[str]) -> None:
+    """A note when the re-made design's gamma (its `summary`'s) is not the controller node's."""
     gamma = (outcome.design or {}).get("gamma")
-    remade = design.summary().get("gamma")
+    remade = summary.get("gamma")
     if gamma is not None and remade is not None and not math.isclose(gamma, remade, rel_tol=1e-9):
         notes.append(
             f"the design re-made for the figures has gamma {remade:.6g}, the controller node's "
@@ -79,8 +80,10 @@ class PreparedReport:
 
     Attributes
     ----------
-    design : ControllerDesign or None
-        The design re-made for the figures (None: `notes` says why).
+    design_summary : dict or None
+        The summary of the design re-made for the figures (None: `notes` says why); the
+        design itself stays in the child, so that the scenario node receives this without
+        loading python-control (about 1.4 s of CPU after the run).
     figures : list of str
         Figure files written in the report folder (relative to it): the design's, and the
         time response once drawn (:func:`draw_time_response`).
@@ -92,7 +95,7 @@ class PreparedReport:
         Seconds the preparation spent on ``design``, ``design_figures`` and ``thd_ahead``.
     """
 
-    design: Any = None
+    design_summary: dict | None = None
     figures: list = field(default_factory=list)
     thd_ahead: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
@@ -130,7 +133,7 @@ def prepare_report(
         prepared.wall_time = {"cache": time.monotonic() - at}
         return prepared
     prepared = _prepare(experiment, folder)
-    if prepared.design is not None:
+    if prepared.design_summary is not None:
         files = {name: (folder / name).read_bytes() for name in prepared.figures}
         report_cache.write(cache, key, (prepared, files))
     return prepared
@@ -202,14 +205,15 @@ def _prepare(experiment: Experiment, folder: Path) -> PreparedReport:
     prepared = PreparedReport()
     at = time.monotonic()
     try:
-        prepared.design = _design_of(experiment.controller)
+        design = _design_of(experiment.controller)
     except DesignError as exc:
         prepared.notes.append(f"no design figures: re-making the design in process failed: {exc}")
         return prepared
+    prepared.design_summary = design.summary()
     prepared.wall_time["design"] = time.monotonic() - at
     at = time.monotonic()
     (folder / "figures").mkdir(parents=True, exist_ok=True)
-    prepared.figures = _design_figures(folder, prepared.design, prepared.notes)
+    prepared.figures = _design_figures(folder, design, prepared.notes)
     prepared.wall_time["design_figures"] = time.monotonic() - at
     simulated = experiment.timeline.end_sample * experiment.sample_time
     if experiment.frequency_hz > 0 and simulated <= THD_MAX_SIMULATED_S:
@@ -218,7 +222,7 @@ def _prepare(experiment: Experiment, folder: Path) -> PreparedReport:
         for implementation in ("averaged", "switched"):
             if implementation != own or own == "switched":
                 prepared.thd_ahead[implementation] = simulated_thd(
-                    experiment, prepared.design, implementation
+                    experiment, design, implementation
                 )
         prepared.wall_time["thd_ahead"] = time.monotonic() - at
     return prepared
@@ -350,26 +354,29 @@ def write_report(
         "wall_time": outcome.wall_time,
     }
     notes: list[str] = []
-    design = None
+    design = None  # re-made here only without a preparation
+    summary = None
     figure_files: list[str] = []
     thd: dict | None = None
     wall = metrics["wall_time"] = dict(outcome.wall_time)
     apart = 0.0  # the figures and the THD, timed on their own
     ahead = None
     if experiment is not None and prepared is not None:
-        design, ahead = prepared.design, prepared.thd_ahead
+        summary, ahead = prepared.design_summary, prepared.thd_ahead
         notes += prepared.notes
-        if design is not None:
-            _check_remade(design, outcome, notes)
+        if summary is not None:
+            _check_remade(summary, outcome, notes)
         figure_files = list(prepared.figures)
     elif experiment is not None:
         design = remake_design(experiment, outcome, notes)
+        summary = design.summary() if design is not None else None
         at = time.monotonic()
         figure_files = _figures(folder, experiment, recording, design, notes)
         wall["figures"] = time.monotonic() - at
         apart += wall["figures"]
     if experiment is not None:
         at = time.monotonic()
+        # Prepared: the repeats on the other implementation are among `ahead` (no design here).
         thd, why = thd_if_applicable(experiment, recording, outcome, design, ahead)
         wall["thd"] = time.monotonic() - at
         apart += wall["thd"]
@@ -395,7 +402,6 @@ def write_report(
     (folder / "summary.md").write_text(
         with_robustness(summary_text(metrics, experiment), metrics.get("robustness"), summary=True)
     )
-    summary = design.summary() if design is not None else None
     page = with_robustness(report_page(metrics, experiment, summary), metrics.get("robustness"))
     (folder / "report.md").write_text(page)
     return folder
