@@ -331,7 +331,10 @@ def run_processes(
                 stop_process(scenario, SCENARIO_STOP_GRACE)  # SIGINT: it writes its report
                 interrupted = interrupted or reason
                 break
-            time.sleep(0.1)
+            try:  # returns as soon as the scenario has ended
+                scenario.wait(0.1)
+            except subprocess.TimeoutExpired:
+                pass
         code = scenario.returncode
         report = Path(report_dir, "metrics.json").is_file()
         if (code is not None and code < 0) or not Path(report_dir, "summary.md").is_file():
