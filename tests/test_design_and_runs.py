@@ -506,6 +506,24 @@ def test_a_guarded_child_and_its_forkserver_run_on_the_cpus_asked_for():
     assert (child, moved, server, caller) == (every, [every[-1]], every, [every[0]])
 
 
+def test_a_child_that_cannot_start_is_computation_failed_and_leaves_nothing_to_stop(
+    monkeypatch,
+):
+    def refuse(self):
+        raise OSError("no more processes")
+
+    monkeypatch.setattr(multiprocessing.context.ForkServerProcess, "start", refuse)
+    with GuardedProcess() as guarded:
+        with pytest.raises(ComputationFailed, match="could not start: OSError: no more") as caught:
+            guarded.call(math.sqrt, (4.0,), timeout=30)
+        assert caught.value.exception_type == "StartFailed"
+        assert guarded.pid is None
+    # __exit__ had nothing to stop (before, it asserted on a process that never started).
+    monkeypatch.undo()
+    with GuardedProcess() as guarded:
+        assert guarded.call(math.sqrt, (4.0,), timeout=30) == 2.0
+
+
 def test_an_exception_in_the_child_becomes_computation_failed_with_its_type():
     with pytest.raises(ComputationFailed, match="math domain error") as caught:
         call_with_timeout(math.sqrt, (-1.0,), timeout=30)

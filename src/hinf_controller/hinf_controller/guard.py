@@ -178,16 +178,24 @@ class GuardedProcess:
         modules = [*PRELOAD, *([module] if module and module != "__main__" else []), *self.preload]
         context.set_forkserver_preload(list(dict.fromkeys(modules)))
         parent, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child, self.niceness))
+        process = context.Process(target=_serve, args=(child, self.niceness))
         # A forkserver started now inherits the CPUs of this thread (Linux: per thread).
         previous = os.sched_getaffinity(0) if self.cpus else None
         try:
             if previous is not None:
                 os.sched_setaffinity(0, self.cpus)
-            self._process.start()
+            process.start()
+        except Exception as exc:  # nothing started: nothing to stop later
+            parent.close()
+            child.close()
+            raise ComputationFailed(
+                f"the computation process could not start: {type(exc).__name__}: {exc}",
+                "StartFailed",
+            ) from exc
         finally:
             if previous is not None:
                 os.sched_setaffinity(0, previous)
+        self._process = process
         child.close()
         self._connection = parent
         if self.cpus:  # a forkserver started earlier may have had other CPUs
