@@ -201,6 +201,45 @@ def plant(isolated_context):
     harness.close()
 
 
+def test_a_run_waits_until_the_controllers_endpoints_have_matched_for_a_while(isolated_context):
+    """The plant seeing the controller's endpoints does not mean the controller matched its
+    own yet: the loop counts as matched only `MATCH_SETTLE` s after both were first seen, and
+    anew after they went away."""
+    from inverter_plant import plant_node
+
+    node = plant_node.PlantNode(context=isolated_context)
+    counts = {"subscribers": 0, "publishers": 0}
+
+    class Endpoint:
+        def __init__(self, key):
+            self.key = key
+
+        def get_subscription_count(self):
+            return counts[self.key]
+
+        get_publisher_count = get_subscription_count
+
+    measurement_pub, control_sub = node._measurement_pub, node._control_sub
+    node._measurement_pub, node._control_sub = Endpoint("subscribers"), Endpoint("publishers")
+    settle = plant_node.MATCH_SETTLE
+    try:
+        assert not node._loop_matched(100.0)
+        counts["subscribers"] = 1
+        assert not node._loop_matched(100.0)  # the control's publisher is missing
+        counts["publishers"] = 1
+        assert not node._loop_matched(100.0)  # both seen just now
+        assert not node._loop_matched(100.0 + 0.9 * settle)
+        assert node._loop_matched(100.0 + 1.1 * settle)
+        counts["subscribers"] = 0  # the controller went away, and came back
+        assert not node._loop_matched(101.0)
+        counts["subscribers"] = 1
+        assert not node._loop_matched(101.0 + 0.9 * settle)
+        assert node._loop_matched(101.0 + 1.1 * settle + 0.9 * settle)
+    finally:
+        node._measurement_pub, node._control_sub = measurement_pub, control_sub
+        node.destroy_node()
+
+
 def l_filter_timeline(end_sample=20, sample_time=2e-4):
     return Timeline(("i_ref", "v_ac"), sample_time, [SignalStep(0, "i_ref", 5.0)], end_sample)
 

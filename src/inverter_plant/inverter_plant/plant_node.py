@@ -109,6 +109,13 @@ from inverter_plant.serialization import json_safe
 MODES = ("lockstep", "free_running")
 DEADLINE_POLICIES = ("wait", "hold")
 
+#: Wall seconds the controller's endpoints (a subscriber of the measurement, a publisher of the
+#: control) must have been matched before a run starts. That this node sees them does not mean
+#: the controller has matched this node's endpoints yet: each side learns of the other's from
+#: its own discovery messages, and a measurement sent before the controller's reader matched
+#: the plant's writer is lost (volatile); a run then tripped at sample 0 ("no control received"),
+#: seen under load. In the stack's runs the match is seconds old when a timeline comes.
+MATCH_SETTLE = 0.25
 #: Anomaly diagnostics published per run before they are only counted (then one in 1000).
 _ANOMALY_REPORTS = 50
 
@@ -330,6 +337,7 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._measurement_pub = self.create_publisher(JointState, MEASUREMENT_TOPIC, STREAM_QOS)
+        self._matched_since: float | None = None  # since when the controller's endpoints match
         # The per-sample publish of serialized bytes, without rclpy's Publisher.publish around
         # it (a type check and a hold on the handle against destruction, which happens here
         # only after spinning stopped).
@@ -457,13 +465,23 @@ class PlantNode(Node):
         self._in_process.refresh_in_process_observers()
 
     def _connected(self, run: _Run) -> bool:
-        return (
-            self._in_process is not None
-            or (
-                self._measurement_pub.get_subscription_count() > 0
-                and self._control_sub.get_publisher_count() > 0
-            )
-        ) and (not run.wait_for_recorder or self._record_pub.get_subscription_count() > 0)
+        return (self._in_process is not None or self._loop_matched()) and (
+            not run.wait_for_recorder or self._record_pub.get_subscription_count() > 0
+        )
+
+    def _loop_matched(self, now: float | None = None) -> bool:
+        """Whether the controller's endpoints have been matched for `MATCH_SETTLE` s (at `now`,
+        default: ``time.monotonic()``)."""
+        matched = (
+            self._measurement_pub.get_subscription_count() > 0
+            and self._control_sub.get_publisher_count() > 0
+        )
+        now = time.monotonic() if now is None else now
+        if not matched:
+            self._matched_since = None
+        elif self._matched_since is None:
+            self._matched_since = now
+        return matched and now - self._matched_since >= MATCH_SETTLE
 
     def _try_start(self, run: _Run) -> None:
         if not self._connected(run):
@@ -719,6 +737,8 @@ class PlantNode(Node):
         self._state_watched = self._state_pub.get_subscription_count() > 0
         if self._in_process is not None:  # composed: the sample topics too, as the state
             self._refresh_in_process_observers()
+        else:  # keeps the time the controller's endpoints matched up to date
+            self._loop_matched()
         run = self._run
         if run is None:
             return
