@@ -31,6 +31,7 @@ from hinf_controller.guard import (
     GuardedProcess,
     call_with_timeout,
 )
+from inverter_plant.blas_threads import BLAS_THREADS_ENV
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.experiment import (
     EXPERIMENTS_DIR,
@@ -504,6 +505,33 @@ def test_a_guarded_child_and_its_forkserver_run_on_the_cpus_asked_for():
     )
     child, moved, server, caller = json.loads(done.stdout)
     assert (child, moved, server, caller) == (every, [every[-1]], every, [every[0]])
+
+
+_BLAS_THREADS_SCRIPT = """
+import os
+from hinf_controller.guard import GuardedProcess
+with GuardedProcess() as guarded:
+    print(guarded.call(os.getenv, ("OPENBLAS_NUM_THREADS",), timeout=60))
+"""
+
+
+@pytest.mark.parametrize(("given", "child"), [("", "1"), (None, "1"), ("3", "3")])
+def test_a_guarded_child_runs_one_blas_thread_unless_told_otherwise(given, child):
+    """Unset or set empty (which OpenBLAS reads as unset: a thread per core), the child's
+    BLAS gets one thread; a count the user set is kept. In a fresh process, whose forkserver
+    starts with the environment of that moment."""
+    env = {k: v for k, v in os.environ.items() if k != BLAS_THREADS_ENV}
+    if given is not None:
+        env[BLAS_THREADS_ENV] = given
+    done = subprocess.run(
+        [sys.executable, "-c", _BLAS_THREADS_SCRIPT],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        env=env,
+    )
+    assert done.stdout.strip() == child
 
 
 def test_a_child_that_cannot_start_is_computation_failed_and_leaves_nothing_to_stop(

@@ -1,7 +1,6 @@
 """H-infinity, ICOV and PI controllers for inverters: the synthesis core and its ROS 2 node."""
 
-import os
+# Before anything imports numpy (OpenBLAS reads its thread count when it loads).
+from inverter_plant.blas_threads import single_threaded_blas
 
-# Before numpy loads OpenBLAS: the matrices here are small, and a multi-threaded BLAS makes
-# SLICOT calls slower, not faster (benchmarks/bench_plant_step.py prints both).
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+single_threaded_blas()

@@ -115,9 +115,8 @@ def _serve(connection, niceness: int = 0) -> None:
 
 
 def _context():
-    # The matrices are small (tens of states): a multi-threaded BLAS only adds contention, and
-    # on this project's 2-core machines it made SB10AD 10-50 times slower under load.
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # The forkserver inherits this process's environment: one BLAS thread (this package's
+    # __init__ set it: inverter_plant.blas_threads).
     return multiprocessing.get_context("forkserver")
 
 

@@ -200,9 +200,8 @@ class Sweep:
                         "DASK_DISTRIBUTED__WORKER__DAEMON=False (or --no-nanny)"
                     )
             return self._client
-        # Children inherit the environment: single-threaded BLAS in every worker (the matrices
-        # are small; a threaded BLAS on busy cores made SB10AD 10-50 times slower).
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        # The workers inherit this process's environment: one BLAS thread (this package's
+        # __init__ set it: inverter_plant.blas_threads).
         # Global, not a context: the nanny reads it again when it restarts a worker.
         dask.config.set({"distributed.worker.daemon": False})
         self._cluster = LocalCluster(
