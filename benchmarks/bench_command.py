@@ -15,6 +15,11 @@ to it):
   filled: the controller reads its design from the design cache, the report its analysis and
   preparation from the reports' cache; both say so).
 
+Each command's CPU is that of every process it started, down to the report's children and
+their forkserver (this process is their child subreaper, so that the ones that outlive their
+parent are reaped here and counted); divided by the cores, it is the least wall time the
+command could take if it kept every core busy from launch to exit (``CPU floor``).
+
 Prints each repetition, then a table of the minimum and the median of each command, of the
 import and of their ratios (the issue's goal: at most 4x), and the 1-minute load average.
 Usage::
@@ -25,8 +30,11 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
+import math
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -52,11 +60,42 @@ def import_time() -> tuple[float, float]:
     return float(out.stdout.strip().splitlines()[-1]), wall
 
 
+#: ``prctl`` option: orphaned descendants are re-parented to this process, not to init.
+PR_SET_CHILD_SUBREAPER = 36
+
+
+def adopt_orphans() -> bool:
+    """Make this process the subreaper of its descendants (Linux); False if refused."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+
+
+def children_cpu() -> float:
+    """User + system CPU seconds of the reaped descendants so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def reap_descendants(timeout: float = 30.0) -> bool:
+    """Wait for every descendant left (e.g. a forkserver tearing down); False on timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return True
+        if pid == 0:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+
+
 def command_time(
     experiment: str | None, composed: bool, cache: str
-) -> tuple[float, int, dict, dict, dict]:
+) -> tuple[float, int, dict, dict, dict, float]:
     """``(wall s, exit code, the report's wall_time stages, its robustness entry, its design
-    summary)`` of one ``run_experiment`` with the cache in folder `cache`."""
+    summary, CPU s of all its processes)`` of one ``run_experiment`` with the cache in folder
+    `cache` (NaN CPU if a descendant outlived it by more than 30 s)."""
     command = [str(Path(sys.executable).parent / "run_experiment")]
     if experiment:
         command.append(experiment)
@@ -64,6 +103,7 @@ def command_time(
         command.append("--composed")
     with tempfile.TemporaryDirectory(prefix="bench_command_") as folder:
         report = Path(folder, "report")
+        cpu = children_cpu()
         start = time.perf_counter()
         done = subprocess.run(
             [*command, "--report-dir", str(report)],
@@ -73,6 +113,7 @@ def command_time(
             env={**os.environ, CACHE_ENV: cache},
         )
         wall = time.perf_counter() - start
+        cpu = children_cpu() - cpu if reap_descendants() else math.nan
         stages, robustness, design = {}, {}, {}
         metrics = report / "metrics.json"
         if metrics.is_file():
@@ -82,7 +123,7 @@ def command_time(
             design = content.get("design") or {}
         if done.returncode not in (0, 3):
             print(done.stderr[-2000:], file=sys.stderr)
-    return wall, done.returncode, stages, robustness, design
+    return wall, done.returncode, stages, robustness, design, cpu
 
 
 def main() -> None:
@@ -92,9 +133,12 @@ def main() -> None:
     parser.add_argument("--composed", action="store_true", help="run_experiment --composed")
     args = parser.parse_args()
     os.environ.pop("ROS_DOMAIN_ID", None)  # run_experiment claims a free one per run
+    cores = len(os.sched_getaffinity(0))
+    if not adopt_orphans():
+        print("(not a subreaper here: the CPU figures miss processes that outlive their parent)")
     print(
         f"run_experiment {args.experiment or '(default)'}{' --composed' if args.composed else ''}"
-        f" against `import {IMPORTS}`; {len(os.sched_getaffinity(0))} cores, load "
+        f" against `import {IMPORTS}`; {cores} cores, load "
         f"{os.getloadavg()[0]:.1f}"
     )
     rows = []
@@ -103,15 +147,19 @@ def main() -> None:
         row = {"import s": imports, "import process s": import_wall}
         with tempfile.TemporaryDirectory(prefix="bench_command_cache_") as cache:
             for kind in ("cold", "warm"):
-                wall, code, stages, robustness, design = command_time(
+                wall, code, stages, robustness, design, cpu = command_time(
                     args.experiment, args.composed, cache
                 )
                 row[f"{kind} command s"] = wall
                 row[f"{kind} / import"] = wall / imports
+                row[f"{kind} CPU s"] = cpu
+                row[f"{kind} CPU floor / import"] = cpu / cores / imports
                 seconds = robustness.get("seconds") or {}
                 print(
                     f"[{repetition + 1}] {kind}: command {wall:6.2f} s (exit {code}), import "
                     f"{imports:.2f} s (process {import_wall:.2f} s), ratio {wall / imports:.2f}, "
+                    f"CPU {cpu:.2f} s (on {cores} cores at least {cpu / cores:.2f} s, "
+                    f"{cpu / cores / imports:.2f}x the import), "
                     f"load {os.getloadavg()[0]:.1f}; robustness analysis "
                     f"{'read from the cache' if robustness.get('cached') else 'computed'} "
                     f"({seconds.get('analysis', float('nan')):.2f} s when computed); design "
