@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from hinf_controller.design import design_controller
-from scenario_runner import figures
+from scenario_runner import figures, run_figures
 from scenario_runner.closed_loop import Recording, simulate
 from scenario_runner.comparison import compare_dc
 from scenario_runner.experiment import experiment_from_mapping, resolve_experiment_path
@@ -139,7 +139,7 @@ def legend_texts(axis):
 
 def test_figures_are_labelled_from_the_data(grid_forming_run, tmp_path):
     experiment, design, recording = grid_forming_run
-    figure = figures.plot_time_response(recording, experiment, tmp_path / "t.png")
+    figure = run_figures.plot_time_response(recording, experiment, tmp_path / "t.png")
     tracking = figure.axes[0]
     assert tracking.get_title() == f"{experiment.name}: tracking"
     labels = [line.get_label() for line in tracking.get_lines()]
@@ -189,7 +189,7 @@ def test_dc_comparison_tables_match_the_recordings(tmp_path):
             assert f"| {row['peak_error']:.4g} |" in page
         assert rows[0]["rise_time"] > 0 and rows[2]["rise_time"] is None
     # The comparison figure: the reference and one line per controller.
-    figure = figures.plot_comparison(
+    figure = run_figures.plot_comparison(
         result.recordings, next(iter(result.experiments.values())), tmp_path / "again.png"
     )
     labels = [line.get_label() for line in figure.axes[0].get_lines()]

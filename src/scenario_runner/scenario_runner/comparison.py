@@ -4,7 +4,7 @@ Command ``compare_dc [--output DIR]`` runs ``dc_l_filter_pi``, ``dc_l_filter_hin
 and ``dc_l_filter_hinf_second_order`` in process (:func:`scenario_runner.closed_loop.simulate`,
 which the ROS runs equal bit for bit) and writes
 
-- ``comparison.png``: all three on one axis (:func:`scenario_runner.figures.plot_comparison`);
+- ``comparison.png``: all three on one axis (:func:`scenario_runner.run_figures.plot_comparison`);
 - ``comparison_zoom.png``: a zoom on every step (the reference step and the grid-voltage
   disturbance), long enough to show the slowest controller's recovery;
 - ``comparison_error.png``: the tracking error over the last 10 % of each segment, where the
@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from hinf_controller.design import design_controller_guarded  # noqa: E402
-from scenario_runner import figures  # noqa: E402
+from scenario_runner import run_figures  # noqa: E402
 from scenario_runner.closed_loop import Recording, simulate  # noqa: E402
 from scenario_runner.experiment import (  # noqa: E402
     Experiment,
@@ -111,7 +111,7 @@ def compare_dc(sources: dict | None = None, output: str | Path = "comparison") -
         folder / "comparison_error.png",
         folder / "comparison.md",
     ]
-    figures.plot_comparison(recordings, first, files[0])
+    run_figures.plot_comparison(recordings, first, files[0])
     plot_step_zooms(recordings, rows, first, files[1])
     plot_steady_state_errors(recordings, first, files[2])
     files[3].write_text(markdown(experiments, recordings, rows))

@@ -256,14 +256,14 @@ def _figures(
 def _time_response_figure(
     folder: Path, experiment: Experiment, recording: Recording | None, notes: list[str]
 ) -> list[str]:
-    from scenario_runner import figures
+    from scenario_runner import run_figures
 
     path = folder / "figures" / "time_response.png"
     if recording is None or recording.data.shape[0] < 2:
         notes.append("no time-response figure: fewer than two samples were recorded")
         return []
     try:
-        figures.plot_time_response(recording, experiment, path)
+        run_figures.plot_time_response(recording, experiment, path)
     except Exception as exc:  # a figure must not cost the report
         notes.append(f"time-response figure failed: {type(exc).__name__}: {exc}")
         return []
