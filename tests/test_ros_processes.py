@@ -326,10 +326,14 @@ def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):
     assert np.array_equal(results["composed"].data, results["processes"].data)
 
 
-def test_a_cold_command_designs_the_controller_once(processes, tmp_path):
+def test_a_cold_command_designs_the_controller_once_and_a_warm_one_reads_its_report(
+    processes, tmp_path
+):
     """An empty design cache: the scenario's report child designs the controller and keeps it
     there, the controller node reads it (no synthesis child of its own, so python-control is
-    imported once), the report says both, and the run equals the simulation."""
+    imported once), the report says both, and the run equals the simulation. The same
+    command again: the report's preparation and analysis are read from the cache, the time
+    response drawn, and the run is the same."""
     from hinf_controller import design_cache
     from inverter_plant.result_cache import CACHE_ENV
 
@@ -345,12 +349,27 @@ def test_a_cold_command_designs_the_controller_once(processes, tmp_path):
     metrics, _, recording = report(report_dir)
     assert_same_run(recording, reference)
     made = metrics["design"]
+    cold_margin = metrics["robustness"]["margin_lower"]
     assert made["design_source"] == "cache", made
     assert "made by the scenario_runner node's report child (pid " in made["design_cache"]
     assert made["gamma"] == design.summary()["gamma"]
     page = (report_dir / "report.md").read_text()
     assert "the report's child designed the controller and kept it in the design cache" in page
     assert design_cache.lookup(experiment.controller, cache)[0] is not None
+    # Warm: the scenario reads the report's preparation and analysis from the cache itself;
+    # its child only draws the time response.
+    warm_dir = tmp_path / "warm"
+    command[command.index(str(report_dir))] = str(warm_dir)
+    runner = processes.start_command("run_experiment warm", command)
+    assert wait_scenario(processes, runner) == 0, processes.logs()
+    metrics, _, recording = report(warm_dir)
+    assert_same_run(recording, reference)
+    assert metrics["robustness"]["cached"]["folder"] == str(cache), metrics["robustness"]
+    assert metrics["robustness"]["margin_lower"] == cold_margin
+    page = (warm_dir / "report.md").read_text()
+    assert "the THD repeats were read from the reports' cache" in page
+    assert (warm_dir / "figures" / "time_response.png").is_file()
+    assert "figures/time_response.png" in page
 
 
 def test_cpu_placement_puts_the_ring_on_one_cpu():

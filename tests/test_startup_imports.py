@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 
 def _modules_loaded(script: str) -> set[str]:
@@ -142,3 +143,64 @@ def test_a_statespace_pickles_in_this_process():
     system = plant_loop(ControllerConfig())
     again = pickle.loads(pickle.dumps(system))
     np.testing.assert_array_equal(again.B, system.B)
+
+
+def _fill_report_cache(folder: str) -> None:
+    """(In a child) what a cold run of case IV keeps in the cache `folder`: its design, the
+    report's preparation and its robustness analysis."""
+    from hinf_controller import design_cache
+    from hinf_controller.design import design_controller
+    from scenario_runner.experiment import load_experiment
+    from scenario_runner.report import prepare_report
+    from scenario_runner.report_robustness import report_robustness
+
+    experiment = load_experiment("grid_forming_case_iv")
+    design = design_controller(experiment.controller)
+    design_cache.store(design_cache.record_of(design), experiment.controller, folder)
+    prepare_report(experiment, Path(folder) / "cold_report", folder)
+    report_robustness(experiment.controller.as_dict(), folder)
+
+
+def test_a_warm_scenario_reads_its_report_parts_without_python_control(tmp_path):
+    # A warm run's scenario reads the preparation and the analysis from the reports' cache
+    # itself (the analysis's key from the design cache's record), so that it starts no
+    # child that imports python-control only to read them.
+    from hinf_controller.guard import call_with_timeout
+
+    cache = tmp_path / "cache"
+    call_with_timeout(_fill_report_cache, (str(cache),), timeout=300)
+    loaded = _modules_loaded(
+        f"import os; os.environ['INVERTER_REPORT_CACHE'] = {str(cache)!r}\n"
+        "from scenario_runner.experiment import load_experiment\n"
+        "from scenario_runner.scenario_node import _cached_report\n"
+        "experiment = load_experiment('grid_forming_case_iv')\n"
+        f"prepared, robustness = _cached_report(experiment, {str(tmp_path / 'warm')!r})\n"
+        "assert prepared is not None and robustness is not None, (prepared, robustness)\n"
+        "assert robustness['cached']['folder'] == os.environ['INVERTER_REPORT_CACHE']\n"
+        "assert 0 < robustness['margin_lower'] < 1, robustness\n"
+    )
+    assert "control" not in loaded and "matplotlib" not in loaded
+    assert (tmp_path / "warm" / "figures" / "controller.png").is_file()
+
+
+_LIGHT_CHILD_SCRIPT = """
+import os
+from hinf_controller.guard import GuardedProcess
+with GuardedProcess(numerics={numerics}) as guarded:
+    pid = guarded.call(os.getpid, (), timeout=60)
+    print("slycot" in open(f"/proc/{{pid}}/maps").read())
+"""
+
+
+@pytest.mark.parametrize("numerics", [True, False])
+def test_a_guarded_child_without_numerics_loads_no_slycot(numerics):
+    # slycot's Fortran library is mapped into a process that imported it (python-control's
+    # own modules are not files mapped, so its SLICOT wrapper stands for the preload).
+    done = subprocess.run(
+        [sys.executable, "-c", _LIGHT_CHILD_SCRIPT.format(numerics=numerics)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    assert done.stdout.strip() == str(numerics)

@@ -7,9 +7,9 @@ reliable bound is a separate process that is killed when its time is up.
 
 The child comes from a ``forkserver``: forking the server (which has imported nothing of the
 caller) is cheap and safe even when the caller runs rclpy's threads, which a plain ``fork`` of
-the caller would not be. The server imports python-control, slycot, scipy.linalg and the
-module of the first function it runs (and ``preload``), once per calling process, so a child
-starts with them loaded.
+the caller would not be. The server imports python-control, slycot, scipy.linalg (unless
+started with ``numerics=False``) and the module of the first function it runs (and
+``preload``), once per calling process, so a child starts with them loaded.
 
 A daemonic process may not have children (``multiprocessing`` refuses): a dask worker started
 by a nanny is daemonic unless dask's ``distributed.worker.daemon`` setting is False
@@ -88,7 +88,8 @@ def _serve(connection, niceness: int = 0) -> None:
     """The child: run the calls that arrive until told to stop or the caller has gone."""
     if niceness > os.getpriority(os.PRIO_PROCESS, 0):  # raising it needs no privilege
         os.setpriority(os.PRIO_PROCESS, 0, niceness)
-    register_statespace_pickling()  # python-control is preloaded here
+    if "control" in sys.modules:  # preloaded (unless the server was started without it)
+        register_statespace_pickling()
     while True:
         try:
             message = connection.recv()
@@ -133,6 +134,10 @@ class GuardedProcess:
         Further modules for the forkserver to import when this process starts it (it starts
         once per process, with the modules asked for then; the called function's module and
         :data:`PRELOAD` are always among them).
+    numerics : bool
+        Whether the forkserver, if this call starts it, imports :data:`PRELOAD` (python-control
+        and the rest: about 1.5 s of CPU); False for a process whose children only draw or
+        read (a call that needs them then imports them in its child).
     niceness : int
         The child's nice value when it starts, if above this process's (background work that
         must not take a CPU from this process's own: up to 19); :meth:`set_niceness` changes
@@ -150,9 +155,14 @@ class GuardedProcess:
     """
 
     def __init__(
-        self, preload: Sequence[str] = (), niceness: int = 0, cpus: set[int] | None = None
+        self,
+        preload: Sequence[str] = (),
+        niceness: int = 0,
+        cpus: set[int] | None = None,
+        numerics: bool = True,
     ):
         self.preload = tuple(preload)
+        self.numerics = bool(numerics)
         self.niceness = int(niceness)
         self.cpus = None if cpus is None else set(cpus)
         self._process = None
@@ -164,6 +174,13 @@ class GuardedProcess:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def start(self) -> None:
+        """Start the child now, if it is not running (its forkserver's imports come first,
+        which this waits for): a call then finds it ready."""
+        if self._process is None or not self._process.is_alive():
+            self.kill()
+            self._start(None)
+
     def _start(self, function) -> None:
         if multiprocessing.current_process().daemon:
             raise ComputationFailed(
@@ -174,7 +191,11 @@ class GuardedProcess:
             )
         context = _context()
         module = getattr(function, "__module__", None)
-        modules = [*PRELOAD, *([module] if module and module != "__main__" else []), *self.preload]
+        modules = [
+            *(PRELOAD if self.numerics else ()),
+            *([module] if module and module != "__main__" else []),
+            *self.preload,
+        ]
         context.set_forkserver_preload(list(dict.fromkeys(modules)))
         parent, child = context.Pipe()
         process = context.Process(target=_serve, args=(child, self.niceness))

@@ -113,29 +113,42 @@ def prepare_report(
     when the experiment is AC and short enough (``THD_MAX_SIMULATED_S``).
 
     With a `cache` folder (:mod:`scenario_runner.report_cache`) all of it is read from there
-    when an earlier report of the same experiment made it (key: :func:`prepared_key`), and
-    kept there otherwise; a note then says it was read.
+    when an earlier report of the same experiment made it (:func:`cached_preparation`), and
+    kept there otherwise.
     """
     folder = Path(directory)
-    key = prepared_key(experiment)
-    at = time.monotonic()
-    stored = report_cache.read(cache, key)
-    if stored is not None:
-        prepared, files = stored
-        for name, content in files.items():
-            (folder / name).parent.mkdir(parents=True, exist_ok=True)
-            (folder / name).write_bytes(content)
-        prepared.notes.append(
-            f"the design, its figures and the THD repeats were read from the reports' cache "
-            f"({cache}, key {key[:16]}...), made by an earlier report of the same experiment "
-            f"with the same source; `{report_cache.CACHE_ENV}=none` makes them again"
-        )
-        prepared.wall_time = {"cache": time.monotonic() - at}
+    prepared = cached_preparation(experiment, folder, cache)
+    if prepared is not None:
         return prepared
     prepared = _prepare(experiment, folder)
     if prepared.design_summary is not None:
         files = {name: (folder / name).read_bytes() for name in prepared.figures}
-        report_cache.write(cache, key, (prepared, files))
+        report_cache.write(cache, prepared_key(experiment), (prepared, files))
+    return prepared
+
+
+def cached_preparation(
+    experiment: Experiment, directory: str | Path, cache: str | None
+) -> PreparedReport | None:
+    """What :func:`prepare_report` made for an earlier report of the same experiment (key:
+    :func:`prepared_key`), its figure files written in `directory`, and a note saying so;
+    None when the `cache` folder (None: no cache) has none. Loads no python-control."""
+    folder = Path(directory)
+    key = prepared_key(experiment)
+    at = time.monotonic()
+    stored = report_cache.read(cache, key)
+    if stored is None:
+        return None
+    prepared, files = stored
+    for name, content in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(content)
+    prepared.notes.append(
+        f"the design, its figures and the THD repeats were read from the reports' cache "
+        f"({cache}, key {key[:16]}...), made by an earlier report of the same experiment "
+        f"with the same source; `{report_cache.CACHE_ENV}=none` makes them again"
+    )
+    prepared.wall_time = {"cache": time.monotonic() - at}
     return prepared
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from types import SimpleNamespace
 from typing import Any
 
 from hinf_controller.guard import (
@@ -93,10 +94,9 @@ def report_robustness(controller: dict[str, Any], cache: str | None = None) -> d
     design = design_controller(config)
     design_seconds = time.perf_counter() - started
     key = analysis_key(controller, design.discrete)
-    stored = report_cache.read(cache, key)
+    stored = _cached(cache, key, design_seconds)
     if stored is not None:
-        seconds = {**stored["seconds"], "design": design_seconds}
-        return {**stored, "seconds": seconds, "cached": {"key": key, "folder": str(cache)}}
+        return stored
     weighted = True
     try:
         config.weights()
@@ -114,6 +114,35 @@ def report_robustness(controller: dict[str, Any], cache: str | None = None) -> d
     compact["seconds"] = {"design": design_seconds, "analysis": result["seconds"]["total"]}
     report_cache.write(cache, key, compact)
     return compact
+
+
+def cached_robustness(controller: dict[str, Any], cache: str | None) -> dict | None:
+    """What :func:`report_robustness` would read from the `cache` folder for this
+    configuration, or None (no folder, no entry, or no design of it in the design cache).
+
+    The analysis's key holds the discrete controller's matrices: they are taken from the
+    design cache's record of the configuration (the same arrays as the design's), so that
+    this loads no python-control (it runs in the scenario node's process).
+    """
+    from hinf_controller import design_cache
+    from hinf_controller.config import ControllerConfig
+
+    if cache is None:
+        return None
+    record = design_cache.lookup(ControllerConfig.from_mapping(controller), cache)[0]
+    if record is None:
+        return None
+    d = record.discrete
+    discrete = SimpleNamespace(A=d["A"], B=d["B"], C=d["C"], D=d["D"], dt=d["sample_time"])
+    return _cached(cache, analysis_key(controller, discrete), 0.0)
+
+
+def _cached(cache: str | None, key: str, design_seconds: float) -> dict | None:
+    stored = report_cache.read(cache, key)
+    if stored is None:
+        return None
+    seconds = {**stored["seconds"], "design": design_seconds}
+    return {**stored, "seconds": seconds, "cached": {"key": key, "folder": str(cache)}}
 
 
 def _compact(result: dict) -> dict:
@@ -165,6 +194,8 @@ class RobustnessJob:
         The child's nice value until :meth:`release` (0: as this process).
     cpus : set of int, optional
         The child's CPUs until :meth:`confine` or :meth:`release` (default: this process's).
+    cached : dict, optional
+        The analysis read from the cache already (:func:`cached_robustness`): no child.
     """
 
     def __init__(
@@ -173,16 +204,18 @@ class RobustnessJob:
         timeout: float = REPORT_TIMEOUT,
         niceness: int = 0,
         cpus: set[int] | None = None,
+        cached: dict | None = None,
     ):
         self._controller = experiment.controller.as_dict()
         folder = report_cache.cache_dir()
         self._cache = None if folder is None else str(folder)
         self._timeout = timeout
-        self._result: dict | None = None
+        self._result: dict | None = cached
         self._started = time.monotonic()
         self._guarded = GuardedProcess(niceness=niceness, cpus=cpus)
         self._thread = threading.Thread(target=self._work, name="robustness", daemon=True)
-        self._thread.start()
+        if cached is None:
+            self._thread.start()
 
     def _work(self) -> None:
         try:
@@ -210,7 +243,8 @@ class RobustnessJob:
         """Wait for the analysis (at most `wait` s; None: its timeout and a few seconds) and
         return it, or an ``error`` saying it was not waited for."""
         waited = time.monotonic()
-        self._thread.join(self._timeout + 10.0 if wait is None else wait)
+        if self._thread.ident is not None:  # started (none when read from the cache)
+            self._thread.join(self._timeout + 10.0 if wait is None else wait)
         if self._result is None:
             limit = self._timeout if wait is None else wait
             return {"error": f"not finished within the {limit:g} s the report waited"}

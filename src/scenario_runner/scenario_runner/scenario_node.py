@@ -112,13 +112,14 @@ from scenario_runner.outcome import (
 from scenario_runner.progress import ProgressLine
 from scenario_runner.report import (
     PreparedReport,
+    cached_preparation,
     draw_time_response,
     prepare_report,
     share_design,
     write_report,
 )
 from scenario_runner.report_notes import add_note
-from scenario_runner.report_robustness import RobustnessJob
+from scenario_runner.report_robustness import RobustnessJob, cached_robustness
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
@@ -383,6 +384,10 @@ class _ReportAhead:
     keeps it in the design cache (:func:`scenario_runner.report.share_design`), for the
     controller node to read: :meth:`wait_design` waits for that. The child (and its
     forkserver, whose imports come first) runs on `cpus` until :meth:`confine`.
+
+    Given `prepared` (read from the reports' cache here), the child only draws the time
+    response; without `numerics` its forkserver imports no python-control (about 1.5 s of
+    CPU beside the nodes' start-up).
     """
 
     def __init__(
@@ -392,16 +397,23 @@ class _ReportAhead:
         timeout: float,
         share_design: bool = False,
         cpus: set[int] | None = None,
+        prepared: PreparedReport | None = None,
+        numerics: bool = True,
     ):
         from hinf_controller.guard import GuardedProcess
 
         self._guarded = GuardedProcess(
-            preload=("scenario_runner.figures",),
+            preload=(
+                "scenario_runner.report",
+                "scenario_runner.run_figures",
+                *(("scenario_runner.figures",) if numerics else ()),
+            ),
             niceness=0 if share_design else BACKGROUND_NICENESS,
             cpus=cpus,
+            numerics=numerics,
         )
         self._timeout = timeout
-        self._prepared: PreparedReport | None = None
+        self._prepared: PreparedReport | None = prepared
         self._notes: list[str] = []
         self._design_shared = threading.Event()
         if not share_design:
@@ -425,6 +437,12 @@ class _ReportAhead:
             return None
 
     def _prepare(self, experiment: Experiment, folder: str) -> None:
+        if self._prepared is not None:  # read from the cache: the child only draws, later
+            try:
+                self._guarded.start()
+            except Exception as exc:  # noqa: BLE001 - the report draws the figure itself
+                self._notes.append(f"the report's child did not start: {exc}")
+            return
         if not self._design_shared.is_set():
             try:
                 shared = self._call(share_design, (experiment,))
@@ -661,8 +679,13 @@ class ScenarioNode(Node):
             # the controller, which wait for the scenario then.
             cpus = _command_cpus()
             share = _design_to_share(experiment)
-            ahead = _ReportAhead(experiment, report_dir, limit, share, cpus)
-            robustness = RobustnessJob(experiment, niceness=BACKGROUND_NICENESS, cpus=cpus)
+            prepared, analysis = _cached_report(experiment, report_dir)
+            ahead = _ReportAhead(
+                experiment, report_dir, limit, share, cpus, prepared, numerics=analysis is None
+            )
+            robustness = RobustnessJob(
+                experiment, niceness=BACKGROUND_NICENESS, cpus=cpus, cached=analysis
+            )
             outcome, recorder = self._run(experiment, wall, report_dir, ahead, robustness)
             ahead.release_cpus(cpus)
             robustness.release(cpus)
@@ -943,6 +966,17 @@ def _design_to_share(experiment: Experiment) -> bool:
     if report_cache.cache_dir() is None:
         return False
     return design_cache.lookup(experiment.controller)[0] is None
+
+
+def _cached_report(experiment: Experiment, report_dir: str):
+    """``(prepared, robustness)``: what the reports' cache holds of this experiment's report,
+    read here (each None when not there), so that a warm run starts no child that imports
+    python-control only to read it."""
+    folder = report_cache.cache_dir()
+    if folder is None:
+        return None, None
+    prepared = cached_preparation(experiment, report_dir, str(folder))
+    return prepared, cached_robustness(experiment.controller.as_dict(), str(folder))
 
 
 def _command_cpus() -> set[int] | None:
