@@ -14,6 +14,7 @@ import operator
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -505,6 +506,26 @@ def test_a_guarded_child_and_its_forkserver_run_on_the_cpus_asked_for():
     )
     child, moved, server, caller = json.loads(done.stdout)
     assert (child, moved, server, caller) == (every, [every[-1]], every, [every[0]])
+
+
+def _start_a_sleeping_thread() -> int:
+    """(In a guarded child) a thread that sleeps a minute; its thread id."""
+    thread = threading.Thread(target=time.sleep, args=(60.0,), daemon=True)
+    thread.start()
+    return thread.native_id
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_moving_a_child_moves_and_renices_the_threads_it_has_started():
+    every = sorted(os.sched_getaffinity(0))
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with GuardedProcess(cpus=set(every)) as guarded:
+        thread = guarded.call(_start_a_sleeping_thread, timeout=60)
+        assert os.sched_getaffinity(thread) == set(every)
+        assert guarded.set_cpus({every[0]}) and guarded.set_niceness(base + 3)
+        assert os.sched_getaffinity(thread) == {every[0]}
+        assert os.getpriority(os.PRIO_PROCESS, thread) == base + 3
+        assert guarded.call(os.sched_getaffinity, (0,), timeout=30) == {every[0]}
 
 
 _BLAS_THREADS_SCRIPT = """

@@ -115,6 +115,16 @@ def _serve(connection, niceness: int = 0) -> None:
             return  # the caller has gone (stopped, or gave up waiting): nobody to answer
 
 
+def _threads(pid: int) -> list[int]:
+    """The thread ids of process `pid`, its main thread first (Linux sets nice values and
+    CPUs per thread: a thread the child started before keeps its own otherwise)."""
+    try:
+        others = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
+    except OSError:
+        others = []
+    return [pid, *others]
+
+
 def _context():
     # The forkserver inherits this process's environment: one BLAS thread (this package's
     # __init__ set it: inverter_plant.blas_threads).
@@ -277,7 +287,8 @@ class GuardedProcess:
         if pid is None:
             return False
         try:
-            os.setpriority(os.PRIO_PROCESS, pid, self.niceness)
+            for thread in _threads(pid):
+                os.setpriority(os.PRIO_PROCESS, thread, self.niceness)
         except OSError:
             return False
         return True
@@ -290,7 +301,8 @@ class GuardedProcess:
         if pid is None:
             return False
         try:
-            os.sched_setaffinity(pid, self.cpus)
+            for thread in _threads(pid):
+                os.sched_setaffinity(thread, self.cpus)
         except OSError:  # gone, or CPUs this process may not use: stay
             return False
         return True
