@@ -40,6 +40,16 @@ def test_grid_forming_generalized_plant_has_the_paper_partition():
     assert gp.system.nstates == 10
 
 
+def test_a_fast_weight_pole_is_no_zero_on_the_imaginary_axis():
+    """Case IV in the paper's formulation with Wd = 1e9/(s+1e9): unbalanced, AB08ND found a
+    zero at -4.5e-20 there and the synthesis was refused; the same weight scaled by 1/120
+    found none. Balanced, neither does, and the synthesis verifies."""
+    gp = problem(CASE_IV.replace(formulation="paper", disturbance_weight="1e9/(s+1e9)"))
+    assert check_assumptions(gp) == []
+    result = synthesize(gp)
+    assert result.norm.value <= result.gamma * 1.01
+
+
 def test_missing_noise_channels_are_named_as_the_failed_assumption():
     gp = problem(CASE_IV.replace(noise_weight=0.0))
     failures = check_assumptions(gp)

@@ -28,6 +28,7 @@ from typing import Any
 
 import control as ct
 import numpy as np
+import scipy.linalg
 import slycot
 
 from hinf_controller.generalized_plant import GeneralizedPlant
@@ -169,9 +170,22 @@ def _fastest_pole(sys: ct.StateSpace) -> float:
 
 
 def _invariant_zeros(A, B, C, D) -> np.ndarray:
+    """The invariant zeros of ``(A, B, C, D)``: SLICOT AB08ND on the balanced compound matrix.
+
+    Balanced (``equil="S"``), unlike python-control's ``zeros()``: with a weight pole at 1e9
+    rad/s and the 1e-5 noise weights the compound matrix spans 14 decades, and unbalanced
+    AB08ND found 7 zeros of ``(A, B1, C2, D21)`` for case IV's paper formulation, one at
+    -4.5e-20 (reported as a zero on the imaginary axis, so the synthesis was refused), where
+    balanced it finds the one zero it finds with any other scaling of the same weight.
+    """
     if A.shape[0] == 0:
         return np.zeros(0)
-    return np.atleast_1d(ct.ss(A, B, C, D).zeros())
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    out = slycot.ab08nd(n, m, p, A, B, C, D, equil="S")
+    count, pencil, scale = out[0], out[8], out[9]
+    if count == 0:
+        return np.zeros(0, dtype=complex)
+    return scipy.linalg.eigvals(pencil[:count, :count], scale[:count, :count]).astype(complex)
 
 
 def check_assumptions(gp: GeneralizedPlant) -> list[str]:
