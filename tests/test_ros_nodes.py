@@ -333,7 +333,8 @@ def test_plant_trips_when_no_control_comes(plant):
     assert wait_until(lambda: harness.events("tripped", "run-timeout"), 5)
     (event,) = harness.events("tripped", "run-timeout")
     assert event["reason"] == "no control for sample 0 within 0.3 s (controller missing?)"
-    assert harness.diagnosed("no control for sample 0")
+    # On /diagnostics, another topic than the event's: it may arrive after the event.
+    assert wait_until(lambda: harness.diagnosed("no control for sample 0"), 5)
 
 
 def test_plant_gives_a_run_its_start_timeout_to_match_the_controller(plant):
