@@ -112,10 +112,22 @@ def test_tripped_run_is_reported_tripped_without_thd(grid_forming_run, tmp_path)
     experiment, design, recording = grid_forming_run
     cut = Recording(recording.names, recording.data[:500], "over-current: |i| > 60 A")
     outcome = RunOutcome(TRIPPED, reason="over-current: |i| > 60 A", design=design.summary())
+    outcome.retransmissions = {
+        "plant_resent_measurements": 2,
+        "plant_repeated_controls": 1,
+        "controller_repeated_answers": 1,
+    }
     write_report(tmp_path, experiment, cut, outcome)
     page = (tmp_path / "report.md").read_text()
     metrics = strict_json(tmp_path / "metrics.json")
     assert "**Tripped**: over-current" in page
+    assert metrics["retransmissions"] == outcome.retransmissions
+    for text in (page, (tmp_path / "summary.md").read_text()):
+        assert (
+            "lock-step retransmissions: the plant sent 2 measurement(s) again (their control "
+            "was late), the controller answered 1 of them again, the plant ignored 1 second "
+            "answer(s)"
+        ) in text
     assert metrics["thd"] is None and "| v | " not in page
     assert any("no THD" in note for note in metrics["report_notes"])
     assert (tmp_path / "figures" / "time_response.png").read_bytes()[:8] == PNG

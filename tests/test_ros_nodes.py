@@ -5,9 +5,12 @@ running controller in place."""
 
 from __future__ import annotations
 
+import collections
 import functools
 import json
 import math
+import queue
+import re
 import threading
 import time
 
@@ -315,7 +318,20 @@ def test_plant_refuses_controls_of_another_run_or_out_of_order(plant):
     assert wait_until(lambda: harness.events("tripped", "run-1"), 5)  # nothing for sample 2
     (event,) = harness.events("tripped", "run-1")
     assert event["run_id"] == "run-1" and event["sample"] == 2 and event["rows"] == 2
-    assert event["reason"] == "no control for sample 2 within 1 s (controller missing?)"
+    # Sample 2's measurement went out again every quarter of the timeout (RESEND_FRACTION).
+    assert re.fullmatch(
+        r"no control for sample 2 within 1 s \(its measurement sent ([1-4]) time\(s\); "
+        r"controller missing\?\)",
+        event["reason"],
+    ), event["reason"]
+    sent = int(re.search(r"sent (\d)", event["reason"]).group(1))
+    resent = event["retransmissions"]["resent_measurements"]
+    # On another topic than the event: the last ones may arrive after it.
+    assert wait_until(lambda: harness.count("measurement") == 3 + resent, 5)
+    with harness.lock:
+        measured = [values[0] for _, values in harness.received["measurement"]]
+    assert measured.count(2.0) == sent and sorted(set(measured)) == [0.0, 1.0, 2.0], measured
+    assert event["retransmissions"]["repeated_controls"] == 0
     assert event["anomalies"] == {
         "duplicate_controls": 1,
         "future_controls": 1,
@@ -332,9 +348,62 @@ def test_plant_trips_when_no_control_comes(plant):
     start_run(harness, "run-timeout", l_filter_timeline())
     assert wait_until(lambda: harness.events("tripped", "run-timeout"), 5)
     (event,) = harness.events("tripped", "run-timeout")
-    assert event["reason"] == "no control for sample 0 within 0.3 s (controller missing?)"
+    assert re.fullmatch(
+        r"no control for sample 0 within 0\.3 s \(its measurement sent \d time\(s\); "
+        r"controller missing\?\)",
+        event["reason"],
+    ), event["reason"]
     # On /diagnostics, another topic than the event's: it may arrive after the event.
     assert wait_until(lambda: harness.diagnosed("no control for sample 0"), 5)
+
+
+def test_plant_sends_a_measurement_again_when_its_control_is_late(plant):
+    """A lost measurement or control costs a quarter of the timeout, not the run: the plant
+    sends the pending measurement again, and ignores (counts, not as an anomaly) the second
+    answer to a measurement it sent twice."""
+    from sensor_msgs.msg import JointState
+
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    assert set_parameter(node, "controller_timeout", 1.0).successful
+    codec = NamedArray(["i_err"], frame_id="run-lossy")
+    deliveries = collections.Counter()
+    inbox: queue.Queue = queue.Queue()
+
+    def receive(data):
+        sample = int(codec.decode(data)[0])
+        deliveries[sample] += 1
+        inbox.put((sample, deliveries[sample]))
+
+    def answer():  # in order, as a controller does; the control for sample k is k volts
+        while (item := inbox.get()) is not None:
+            sample, delivery = item
+            if sample == 0 and delivery == 1:
+                continue  # measurement 0 lost
+            if sample == 3 and delivery == 1:
+                # Control 3 late: it goes out once the plant has sent measurement 3 again,
+                # which is then answered too.
+                wait_until(lambda: deliveries[3] > 1, 5)
+            send_control(harness, sample, float(sample), run_id="run-lossy")
+
+    harness.node.create_subscription(JointState, MEASUREMENT_TOPIC, receive, STREAM_QOS, raw=True)
+    worker = threading.Thread(target=answer)
+    worker.start()
+    try:
+        start_run(harness, "run-lossy", l_filter_timeline(end_sample=8))
+        assert wait_until(lambda: harness.events("finished", "run-lossy"), 10)
+    finally:
+        inbox.put(None)
+        worker.join(10)
+    (event,) = harness.events("finished", "run-lossy")
+    assert event["rows"] == 9 and not any(event["anomalies"].values()), event
+    resent = event["retransmissions"]
+    assert wait_until(lambda: sum(deliveries.values()) == 9 + resent["resent_measurements"], 5)
+    assert deliveries[0] >= 2 and deliveries[3] >= 2, deliveries
+    assert resent["repeated_controls"] >= 1, resent
+    with harness.lock:
+        applied = [row[-1] for _, row in harness.received["state"]]
+    assert applied == [float(k) for k in range(9)], applied  # each sample's own control, once
 
 
 def test_plant_gives_a_run_its_start_timeout_to_match_the_controller(plant):
@@ -359,6 +428,8 @@ def test_plant_gives_a_run_its_start_timeout_to_match_the_controller(plant):
 def test_plant_runs_to_the_end_of_the_timeline_and_no_further(plant):
     node, harness = plant
     assert set_parameter(node, "plant", "l_filter").successful
+    # No measurement sent again (after a quarter of it) while the test counts them.
+    assert set_parameter(node, "controller_timeout", 60.0).successful
     timeline = l_filter_timeline(end_sample=5)
     start_run(harness, "run-end", timeline)
     for k in range(6):
@@ -410,6 +481,7 @@ def test_plant_applies_a_timelines_parameter_step_at_its_sample_or_refuses_it(pl
     (event,) = harness.events("tripped", "run-no-load")
     assert "cannot step on the l_filter plant" in event["reason"]
     timeline = Timeline(("i_ref", "v_ac"), 2e-4, steps, 5, [ParameterStep(3, "inductance", 4e-3)])
+    assert set_parameter(node, "controller_timeout", 60.0).successful  # no measurement resent
     start_run(harness, "run-step", timeline)
     for k in range(6):
         assert wait_until(lambda k=k: harness.count("measurement") == k + 1, 5)
@@ -612,30 +684,41 @@ def test_controller_serves_measurements_and_reports_anomalies(isolated_context):
         assert harness.count("control") == 1
         measure(1, [0.5, 0.1, 0.2])
         assert wait_until(lambda: harness.count("control") == 2, 5)
-        assert harness.last("control")[1] == [1.0, reference.step([0.5, 0.1, 0.2])[0]]
+        answer = [1.0, reference.step([0.5, 0.1, 0.2])[0]]
+        assert harness.last("control")[1] == answer
+        # The plant sends a measurement again when its control is late: the same control
+        # again, the controller not advanced (measurement 2 gets what it gets without it).
+        measure(1, [0.5, 0.1, 0.2])
+        assert wait_until(lambda: harness.count("control") == 3, 5)
+        assert harness.last("control")[1] == answer and node.repeated_answers == 1
+        measure(1, [0.5, 0.1, 0.3])  # the same index, another value: refused
+        assert wait_until(lambda: harness.diagnosed("duplicate or late measurement 1"), 5)
+        measure(2, [0.2, 0.0, 0.0])
+        assert wait_until(lambda: harness.count("control") == 4, 5)
+        assert harness.last("control")[1] == [2.0, reference.step([0.2, 0.0, 0.0])[0]]
         assert node.anomalies == {
             "refused_measurements": 2,
             "mislabelled_measurements": 2,
             "foreign_measurements": 2,
-            "out_of_order_measurements": 2,
+            "out_of_order_measurements": 3,
             "measurements_without_controller": 0,  # counted before the run started
         }
         assert max(len(m) for _, _, m in harness.diagnostics) < 400
         # The plant's final event: the run's counters are published.
         event("finished", "run-a")
-        assert wait_until(lambda: harness.diagnosed("run run-a ended: 2 measurement(s)"), 5)
+        assert wait_until(lambda: harness.diagnosed("run run-a ended: 3 measurement(s)"), 5)
         # A new run starts from rest, with its own counts.
         measure(0, [1.0, 0.0, 0.0], run_id="run-c")
-        assert wait_until(lambda: harness.count("control") == 3, 5)
+        assert wait_until(lambda: harness.count("control") == 5, 5)
         assert harness.last("control")[1] == [0.0, control[1]]
         assert harness.last_frame("control") == "run-c"
-        assert not any(node.anomalies.values())
+        assert not any(node.anomalies.values()) and node.repeated_answers == 0
         # A run announced by the plant before its measurement 0 arrives... and after.
         measure(0, [1.0, 0.0, 0.0], run_id="run-d")
         assert wait_until(lambda: harness.diagnosed("refused measurement 0 of run 'run-d'"), 5)
-        assert harness.count("control") == 3
+        assert harness.count("control") == 5
         event("started", "run-d")  # the kept measurement 0 is served now
-        assert wait_until(lambda: harness.count("control") == 4, 5)
+        assert wait_until(lambda: harness.count("control") == 6, 5)
         assert harness.last("control")[1] == [0.0, control[1]]
         assert harness.last_frame("control") == "run-d"
     finally:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -227,6 +228,14 @@ def test_lockstep_run_equals_in_process_simulation(processes, watcher, tmp_path,
     )
     anomalies = {k: v for k, v in metrics["anomalies"].items() if v}
     assert not anomalies, anomalies
+    # Usually none; under load a late control makes the plant send its measurement again.
+    resent = metrics["retransmissions"]
+    assert set(resent) == {
+        "plant_resent_measurements",
+        "plant_repeated_controls",
+        "controller_repeated_answers",
+    }, resent
+    assert resent["controller_repeated_answers"] <= resent["plant_resent_measurements"], resent
     assert_mcap_holds_the_run(report_dir / "run.mcap", ros, experiment, watcher.streams)
     if experiment.timeline.parameter_steps:  # the report marks them, its segments start there
         starts = {round(segment["start"], 9) for segment in metrics["segments"]}
@@ -512,7 +521,11 @@ def test_killed_controller_trips_the_plant_and_the_report_says_so(
     assert wait_scenario(processes, scenario, 300) == 1, processes.logs()
     metrics, summary, ros = report(report_dir)
     assert metrics["status"] == "tripped"
-    assert "within 2 s (controller missing?)" in metrics["trip_reason"], metrics["trip_reason"]
+    # Sent again each quarter of the timeout (at most 4 times: the watchdog runs every 50 ms).
+    assert re.search(
+        r"within 2 s \(its measurement sent [1-4] time\(s\); controller missing\?\)",
+        metrics["trip_reason"],
+    ), metrics["trip_reason"]
     assert "controller missing?" in summary
     assert ros is not None and 2000 <= len(ros.data) < 40001
 

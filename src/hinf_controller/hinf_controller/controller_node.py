@@ -29,8 +29,10 @@ controller's state reset to zero, as in the in-process simulation, and the anoma
 restart) when no run is in progress, when the plant's ``/inverter/event`` said the current one
 ended, or when the plant announced the new one (event ``started``); a measurement 0 that
 arrives before the announcement waits for it. Every other measurement is served only if it is
-the current run's next sample with finite values; anything else (another run's, out of order,
-non-finite, mislabelled) is refused before it touches any state: counted, reported on
+the current run's next sample with finite values, or a repeat of the one served last (the
+plant sends a measurement again when its control is late: it gets the control sent for it, the
+controller not advanced, counted as ``repeated_answers``); anything else (another run's, out of
+order, non-finite, mislabelled) is refused before it touches any state: counted, reported on
 /diagnostics. When the plant's final event of a run arrives the node publishes the run's
 counters (diagnostic ``run <id> ended``), which the scenario puts in the report.
 
@@ -212,6 +214,7 @@ class ControllerNode(Node):
         # A measurement 0 that came before the plant announced its run: (run id, message).
         self._waiting_start: tuple[str, bytes] | None = None
         self.anomalies = dict.fromkeys(ANOMALY_KINDS, 0)
+        self.repeated_answers = 0  # this run's measurements answered again (sent twice)
         self.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
         self._reported = 0
         self._start_timer = None
@@ -330,6 +333,13 @@ class ControllerNode(Node):
                     "one (kept until it does)",
                 )
                 return None
+        elif sample == self._last_sample == run.expected - 1 and np.array_equal(
+            measurement, self._last_measurement
+        ):
+            # The plant sent the measurement again (no control came in time): the control
+            # computed for it, again, without advancing the controller.
+            self.repeated_answers += 1
+            return run, self._last_output
         elif sample != run.expected:
             what = "duplicate or late" if sample < run.expected else "future"
             self._anomaly(
@@ -359,6 +369,7 @@ class ControllerNode(Node):
                 NamedArray(model.control_inputs, frame_id=frame),
             )
             self.anomalies = dict.fromkeys(ANOMALY_KINDS, 0)
+            self.repeated_answers = 0
             self._reported = 0
             self._waiting_start = None
         run.expected = sample + 1
@@ -459,7 +470,12 @@ class ControllerNode(Node):
                 self._diagnose(
                     "warn" if any(self.anomalies.values()) else "ok",
                     f"run {run_id} ended: {run.expected} measurement(s) served",
-                    {"run_id": run_id, "served": run.expected, **self.anomalies},
+                    {
+                        "run_id": run_id,
+                        "served": run.expected,
+                        "repeated_answers": self.repeated_answers,
+                        **self.anomalies,
+                    },
                 )
 
     def _anomaly(self, kind: str, text: str) -> None:

@@ -114,8 +114,16 @@ DEADLINE_POLICIES = ("wait", "hold")
 #: the controller has matched this node's endpoints yet: each side learns of the other's from
 #: its own discovery messages, and a measurement sent before the controller's reader matched
 #: the plant's writer is lost (volatile); a run then tripped at sample 0 ("no control received"),
-#: seen under load. In the stack's runs the match is seconds old when a timeline comes.
+#: seen under load (it is now sent again: `RESEND_FRACTION`). In the stack's runs the match is
+#: seconds old when a timeline comes.
 MATCH_SETTLE = 0.25
+#: Lock-step over the topics: the fraction of ``controller_timeout`` after which the plant
+#: sends the pending measurement again (then again each such period, until the timeout trips
+#: the run). A message can still be lost between two processes (a reader that matched the
+#: writer after the message went out gets nothing of it: volatile); the controller answers a
+#: repeat of the measurement it served last with the control it sent, so a lost measurement or
+#: a lost control costs a fraction of the timeout instead of the run.
+RESEND_FRACTION = 0.25
 #: Anomaly diagnostics published per run before they are only counted (then one in 1000).
 _ANOMALY_REPORTS = 50
 
@@ -295,6 +303,14 @@ class _Run:
             "foreign_controls": 0,
         }
         self.reported = 0
+        # Lock-step: the bytes of the pending sample's measurement (sent again when no control
+        # came within RESEND_FRACTION of the timeout), how often that was done, the last
+        # sample sent again, and the controls that came again for it (one answer ignored).
+        self.pending_bytes = b""
+        self.resent_at = self.created
+        self.resent_sample = -1
+        self.resends_of_pending = 0
+        self.retransmissions = {"resent_measurements": 0, "repeated_controls": 0}
         self.refused_since_pending = 0  # refusals while the pending sample waited
         self.last_refusal = ""
         self.timer = None
@@ -517,9 +533,9 @@ class PlantNode(Node):
             run.loop.trip(f"non-finite measurement at sample {sample}")
             return None
         if self._measurement_watched:
-            self._publish_measurement_bytes(
-                run.measurement.encode(sample, measurement, sample, run.sample_time)
-            )
+            data = run.measurement.encode(sample, measurement, sample, run.sample_time)
+            run.pending_bytes = data
+            self._publish_measurement_bytes(data)
         if sample % run.clock_every == 0:
             self._publish_clock_bytes(clock_bytes(sample, run.sample_time))
         if run.loop.switched_sample == sample:  # after the measurement: the controller goes on
@@ -637,6 +653,10 @@ class PlantNode(Node):
             self._free_running_control(run, sample, row[1:])
             return
         if sample != run.expected:
+            if sample == run.resent_sample and sample < run.expected:
+                # The second answer to a measurement sent twice: expected, not an anomaly.
+                run.retransmissions["repeated_controls"] += 1
+                return
             self._out_of_order(run, sample, run.expected)
             return
         try:
@@ -766,9 +786,14 @@ class PlantNode(Node):
         if run.state != "running":
             return
         if run.settings.mode == "lockstep" and now - run.pending_since > timeout:
+            sent = 1 + (run.resends_of_pending if run.resent_sample == run.expected else 0)
             reason = (
-                f"no control for sample {run.expected} within {timeout:g} s (controller missing?)"
+                f"no control for sample {run.expected} within {timeout:g} s (its measurement "
+                f"sent {sent} time(s); controller missing?)"
             )
+        elif run.settings.mode == "lockstep":
+            self._resend_pending(run, now)
+            return
         elif run.settings.mode == "free_running" and now - run.last_control_wall > timeout:
             reason = (
                 f"no control received for {timeout:g} s (at sample {run.expected}; controller "
@@ -784,6 +809,21 @@ class PlantNode(Node):
         run.loop.trip(reason)
         self._end_run(run, "tripped", run.expected, reason)
 
+    def _resend_pending(self, run: _Run, now: float) -> None:
+        """Lock-step over the topics: send the pending measurement again when its control has
+        not come within ``RESEND_FRACTION`` of the timeout (and again each such period)."""
+        period = RESEND_FRACTION * run.settings.controller_timeout
+        if self._in_process is not None or not run.pending_bytes:
+            return  # composed: nothing to lose in process; nothing sent yet
+        if now - run.pending_since < period or now - run.resent_at < period:
+            return
+        if run.resent_sample != run.expected:
+            run.resent_sample, run.resends_of_pending = run.expected, 0
+        run.resent_at = now
+        run.resends_of_pending += 1
+        run.retransmissions["resent_measurements"] += 1
+        self._publish_measurement_bytes(run.pending_bytes)
+
     def _end_run(self, run: _Run, event: str, sample: int, reason: str | None) -> None:
         if run.state == "ended":
             return
@@ -797,12 +837,23 @@ class PlantNode(Node):
         # CPU seconds of the executor thread over the run: the plant's callbacks (composed
         # mode: every node's), a figure the machine's load does not set as it sets wall time.
         cpu = time.thread_time() - run.thread_cpu_start
+        retransmissions = run.retransmissions if run.settings.mode == "lockstep" else None
         self._publish_event(
-            event, sample, reason, run.run_id, run.rows, run.anomalies, deadlines, cpu
+            event,
+            sample,
+            reason,
+            run.run_id,
+            run.rows,
+            run.anomalies,
+            deadlines,
+            cpu,
+            retransmissions,
         )
         level = "ok" if event == "finished" else "error"
         text = f"run {run.run_id} {event} at sample {sample}" + (f": {reason}" if reason else "")
         values = {"run_id": run.run_id, "rows": run.rows, **run.anomalies}
+        if retransmissions is not None:
+            values.update(retransmissions)
         if deadlines is not None:
             values.update({f"deadline_{k}": v for k, v in deadlines.items()})
         self._diagnose(level, text, values)
@@ -826,6 +877,7 @@ class PlantNode(Node):
         anomalies: dict,
         deadlines: dict | None = None,
         thread_cpu: float | None = None,
+        retransmissions: dict | None = None,
     ) -> None:
         content = {
             "event": event,
@@ -839,6 +891,8 @@ class PlantNode(Node):
             content["deadlines"] = deadlines
         if thread_cpu is not None and math.isfinite(thread_cpu):
             content["thread_cpu_seconds"] = thread_cpu
+        if retransmissions is not None:
+            content["retransmissions"] = dict(retransmissions)
         self._event_pub.publish(json_message(json_safe(content)))
 
     def _anomaly(self, run: _Run, text: str) -> None:

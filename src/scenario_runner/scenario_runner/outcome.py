@@ -58,6 +58,11 @@ class RunOutcome:
         the worst lateness (wall s).
     dead_processes : list of str
         Node processes that died during the run (filled by run_experiment).
+    retransmissions : dict
+        Lock-step over the topics: measurements the plant sent again because their control
+        was late (``plant_resent_measurements``), second answers to them it ignored
+        (``plant_repeated_controls``) and the controller's repeated answers
+        (``controller_repeated_answers``). Not anomalies: the run's samples are the same.
     """
 
     status: str
@@ -70,6 +75,7 @@ class RunOutcome:
     end_sample: int | None = None
     deadlines: dict | None = None
     dead_processes: list = field(default_factory=list)
+    retransmissions: dict = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:

@@ -354,6 +354,7 @@ def write_report(
         "anomaly_reason": outcome.reason if outcome.status == ANOMALOUS else None,
         "dead_processes": outcome.dead_processes,
         "deadlines": outcome.deadlines,
+        "retransmissions": outcome.retransmissions,
         "samples_recorded": rows,
         "end_sample": outcome.end_sample,
         "timeline_end_sample": experiment.timeline.end_sample if experiment else None,

@@ -36,7 +36,7 @@ def summary_text(metrics: dict, experiment: Experiment | None) -> str:
         ANOMALOUS: f"**Finished with anomalies**: {metrics['anomaly_reason']}",
     }[status]
     lines += [headline, ""]
-    lines += _died_and_deadlines(metrics)
+    lines += _run_conditions(metrics)
     sample_time = metrics["sample_time"]
     recorded = metrics["samples_recorded"]
     if experiment is not None:
@@ -94,8 +94,9 @@ def summary_text(metrics: dict, experiment: Experiment | None) -> str:
     return "\n".join(lines)
 
 
-def _died_and_deadlines(metrics: dict) -> list[str]:
-    """The lines on dead processes and missed deadlines (none when there are none)."""
+def _run_conditions(metrics: dict) -> list[str]:
+    """The lines on dead processes, missed deadlines and lock-step retransmissions (none when
+    there are none)."""
     lines = [f"- process died: {entry}" for entry in metrics.get("dead_processes") or []]
     deadlines = metrics.get("deadlines")
     if deadlines:
@@ -103,6 +104,14 @@ def _died_and_deadlines(metrics: dict) -> list[str]:
             f"- free-running deadlines (policy {deadlines['policy']}): "
             f"{deadlines['missed']} control(s) missed their deadline, the worst by "
             f"{1e3 * deadlines['worst_lateness_s']:.3g} ms"
+        )
+    resent = metrics.get("retransmissions") or {}
+    if resent.get("plant_resent_measurements"):
+        lines.append(
+            f"- lock-step retransmissions: the plant sent {resent['plant_resent_measurements']} "
+            "measurement(s) again (their control was late), the controller answered "
+            f"{resent.get('controller_repeated_answers', 'n/a')} of them again, the plant "
+            f"ignored {resent.get('plant_repeated_controls', 0)} second answer(s)"
         )
     return lines + [""] if lines else []
 
@@ -142,7 +151,7 @@ def report_page(metrics: dict, experiment: Experiment | None, design: dict | Non
         }[status]
     )
     lines.append("")
-    lines += _died_and_deadlines(metrics)
+    lines += _run_conditions(metrics)
     if experiment is not None:
         sample_time = metrics["sample_time"]
         lines.append(

@@ -882,6 +882,9 @@ class ScenarioNode(Node):
                 {f"plant_{k}": v for k, v in (final.get("anomalies") or {}).items()}
             )
             outcome.deadlines = final.get("deadlines")
+            outcome.retransmissions = {
+                f"plant_{k}": int(v) for k, v in (final.get("retransmissions") or {}).items()
+            }
         # The loop's own rate: rows per wall second between the first and the last row (the
         # plant's clock), without the start-up and the end of the run.
         applied = recorder.wall_time[np.isfinite(recorder.wall_time)]
@@ -897,6 +900,9 @@ class ScenarioNode(Node):
             wall["cpu_per_sample"] = float(final["thread_cpu_seconds"]) / recorder.valid
         outcome.anomalies.update({f"recorder_{k}": v for k, v in recorder.anomalies.items()})
         outcome.anomalies.update(self._controller_anomalies())
+        if self._controller_final is not None and "repeated_answers" in self._controller_final:
+            repeated = int(self._controller_final["repeated_answers"])
+            outcome.retransmissions["controller_repeated_answers"] = repeated
         if final is not None and self._controller_final is None:
             outcome.diagnostics.append(
                 {
