@@ -204,3 +204,40 @@ def test_a_guarded_child_without_numerics_loads_no_slycot(numerics):
         check=True,
     )
     assert done.stdout.strip() == str(numerics)
+
+
+_SERVER_EXIT_SCRIPT = """
+import os, sys
+from hinf_controller.guard import GuardedProcess
+
+LOADED = "'hinf_controller.forkserver_exit' in __import__('sys').modules"
+with GuardedProcess(numerics=False) as guarded:
+    server = guarded.call(os.getppid, (), timeout=60)
+    in_server = guarded.call(eval, (LOADED,), timeout=60)
+print(server, in_server, eval(LOADED))
+"""
+
+
+def test_the_forkserver_alone_ends_without_teardown_and_its_output_closes():
+    """The forkserver (the child's parent) imports `hinf_controller.forkserver_exit`, its
+    caller does not; it ends once its caller has, and the output it inherited closes."""
+    from ros_helpers import wait_until
+
+    done = subprocess.run(  # returns at the end of the output: the server's copy closed too
+        [sys.executable, "-c", _SERVER_EXIT_SCRIPT],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    server, in_server, in_caller = done.stdout.split()
+    assert (in_server, in_caller) == ("True", "False"), done.stdout
+
+    def gone() -> bool:
+        try:
+            with open(f"/proc/{server}/stat") as stat:
+                return stat.read().rsplit(")", 1)[1].split()[0] == "Z"
+        except OSError:
+            return True
+
+    assert wait_until(gone, 10), f"forkserver {server} still running"

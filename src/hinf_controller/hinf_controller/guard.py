@@ -9,7 +9,9 @@ The child comes from a ``forkserver``: forking the server (which has imported no
 caller) is cheap and safe even when the caller runs rclpy's threads, which a plain ``fork`` of
 the caller would not be. The server imports python-control, slycot, scipy.linalg (unless
 started with ``numerics=False``) and the module of the first function it runs (and
-``preload``), once per calling process, so a child starts with them loaded.
+``preload``), once per calling process, so a child starts with them loaded. It also imports
+:mod:`hinf_controller.forkserver_exit`, so that it ends without an interpreter's teardown
+once its caller has gone (it holds the caller's output streams until it ends).
 
 A daemonic process may not have children (``multiprocessing`` refuses): a dask worker started
 by a nanny is daemonic unless dask's ``distributed.worker.daemon`` setting is False
@@ -202,6 +204,7 @@ class GuardedProcess:
         context = _context()
         module = getattr(function, "__module__", None)
         modules = [
+            "hinf_controller.forkserver_exit",  # first: the server ends without teardown
             *(PRELOAD if self.numerics else ()),
             *([module] if module and module != "__main__" else []),
             *self.preload,

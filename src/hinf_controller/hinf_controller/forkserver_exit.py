@@ -1,0 +1,33 @@
+"""Imported by the forkserver of :mod:`hinf_controller.guard` only: it ends without teardown.
+
+The forkserver outlives the process that started it until that process is gone; it then
+leaves through ``SystemExit``, and an interpreter that loaded python-control, SciPy and
+matplotlib takes about 0.3 s to tear down (measured: 0.27-0.29 s from its caller's exit to
+the end of the output pipes it inherited, 0.02 s with this module). A command whose output
+is read to its end (a benchmark, ``$(...)``, CI) waits that long. The server holds no file,
+connection or child worth a clean teardown (its children are separate processes that end
+with ``os._exit`` anyway), so at exit it flushes its standard streams and leaves at once.
+
+Do not import it anywhere else: any process that imports it skips its own teardown
+(buffered files, ``finally`` blocks of other threads) at exit.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import sys
+
+
+def _leave() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):  # closed or replaced
+            pass
+    os._exit(0)
+
+
+# Registered first (the server imports this module before the others): atexit runs its
+# functions last-registered first, so the others' exit functions still run before it.
+atexit.register(_leave)
