@@ -124,7 +124,7 @@ def test_tripped_run_is_reported_tripped_without_thd(grid_forming_run, tmp_path)
     assert metrics["retransmissions"] == outcome.retransmissions
     for text in (page, (tmp_path / "summary.md").read_text()):
         assert (
-            "lock-step retransmissions: the plant sent 2 measurement(s) again (their control "
+            "retransmissions: the plant sent 2 measurement(s) again (their control "
             "was late), the controller answered 1 of them again, the plant ignored 1 second "
             "answer(s)"
         ) in text

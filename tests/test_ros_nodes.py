@@ -565,6 +565,37 @@ def test_free_running_deadline_policies(plant, policy):
     assert event["anomalies"]["duplicate_controls"] == 0, event["anomalies"]
 
 
+def test_free_running_plant_waiting_for_a_lost_control_sends_the_measurement_again(plant):
+    """``wait`` waits for the pending sample's control as lock-step does, so a lost message
+    is sent again there too; ``hold`` never waits (the held control is applied)."""
+    from sensor_msgs.msg import JointState
+
+    node, harness = plant
+    assert set_parameter(node, "plant", "l_filter").successful
+    assert set_parameter(node, "mode", "free_running").successful
+    assert set_parameter(node, "real_time_factor", 0.005).successful  # 40 ms a sample
+    assert set_parameter(node, "controller_timeout", 0.6).successful  # resent after 0.15 s
+    codec = NamedArray(["i_err"], frame_id="run-free-lossy")
+    deliveries = collections.Counter()
+
+    def answer(data):  # measurement 2 lost once; the control for sample k is k volts
+        sample = int(codec.decode(data)[0])
+        deliveries[sample] += 1
+        if sample != 2 or deliveries[sample] > 1:
+            send_control(harness, sample, float(sample), run_id="run-free-lossy")
+
+    harness.node.create_subscription(JointState, MEASUREMENT_TOPIC, answer, STREAM_QOS, raw=True)
+    start_run(harness, "run-free-lossy", l_filter_timeline(end_sample=5))
+    assert wait_until(lambda: harness.events("finished", "run-free-lossy"), 10)
+    (event,) = harness.events("finished", "run-free-lossy")
+    assert not any(event["anomalies"].values()), event
+    assert event["retransmissions"]["resent_measurements"] >= 1, event
+    assert deliveries[2] >= 2, deliveries
+    with harness.lock:
+        applied = [row[-1] for _, row in harness.received["state"]]
+    assert applied == [float(k) for k in range(6)], applied  # the lock-step result
+
+
 def test_plant_refuses_a_timeline_that_does_not_fit(plant):
     node, harness = plant
     assert set_parameter(node, "plant", "l_filter").successful

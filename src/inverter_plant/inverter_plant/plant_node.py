@@ -117,9 +117,10 @@ DEADLINE_POLICIES = ("wait", "hold")
 #: seen under load (it is now sent again: `RESEND_FRACTION`). In the stack's runs the match is
 #: seconds old when a timeline comes.
 MATCH_SETTLE = 0.25
-#: Lock-step over the topics: the fraction of ``controller_timeout`` after which the plant
-#: sends the pending measurement again (then again each such period, until the timeout trips
-#: the run). A message can still be lost between two processes (a reader that matched the
+#: Over the topics, while the plant waits for a control (lock-step, or free-running with
+#: ``deadline_policy`` ``wait``): the fraction of ``controller_timeout`` after which it sends
+#: the pending measurement again (then again each such period, until the timeout trips the
+#: run). A message can still be lost between two processes (a reader that matched the
 #: writer after the message went out gets nothing of it: volatile); the controller answers a
 #: repeat of the measurement it served last with the control it sent, so a lost measurement or
 #: a lost control costs a fraction of the timeout instead of the run.
@@ -690,6 +691,10 @@ class PlantNode(Node):
         now = time.monotonic()
         pending = run.loop.sample
         late = now - run.due(sample + 1)
+        if sample in run.answered_recently and sample == run.resent_sample:
+            # The second answer to a measurement sent twice: expected, not an anomaly.
+            run.retransmissions["repeated_controls"] += 1
+            return
         if sample in run.answered_recently or not (
             sample < pending or (sample == pending and run.published == pending)
         ):
@@ -732,6 +737,7 @@ class PlantNode(Node):
                         self._end_run(run, "tripped", run.expected, run.loop.trip_reason)
                         break
                     run.published = sample
+                    run.pending_since = now
                     if self._in_process is not None:  # answered at once; applied when due
                         control = self._in_process.serve_in_process(
                             run.run_id, sample, measurement, run.sample_time
@@ -785,21 +791,20 @@ class PlantNode(Node):
             return
         if run.state != "running":
             return
+        sent = 1 + (run.resends_of_pending if run.resent_sample == run.expected else 0)
         if run.settings.mode == "lockstep" and now - run.pending_since > timeout:
-            sent = 1 + (run.resends_of_pending if run.resent_sample == run.expected else 0)
             reason = (
                 f"no control for sample {run.expected} within {timeout:g} s (its measurement "
                 f"sent {sent} time(s); controller missing?)"
             )
-        elif run.settings.mode == "lockstep":
-            self._resend_pending(run, now)
-            return
         elif run.settings.mode == "free_running" and now - run.last_control_wall > timeout:
             reason = (
-                f"no control received for {timeout:g} s (at sample {run.expected}; controller "
-                "missing?)"
+                f"no control received for {timeout:g} s (at sample {run.expected}, its "
+                f"measurement sent {sent} time(s); controller missing?)"
             )
         else:
+            if self._waits_for_control(run):
+                self._resend_pending(run, now)
             return
         if run.refused_since_pending:
             reason += (
@@ -809,9 +814,23 @@ class PlantNode(Node):
         run.loop.trip(reason)
         self._end_run(run, "tripped", run.expected, reason)
 
+    @staticmethod
+    def _waits_for_control(run: _Run) -> bool:
+        """Whether the plant is waiting for the pending sample's control: always in lock-step;
+        free-running with ``deadline_policy`` ``wait`` once its measurement is out and no
+        answer came (``hold`` never waits: the held control is applied at the deadline)."""
+        if run.settings.mode == "lockstep":
+            return True
+        return (
+            run.settings.deadline_policy == "wait"
+            and run.published == run.loop.sample
+            and run.answered != run.loop.sample
+        )
+
     def _resend_pending(self, run: _Run, now: float) -> None:
-        """Lock-step over the topics: send the pending measurement again when its control has
-        not come within ``RESEND_FRACTION`` of the timeout (and again each such period)."""
+        """Over the topics, while the plant waits for a control (`_waits_for_control`): send
+        the pending measurement again when its control has not come within
+        ``RESEND_FRACTION`` of the timeout (and again each such period)."""
         period = RESEND_FRACTION * run.settings.controller_timeout
         if self._in_process is not None or not run.pending_bytes:
             return  # composed: nothing to lose in process; nothing sent yet
@@ -837,7 +856,7 @@ class PlantNode(Node):
         # CPU seconds of the executor thread over the run: the plant's callbacks (composed
         # mode: every node's), a figure the machine's load does not set as it sets wall time.
         cpu = time.thread_time() - run.thread_cpu_start
-        retransmissions = run.retransmissions if run.settings.mode == "lockstep" else None
+        retransmissions = run.retransmissions
         self._publish_event(
             event,
             sample,

@@ -59,7 +59,7 @@ class RunOutcome:
     dead_processes : list of str
         Node processes that died during the run (filled by run_experiment).
     retransmissions : dict
-        Lock-step over the topics: measurements the plant sent again because their control
+        Over the topics: measurements the plant sent again because their control
         was late (``plant_resent_measurements``), second answers to them it ignored
         (``plant_repeated_controls``) and the controller's repeated answers
         (``controller_repeated_answers``). Not anomalies: the run's samples are the same.

@@ -95,7 +95,7 @@ def summary_text(metrics: dict, experiment: Experiment | None) -> str:
 
 
 def _run_conditions(metrics: dict) -> list[str]:
-    """The lines on dead processes, missed deadlines and lock-step retransmissions (none when
+    """The lines on dead processes, missed deadlines and retransmissions (none when
     there are none)."""
     lines = [f"- process died: {entry}" for entry in metrics.get("dead_processes") or []]
     deadlines = metrics.get("deadlines")
@@ -108,7 +108,7 @@ def _run_conditions(metrics: dict) -> list[str]:
     resent = metrics.get("retransmissions") or {}
     if resent.get("plant_resent_measurements"):
         lines.append(
-            f"- lock-step retransmissions: the plant sent {resent['plant_resent_measurements']} "
+            f"- retransmissions: the plant sent {resent['plant_resent_measurements']} "
             "measurement(s) again (their control was late), the controller answered "
             f"{resent.get('controller_repeated_answers', 'n/a')} of them again, the plant "
             f"ignored {resent.get('plant_repeated_controls', 0)} second answer(s)"
