@@ -121,7 +121,7 @@ def test_records_of_an_older_cache_get_the_set_check_from_their_design_made_agai
     assert [without_timing(r) for r in again.run_lines(lines)["test"]] == [
         without_timing(r) for r in fresh
     ]
-    assert again.cache.legacy_hits == 0 and again.set_checks_added == 0  # stored at version 4
+    assert again.cache.legacy_hits == 0 and again.set_checks_added == 0  # stored at version 5
     assert len(synthesis_calls) == 4
 
     # A version-3 record has the check already: renamed, nothing made again.
@@ -132,6 +132,30 @@ def test_records_of_an_older_cache_get_the_set_check_from_their_design_made_agai
         without_timing(r) for r in fresh
     ]
     assert v3.cache.legacy_hits == 2 and v3.set_checks_added == 0 and len(synthesis_calls) == 4
+
+
+def test_an_older_versions_failure_is_computed_again_its_completed_points_are_read(
+    tmp_path, synthesis_calls
+):
+    """A failure an older version recorded may be one the current code no longer makes (the
+    invariant-zero check before version 5), so only completed legacy points are reused."""
+    lines = line("wd_pole", WD_POLES[1:3])
+    fresh = study.StudyRunner(PointCache(tmp_path / "new"), workers=0).run_lines(lines)["test"]
+    assert len(synthesis_calls) == 2
+    (tmp_path / "v4").mkdir()
+    for k, path in enumerate(sorted((tmp_path / "new").glob("*/*.json"))):
+        entry = json.loads(path.read_text())
+        key = point_key(entry["point"], 4)
+        if k == 0:
+            entry["record"] = {"status": "failed", "reason": "SynthesisError: imaginary zeros"}
+        entry.update(key=key, version=4)
+        (tmp_path / "v4" / key[:2]).mkdir(exist_ok=True)
+        (tmp_path / "v4" / key[:2] / f"{key}.json").write_text(json.dumps(entry))
+    upgraded = study.StudyRunner(PointCache(tmp_path / "v4"), workers=0)
+    records = upgraded.run_lines(lines)["test"]
+    assert upgraded.cache.legacy_hits == 1 and upgraded.computed == 1
+    assert len(synthesis_calls) == 3  # the failed point only
+    assert [without_timing(r) for r in records] == [without_timing(r) for r in fresh]
 
 
 def test_a_cached_record_its_design_does_not_reproduce_stops_the_study(tmp_path):

@@ -22,11 +22,16 @@ from pathlib import Path
 from inverter_plant.serialization import json_safe
 
 #: Part of every key: bump it when the evaluation of a point changes what it records.
-CACHE_VERSION = 4  # 3: records carry the operating-set check; 4: sampled_* keys (were impl_*)
+CACHE_VERSION = 5
+# 3: records carry the operating-set check; 4: sampled_* keys (were impl_*); 5: the SB10AD
+# assumption check finds invariant zeros on the balanced compound matrix (version 4 refused
+# some syntheses for zeros that are not there: case IV's paper formulation with Wd = 1e9/(s+1e9)).
 #: Older versions whose records :meth:`PointCache.get` still reads, renamed to this version's
-#: keys: 3 (``impl_*`` for ``sampled_*``) and 2 (also without the operating-set check, which
-#: :class:`scenario_runner.study.runner.StudyRunner` adds from the re-made controller).
-LEGACY_VERSIONS = (3, 2)
+#: keys: 4, 3 (``impl_*`` for ``sampled_*``) and 2 (also without the operating-set check, which
+#: :class:`scenario_runner.study.runner.StudyRunner` adds from the re-made controller). Only
+#: their completed points: a failure an older version recorded may be one a later version no
+#: longer makes, so it is computed again.
+LEGACY_VERSIONS = (4, 3, 2)
 
 
 def _renamed(record: dict) -> dict:
@@ -84,8 +89,9 @@ class PointCache:
         """The stored record of a point, or None (also for an unreadable entry).
 
         A point stored only by an older version (:data:`LEGACY_VERSIONS`) is found as well,
-        its record renamed to this version's keys and marked ``cache_version``; it is not
-        rewritten here (whoever completes it stores it with :meth:`put`).
+        unless its record is a failure (``status`` other than ``ok``), its record renamed to
+        this version's keys and marked ``cache_version``; it is not rewritten here (whoever
+        completes it stores it with :meth:`put`).
         """
         if self.directory is None:
             self.misses += 1
@@ -95,8 +101,9 @@ class PointCache:
             for version in LEGACY_VERSIONS:
                 legacy = self._read(point_key(point, version))
                 if legacy is not None:
-                    record = {**_renamed(legacy), "cache_version": version}
-                    self.legacy_hits += 1
+                    if legacy.get("status") == "ok":
+                        record = {**_renamed(legacy), "cache_version": version}
+                        self.legacy_hits += 1
                     break
         if record is None:
             self.misses += 1
