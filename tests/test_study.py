@@ -34,7 +34,7 @@ def without_timing(record):
 def synthesis_calls(monkeypatch):
     """Counts the continuous and discrete syntheses the study runs in this process."""
     calls = []
-    original, original_discrete = evaluation.synthesize, design.discrete_synthesis
+    original, original_discrete = design.synthesize, design.discrete_synthesis
 
     def counting(*args, **kwargs):
         calls.append("continuous")
@@ -44,7 +44,7 @@ def synthesis_calls(monkeypatch):
         calls.append("discrete")
         return original_discrete(*args, **kwargs)
 
-    monkeypatch.setattr(evaluation, "synthesize", counting)
+    monkeypatch.setattr(design, "synthesize", counting)
     monkeypatch.setattr(design, "discrete_synthesis", counting_discrete)
     return calls
 
@@ -77,6 +77,14 @@ def test_the_cache_key_covers_the_full_configuration():
     key = point_key(study.cache_identity(a))
     assert key != point_key(study.cache_identity(b))
     assert key == point_key(study.cache_identity(c))  # the line's name is not part of it
+    # Keys stored before the configuration had gamma_search_start stay valid at its default.
+    assert a["config"]["gamma_search_start"] == 0.0
+    before = {**a, "config": {k: v for k, v in a["config"].items() if k != "gamma_search_start"}}
+    assert key == point_key(study.cache_identity(before))
+    seeded = study.make_point(
+        "wd_pole", 10.0, simulate_run=False, config_changes={"gamma_search_start": 3.0}
+    )
+    assert key != point_key(study.cache_identity(seeded))
 
 
 def _as_older_version(source, target, version, change=None):
@@ -132,6 +140,26 @@ def test_records_of_an_older_cache_get_the_set_check_from_their_design_made_agai
         without_timing(r) for r in fresh
     ]
     assert v3.cache.legacy_hits == 2 and v3.set_checks_added == 0 and len(synthesis_calls) == 4
+
+
+def test_a_seeded_records_controller_is_made_again_to_the_bit_from_its_configuration():
+    """The study seeds a point's gamma search with its neighbour's gamma; the same start in
+    the configuration (what run_through_ros hands the controller node) gives the record's
+    controller, bits and all, while a cold search ends elsewhere within its tolerance."""
+    lines = line("wd_pole", WD_POLES[1:3])
+    records = study.StudyRunner(PointCache(None), workers=0).run_lines(lines)["test"]
+    record = next(r for r in records if r.get("seed_gamma"))
+    remade = study.run.run_design(record, record["seed_gamma"])
+    config = evaluation.seeded_config(
+        ControllerConfig.from_mapping(record["config"]), record["seed_gamma"]
+    )
+    assert config.gamma_search_start == record["seed_gamma"] > 0
+    node_design = design.design_controller(config)  # the controller node's own path
+    for name in ("A", "B", "C", "D"):
+        assert (getattr(node_design.discrete, name) == getattr(remade.discrete, name)).all()
+    assert node_design.summary()["gamma"] == record["gamma"]
+    cold = design.design_controller(ControllerConfig.from_mapping(record["config"]))
+    assert cold.summary()["gamma"] == pytest.approx(record["gamma"], rel=0.02)
 
 
 def test_an_older_versions_failure_is_computed_again_its_completed_points_are_read(

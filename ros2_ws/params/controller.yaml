@@ -14,6 +14,7 @@ hinf_controller:
     disturbance_weight: "1/(s/3147+1)"
     noise_weight: 1.0e-5
     gamma_backoff: 1.01
+    gamma_search_start: 0.0        # where the gamma search starts (a sweep's neighbour's gamma); 0: cold
     synthesis_domain: continuous   # continuous (discretized afterwards) | discrete (SB10DD, delay in the model)
     synthesis_timeout: 120.0       # s
     discretization: tustin         # tustin | zoh

@@ -79,6 +79,13 @@ class ControllerConfig:
     gamma_backoff : float
         First gamma verified, relative to the largest level whose central controller does not
         stabilize (continuous synthesis).
+    gamma_search_start : float
+        Where the synthesis's gamma search starts (continuous: a bracket of
+        :data:`hinf_controller.design.SEEDED_BRACKET_FACTOR` around it; discrete: doubled or
+        halved from it): a sweep starts each point at its neighbour's gamma, and a point's
+        controller is made again exactly only from the same start. 0 (default): a cold
+        search. Either way the search ends within its tolerance of the optimal gamma, not at
+        the same bits (measured near the study's boundaries: 0.2-0.4 % apart).
     synthesis_domain : str
         ``continuous``: H-infinity synthesis in continuous time, discretized afterwards (the
         computation delay is only checked); ``discrete``: SB10DD synthesis at the control rate
@@ -136,6 +143,7 @@ class ControllerConfig:
     disturbance_weight: str = "1/(s/3147+1)"
     noise_weight: float = 1e-5
     gamma_backoff: float = 1.01
+    gamma_search_start: float = 0.0
     synthesis_domain: str = "continuous"
     synthesis_timeout: float = 120.0
     discretization: str = "tustin"
@@ -198,7 +206,12 @@ class ControllerConfig:
                 and math.isfinite(value)
             )
 
-        for name in ("noise_weight", "fast_mode_limit", "design_load_resistance"):
+        for name in (
+            "noise_weight",
+            "gamma_search_start",
+            "fast_mode_limit",
+            "design_load_resistance",
+        ):
             value = getattr(self, name)
             if not (number(value) and value >= 0):
                 fail(name, f"must be a finite number >= 0, got {value!r}")

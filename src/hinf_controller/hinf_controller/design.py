@@ -13,7 +13,7 @@ time limit, which is how the node and the commands call it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import control as ct
 import numpy as np
@@ -35,6 +35,10 @@ from hinf_controller.synthesis import SynthesisOptions, SynthesisResult, synthes
 from inverter_plant.serialization import json_safe
 
 register_statespace_pickling()  # designs are cached and sent between processes
+
+#: The continuous gamma search's bracket around a given ``gamma_search_start`` (a neighbour's
+#: gamma is close: 2, the cold bracket, would waste syntheses).
+SEEDED_BRACKET_FACTOR = 1.05
 
 
 class DesignError(RuntimeError):
@@ -167,21 +171,31 @@ def continuous_controller(
         )
         return controller, None
     gp = build_generalized_plant(model, config.weights(), config.noise_weight)
-    # SB10AD's estimate is reported beside the verified gamma (Table II, the report page).
-    result = synthesize(gp, SynthesisOptions(backoff=config.gamma_backoff, sb10ad_estimate=True))
+    result = synthesize(gp, synthesis_options(config))
     return result.controller, result
 
 
-def design_controller(
-    config: ControllerConfig, seed_gamma: float | None = None
-) -> ControllerDesign:
+def synthesis_options(config: ControllerConfig) -> SynthesisOptions:
+    """The continuous synthesis's options of a configuration: its backoff, SB10AD's estimate
+    (reported beside the verified gamma: Table II, the report page) and, given
+    ``gamma_search_start``, a bracket of `SEEDED_BRACKET_FACTOR` around it."""
+    options = SynthesisOptions(backoff=config.gamma_backoff, sb10ad_estimate=True)
+    if config.gamma_search_start > 0:
+        options = replace(
+            options,
+            initial_gamma=config.gamma_search_start,
+            bracket_factor=SEEDED_BRACKET_FACTOR,
+        )
+    return options
+
+
+def design_controller(config: ControllerConfig) -> ControllerDesign:
     """Design, verify and discretize the controller a configuration describes.
 
     Parameters
     ----------
     config : ControllerConfig
-    seed_gamma : float, optional
-        Where the discrete-time gamma search starts (a neighbour's gamma in a sweep).
+        Its ``gamma_search_start`` is where the gamma search starts (0: cold).
 
     Returns
     -------
@@ -193,28 +207,28 @@ def design_controller(
         When the H-infinity synthesis fails.
     """
     if config.law == "hinf" and config.synthesis_domain == "discrete":
-        return discrete_design(config, seed_gamma)
+        return discrete_design(config)
     controller, synthesis = continuous_controller(config)
     return sampled_design(config, controller, synthesis)
 
 
-def discrete_design(config: ControllerConfig, seed_gamma: float | None = None) -> ControllerDesign:
+def discrete_design(config: ControllerConfig) -> ControllerDesign:
     """The H-infinity controller synthesized at the control rate, with the delay in the model,
     and the discrete loop's stability checked on the plant alone (as for any other design).
 
     Parameters
     ----------
     config : ControllerConfig
-        ``law == "hinf"``, grid-forming.
-    seed_gamma : float, optional
-        Where the gamma search starts (a neighbour's gamma in a sweep).
+        ``law == "hinf"``, grid-forming; its ``gamma_search_start`` (0: cold) is where the
+        gamma search starts.
 
     Returns
     -------
     ControllerDesign
         ``continuous``, ``discretization``, ``icov`` and ``continuous_poles`` are None.
     """
-    result = discrete_synthesis(discrete_generalized_plant(config), seed_gamma)
+    seed = config.gamma_search_start or None
+    result = discrete_synthesis(discrete_generalized_plant(config), seed)
     plant_d = ct.c2d(plant_loop(config), config.sample_time, "zoh")
     stable, radius = discrete_stability(
         plant_d, result.controller, config.computation_delay_samples

@@ -4,24 +4,23 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 
 import control as ct
 import numpy as np
 
 from hinf_controller.classical import classical_icov
 from hinf_controller.config import ControllerConfig
-from hinf_controller.design import design_controller, sampled_design
-from hinf_controller.generalized_plant import GeneralizedPlant, build_generalized_plant
+from hinf_controller.design import (
+    continuous_controller,
+    design_controller,
+    sampled_design,
+    synthesis_options,
+)
 from hinf_controller.icov import bandwidth, default_frequencies, loop_margins
 from hinf_controller.norms import (
     frequency_response_lu,
 )
 from hinf_controller.robust_stability import set_gridding
-from hinf_controller.synthesis import (
-    SynthesisOptions,
-    synthesize,
-)
 from inverter_plant.serialization import json_safe
 
 # ---------------------------------------------------------------------------------------------
@@ -89,12 +88,11 @@ def icov_reading(controller: ct.StateSpace, parameters, frequencies=None, prefix
 # ---------------------------------------------------------------------------------------------
 
 
-def _seeded_synthesis(gp: GeneralizedPlant, config: ControllerConfig, seed: float | None):
-    """Verified synthesis with the gamma bracket started at a neighbour's gamma (cold without)."""
-    options = SynthesisOptions(backoff=config.gamma_backoff, sb10ad_estimate=True)
-    if seed is not None and math.isfinite(seed) and seed > 0:
-        options = replace(options, initial_gamma=seed, bracket_factor=1.05)
-    return synthesize(gp, options), options.initial_gamma
+def seeded_config(config: ControllerConfig, seed: float | None) -> ControllerConfig:
+    """`config` with its gamma search started at a neighbour's gamma `seed` (None, not finite
+    or not positive: a cold search)."""
+    valid = seed is not None and math.isfinite(seed) and seed > 0
+    return config.replace(gamma_search_start=float(seed) if valid else 0.0)
 
 
 def _sampled_design(config: ControllerConfig, controller: ct.StateSpace, synthesis=None):
@@ -118,15 +116,15 @@ def _sampled_design(config: ControllerConfig, controller: ct.StateSpace, synthes
 
 
 def _continuous_point(config: ControllerConfig, seed: float | None):
-    gp = build_generalized_plant(config.plant_model(), config.weights(), config.noise_weight)
-    result, start = _seeded_synthesis(gp, config, seed)
-    fields, design = _sampled_design(config, result.controller, result)
-    fields["gamma_search_start"] = start
+    seeded = seeded_config(config, seed)
+    controller, result = continuous_controller(seeded)  # as the controller node designs it
+    fields, design = _sampled_design(config, controller, result)
+    fields["gamma_search_start"] = synthesis_options(seeded).initial_gamma
     return fields, design
 
 
 def _discrete_point(config: ControllerConfig, seed: float | None):
-    design = design_controller(config.replace(synthesis_domain="discrete"), seed)
+    design = design_controller(seeded_config(config.replace(synthesis_domain="discrete"), seed))
     fields = {
         "law": "hinf",
         "formulation": config.formulation,

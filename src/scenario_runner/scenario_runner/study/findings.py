@@ -172,6 +172,7 @@ def _choice_text(result: StudyResult, spec: Spec) -> list[str]:
                 "disturbance cycles",
                 "disturbance peak %",
                 "works",
+                "gamma through ROS / record's",
             ],
             [
                 [
@@ -187,6 +188,7 @@ def _choice_text(result: StudyResult, spec: Spec) -> list[str]:
                     if isinstance(e.get("disturbance_peak_relative"), float)
                     else None,
                     e.get("works"),
+                    _ros_gamma(e),
                 ]
                 for e in result.validation
             ],
@@ -454,3 +456,12 @@ def _differences_text(result: StudyResult, spec: Spec, base: dict) -> list[str]:
         f"{pushed}{bound}",
     ]
     return text
+
+
+def _ros_gamma(entry: dict) -> str | None:
+    """A ROS validation run's gamma against its record's: ``same`` (the node designed the
+    record's controller), else their ratio; None for a run in process."""
+    ros, recorded = entry.get("ros_gamma"), entry.get("gamma")
+    if not isinstance(ros, float) or not isinstance(recorded, float):
+        return None
+    return "same" if ros == recorded else f"{ros / recorded:.6g}"

@@ -139,6 +139,13 @@ def make_point(
 def cache_identity(point: dict) -> dict:
     """What a point's result depends on (its cache key is the hash of this)."""
     identity = {k: point[k] for k in ("method", "config", "simulate", "experiment")}
+    # gamma_search_start came to the configuration after the stored keys; at its default (a
+    # study point's start is its neighbour's gamma, passed apart) it is left out, so those
+    # keys stay valid.
+    config = dict(identity["config"])
+    if not config.get("gamma_search_start"):
+        config.pop("gamma_search_start", None)
+    identity["config"] = config
     if point.get("options"):
         identity["options"] = point["options"]
     return identity

@@ -13,7 +13,12 @@ import numpy as np
 from hinf_controller.config import ControllerConfig
 from scenario_runner.point_cache import point_key
 from scenario_runner.study.boundaries import refine_line, smallest_ratio
-from scenario_runner.study.evaluation import _run_experiment, design_point, run_fields
+from scenario_runner.study.evaluation import (
+    _run_experiment,
+    design_point,
+    run_fields,
+    seeded_config,
+)
 from scenario_runner.study.plan import (
     StudyPlan,
     classical_lines,
@@ -171,7 +176,8 @@ def run_through_ros(record: dict, directory: Path, timeout: float = 900.0):
     processes (:func:`scenario_runner.run_experiment.main`); ``(recording, experiment, fields)``.
 
     The experiment file written to ``directory`` carries the point's full controller
-    configuration; the controller node designs the controller from it itself.
+    configuration, with the gamma search started where the record's was (its
+    ``seed_gamma``): the controller node designs the record's controller itself, to the bit.
 
     Raises
     ------
@@ -188,7 +194,8 @@ def run_through_ros(record: dict, directory: Path, timeout: float = 900.0):
         raise ValueError("the controller node cannot synthesize in discrete time")
     directory.mkdir(parents=True, exist_ok=True)
     content = yaml.safe_load(resolve_experiment_path(record["experiment"]).read_text())
-    config = dict(record["config"])
+    recorded = ControllerConfig.from_mapping(record["config"])
+    config = seeded_config(recorded, record.get("seed_gamma")).as_dict()
     slug = f"study_{point_key(cache_identity(record))[:12]}"
     content["name"] = slug
     content["plant"] = {
