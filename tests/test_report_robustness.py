@@ -75,6 +75,10 @@ def test_section_shows_the_bracket_worst_case_disk_margin_and_verdict():
     none_found = robustness_markdown(hand_made(0.25, None, "undecided"))
     assert "none found up to 0.34" in none_found and "**undecided**" in none_found
     assert "Not analysed: boom" in robustness_markdown({"error": "boom"})
+    assert "crossed" not in text
+    crossed = robustness_markdown({**hand_made(0.4802, 0.4774), "model_difference": 0.0239})
+    assert "Note: the bracket is crossed: the lower bound 0.4802 is 0.59 % above" in crossed
+    assert "on that plant the margin is at most 0.4774." in crossed
 
 
 def test_section_goes_before_the_distortion_and_the_summary_gets_a_line():

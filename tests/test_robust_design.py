@@ -14,13 +14,13 @@ from hinf_controller.config import ConfigError, ControllerConfig
 from hinf_controller.design import design_controller
 from hinf_controller.discrete_synthesis import discrete_generalized_plant
 from hinf_controller.generalized_plant import build_generalized_plant
+from hinf_controller.margins import bracket_note, set_verdict
 from hinf_controller.robust_stability import (
     SampledLoop,
     analyze_robustness,
     lower_bound_ceiling,
     monte_carlo,
     mu_sweep,
-    set_verdict,
     well_posedness_search,
     worst_case_search,
     zero_controller,
@@ -87,6 +87,12 @@ def test_set_verdict_both_ways():
     assert set_verdict(0.99, None) == "undecided"
     assert set_verdict(0.5, 1.0) == "undecided"  # upper must be below 1 for "no"
     assert set_verdict(math.nan, None) == "undecided"
+    # Crossed (the certificate of the Radau model above a destabilizing ZOH point): the
+    # point decides, and the note says why the bracket crosses.
+    assert set_verdict(1.004, 0.998) == "no"
+    assert bracket_note(0.17, 0.34) is None and bracket_note(0.5, None) is None
+    note = bracket_note(0.4802, 0.4774, 0.0239)
+    assert "0.4802 is 0.59 % above" in note and "2.4 %" in note and "at most 0.4774" in note
 
 
 def test_lower_bound_ceiling_does_not_depend_on_the_controller(robust, case_iv):

@@ -247,7 +247,9 @@ def test_margin_verdict_follows_the_bracket():
     assert margin_verdict(1.2, None) == "robustly stable"
     assert margin_verdict(1.2, 1.5) == "robustly stable"
     assert margin_verdict(0.174, 0.336) == "not robustly stable"
-    assert margin_verdict(0.5, 1.0) == "not robustly stable"
+    assert margin_verdict(0.5, 0.999) == "not robustly stable"
+    assert margin_verdict(0.5, 1.0) == "undecided"  # as set_verdict: the point must be inside
+    assert margin_verdict(1.004, 0.998) == "not robustly stable"  # crossed: the point decides
     assert margin_verdict(0.0, 0.0) == "nominally unstable"
     assert margin_verdict(0.125, 1.80) == "undecided"
     assert margin_verdict(0.9, None) == "undecided"

@@ -79,7 +79,6 @@ __all__ = [
     "monte_carlo",
     "disk_margins_at_input",
     "worst_case_performance",
-    "set_verdict",
     "set_gridding",
     "lower_bound_ceiling",
     "well_posedness_bounds",
@@ -1258,25 +1257,6 @@ def analyze_robustness(
         },
     }
     return json_safe(result)
-
-
-def set_verdict(margin_lower: float | None, margin_upper: float | None) -> str:
-    """Robustly stable over the set? From a margin bracket: ``yes``, ``no`` or ``undecided``.
-
-    ``yes`` when the certified lower bound reaches the set (``margin_lower >= 1``), ``no`` when
-    a destabilizing point was found inside it (``margin_upper < 1``), ``undecided`` otherwise
-    (the bracket straddles 1, or no bound is known).
-
-    Examples
-    --------
-    >>> set_verdict(1.2, None), set_verdict(0.17, 0.34), set_verdict(0.13, 1.8)
-    ('yes', 'no', 'undecided')
-    """
-    if margin_lower is not None and math.isfinite(margin_lower) and margin_lower >= 1.0:
-        return "yes"
-    if margin_upper is not None and margin_upper < 1.0:
-        return "no"
-    return "undecided"
 
 
 def lower_bound_ceiling(config: ControllerConfig) -> float:

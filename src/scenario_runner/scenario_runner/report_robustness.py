@@ -34,6 +34,7 @@ from hinf_controller.guard import (
     ComputationTimeout,
     GuardedProcess,
 )
+from hinf_controller.margins import bracket_note
 from scenario_runner import report_cache
 
 __all__ = [
@@ -146,7 +147,7 @@ def _cached(cache: str | None, key: str, design_seconds: float) -> dict | None:
 
 
 def _compact(result: dict) -> dict:
-    from hinf_controller.robust_stability import set_verdict
+    from hinf_controller.margins import set_verdict
 
     mc = result["monte_carlo"]
     mu = result["mu"] or {}
@@ -170,6 +171,7 @@ def _compact(result: dict) -> dict:
             for channel in ("tracking", "disturbance")
         },
         "operating_set": result["operating_set"],
+        "model_difference": result["lft_model"]["max_relative_difference_to_zoh"],
         "settings": {
             "monte_carlo_samples": REPORT_SAMPLES,
             "seed": REPORT_SEED,
@@ -358,6 +360,9 @@ def robustness_markdown(robustness: dict) -> str:
             f"same configuration, controller matrices, settings and source; "
             f"`{report_cache.CACHE_ENV}=none` computes it again."
         )
+    crossed = bracket_note(robustness["margin_lower"], upper, robustness.get("model_difference"))
+    if crossed:
+        lines.append(f"Note: {crossed}.")
     if robustness.get("note"):
         lines.append(f"Note: {robustness['note']}.")
     return "\n".join(lines) + "\n\n"

@@ -26,6 +26,7 @@ matplotlib.use("Agg")  # files only: no display on CI or over ssh
 import matplotlib.pyplot as plt  # noqa: E402
 
 from hinf_controller.design import DesignError, design_controller_guarded  # noqa: E402
+from hinf_controller.margins import bracket_note, set_verdict  # noqa: E402
 from hinf_controller.robust_stability import analyze_robustness  # noqa: E402
 from scenario_runner.experiment import DEFAULT_EXPERIMENT, load_experiment  # noqa: E402
 
@@ -182,18 +183,22 @@ def _markdown(result: dict, figures: list[str]) -> str:
     lower, upper = result["margin_lower"], result["margin_upper"]
     worst = result["worst_case"]
     lines = [f"# Robustness of `{result['experiment']}`", ""]
-    if upper is not None and upper <= 1.0:
+    decided = set_verdict(lower, upper)
+    if decided == "no":
         verdict = (
             f"**Not robustly stable over the declared set**: a destabilizing point lies at "
             f"{_fmt(upper)} of the set."
         )
-    elif lower is not None and lower > 1.0:
+    elif decided == "yes":
         verdict = f"**Robustly stable over the declared set** (certified to {_fmt(lower)} of it)."
     else:
         verdict = (
             "**Undecided**: no destabilizing point was found inside the set, and the mu bound "
             "does not certify the whole set."
         )
+    crossed = bracket_note(lower, upper, result["lft_model"]["max_relative_difference_to_zoh"])
+    if crossed:
+        verdict += f" Note: {crossed}."
     lines += [
         verdict,
         "",

@@ -34,6 +34,7 @@ from hinf_controller.generalized_plant import (  # noqa: E402
     GeneralizedPlant,
     build_generalized_plant,
 )
+from hinf_controller.margins import set_verdict  # noqa: E402
 from hinf_controller.robust_stability import analyze_robustness  # noqa: E402
 from hinf_controller.structured import (  # noqa: E402
     IcovStructure,
@@ -144,9 +145,8 @@ def robustness_margin(config: ControllerConfig, sampled, settings: MarginSetting
 def margin_verdict(lower: float | None, upper: float | None) -> str:
     """What a margin bracket says about the declared set (scale 1).
 
-    Rule: ``robustly stable`` when the certified lower bound exceeds 1; ``not robustly stable``
-    when a destabilizing point was found at a scale of at most 1 (``nominally unstable`` when
-    that scale is 0); ``undecided`` otherwise (the mu bound is conservative).
+    :func:`hinf_controller.margins.set_verdict` in words, and ``nominally unstable`` when the
+    destabilizing point is at scale 0 (the loop with the delay is unstable at the centre).
 
     Examples
     --------
@@ -157,11 +157,10 @@ def margin_verdict(lower: float | None, upper: float | None) -> str:
         return "not computed"
     if upper is not None and upper <= 0.0:
         return "nominally unstable"
-    if upper is not None and upper <= 1.0:
-        return "not robustly stable"
-    if lower > 1.0:
-        return "robustly stable"
-    return "undecided"
+    return _VERDICT_WORDS[set_verdict(lower, upper)]
+
+
+_VERDICT_WORDS = {"yes": "robustly stable", "no": "not robustly stable", "undecided": "undecided"}
 
 
 #: The grid of imposed ratios of the full run.

@@ -6,7 +6,7 @@ For each case (I-IV: ``Wu`` = 1 or ``0.01(s/100+1)/(s/1e6+1)``, ``Wd`` = 1 or
 ICOV structure, checks continuous and discrete (one-sample delay) stability, and runs the
 paper's Table I experiment in process to answer "does the simulation work?": the run ends
 without a trip and the voltage settles within the tolerance after every step. The column
-"robustly stable over the default set" is :func:`hinf_controller.robust_stability.set_verdict`
+"robustly stable over the default set" is :func:`hinf_controller.margins.set_verdict`
 of the sampled loop's margin bracket over the default operating set
 (:func:`hinf_controller.robust_stability.analyze_robustness`, :data:`ROBUSTNESS_SAMPLES` Monte
 Carlo points, seed 0).
@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hinf_controller.design import DesignError, design_controller_guarded
-from hinf_controller.robust_stability import analyze_robustness, set_verdict
+from hinf_controller.margins import set_verdict
+from hinf_controller.robust_stability import analyze_robustness
 from scenario_runner.closed_loop import simulate
 from scenario_runner.experiment import load_experiment
 from scenario_runner.metrics import experiment_metrics
