@@ -710,14 +710,18 @@ def test_killed_scenario_still_gives_a_report_saying_what_died(
     assert not (report_dir / "record.spool").exists()
 
 
-def test_a_study_record_runs_through_the_nodes_with_its_own_controller(ros_env, tmp_path):
+@pytest.mark.parametrize("method", ["continuous", "discrete"])
+def test_a_study_record_runs_through_the_nodes_with_its_own_controller(ros_env, tmp_path, method):
     """The study's ROS validation (`run_through_ros`) hands the controller node the record's
-    gamma search start: the node designs the record's controller (its gamma to the bit) and
-    the run through the three processes equals the in-process run of that controller."""
+    gamma search start (and a discrete point's synthesis domain): the node designs the
+    record's controller (its gamma to the bit) and the run through the three processes equals
+    the in-process run of that controller."""
     from scenario_runner import study
     from scenario_runner.point_cache import PointCache
 
-    points = [study.make_point("wd_pole", v, line="t", simulate_run=False) for v in (1e3, 3147.0)]
+    points = [
+        study.make_point("wd_pole", v, method, line="t", simulate_run=False) for v in (1e3, 3147.0)
+    ]
     records = study.StudyRunner(PointCache(None), workers=0).run_lines({"t": points})["t"]
     record = next(r for r in records if r.get("seed_gamma"))
     recording, experiment, fields = study.run.run_through_ros(record, tmp_path / "ros", 300.0)

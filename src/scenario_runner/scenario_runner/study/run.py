@@ -172,12 +172,13 @@ def run_design(point: dict, seed: float | None):
 
 
 def run_through_ros(record: dict, directory: Path, timeout: float = 900.0):
-    """Run a continuous or classical design's experiment through the three ROS 2 node
-    processes (:func:`scenario_runner.run_experiment.main`); ``(recording, experiment, fields)``.
+    """Run a design's experiment through the three ROS 2 node processes
+    (:func:`scenario_runner.run_experiment.main`); ``(recording, experiment, fields)``.
 
     The experiment file written to ``directory`` carries the point's full controller
-    configuration, with the gamma search started where the record's was (its
-    ``seed_gamma``): the controller node designs the record's controller itself, to the bit.
+    configuration (a discrete-synthesis point's with ``synthesis_domain: discrete``), with the
+    gamma search started where the record's was (its ``seed_gamma``): the controller node
+    designs the record's controller itself, to the bit.
 
     Raises
     ------
@@ -190,11 +191,11 @@ def run_through_ros(record: dict, directory: Path, timeout: float = 900.0):
     from scenario_runner.closed_loop import Recording
     from scenario_runner.experiment import load_experiment, resolve_experiment_path
 
-    if record["method"] == "discrete":
-        raise ValueError("the controller node cannot synthesize in discrete time")
     directory.mkdir(parents=True, exist_ok=True)
     content = yaml.safe_load(resolve_experiment_path(record["experiment"]).read_text())
     recorded = ControllerConfig.from_mapping(record["config"])
+    if record["method"] == "discrete":  # as the sweep designs it (evaluation._discrete_point)
+        recorded = recorded.replace(synthesis_domain="discrete")
     config = seeded_config(recorded, record.get("seed_gamma")).as_dict()
     slug = f"study_{point_key(cache_identity(record))[:12]}"
     content["name"] = slug
@@ -237,9 +238,9 @@ def validate_choice(
 ) -> list[dict]:
     """Run the chosen designs and their neighbours again and record what the runs show.
 
-    With ``ros_directory`` the continuous designs run through the ROS 2 node processes
-    (:func:`run_through_ros`, experiment files and reports in that folder); otherwise, and for
-    the discrete-synthesis designs, in process (:func:`scenario_runner.closed_loop.simulate`).
+    With ``ros_directory`` the designs run through the ROS 2 node processes
+    (:func:`run_through_ros`, experiment files and reports in that folder); otherwise in
+    process (:func:`scenario_runner.closed_loop.simulate`).
     """
     results = []
     runs = []
@@ -270,7 +271,7 @@ def validate_choice(
             }
         )
         try:
-            ros = ros_directory is not None and record["method"] != "discrete"
+            ros = ros_directory is not None
             if ros:
                 recording, experiment, fields = run_through_ros(record, ros_directory)
             else:
