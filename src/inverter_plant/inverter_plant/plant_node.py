@@ -304,9 +304,10 @@ class _Run:
             "foreign_controls": 0,
         }
         self.reported = 0
-        # Lock-step: the bytes of the pending sample's measurement (sent again when no control
-        # came within RESEND_FRACTION of the timeout), how often that was done, the last
-        # sample sent again, and the controls that came again for it (one answer ignored).
+        # While the plant waits for a control (`_waits_for_control`): the bytes of the pending
+        # sample's measurement (sent again when no control came within RESEND_FRACTION of the
+        # timeout), when that was last done, the sample it was done for and how often, and
+        # the run's counts (a second answer to a measurement sent twice is ignored).
         self.pending_bytes = b""
         self.resent_at = self.created
         self.resent_sample = -1
