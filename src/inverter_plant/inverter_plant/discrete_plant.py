@@ -12,7 +12,6 @@ import math
 import numbers
 
 import numpy as np
-import scipy.linalg
 
 from inverter_plant.computation_delay import ComputationDelay
 
@@ -53,6 +52,8 @@ def zoh_discretize(
     >>> float(ad[0, 0]), float(bd[0, 0])
     (1.0, 0.5)
     """
+    import scipy.linalg  # here: a process that only reads plant models loads no scipy
+
     a = np.atleast_2d(np.asarray(a, dtype=float))
     b = np.atleast_2d(np.asarray(b, dtype=float))
     n, m = b.shape

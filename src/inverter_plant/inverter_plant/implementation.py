@@ -21,6 +21,10 @@ if TYPE_CHECKING:
     from inverter_plant.switched import SwitchedPlant
 
 IMPLEMENTATIONS = ("averaged", "switched")
+#: Non-linear loads a plant can carry (``none``: only the linear load of the model;
+#: :mod:`inverter_plant.rectifier_load` models the other). Here, not there: checking a file
+#: then loads no scipy (0.3 s of the command's start-up).
+NONLINEAR_LOADS: tuple[str, ...] = ("none", "iec62040_rectifier")
 
 
 @dataclass(frozen=True)
@@ -83,8 +87,6 @@ class PlantImplementation:
         self._check_nonlinear_load()
 
     def _check_nonlinear_load(self) -> None:
-        from inverter_plant.rectifier_load import NONLINEAR_LOADS
-
         if self.nonlinear_load not in NONLINEAR_LOADS:
             raise ValueError(
                 f"nonlinear_load must be one of {', '.join(NONLINEAR_LOADS)}, "

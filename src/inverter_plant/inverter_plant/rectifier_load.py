@@ -48,7 +48,6 @@ from inverter_plant.pwm import period_jumps
 from inverter_plant.switched import SwitchedPlant
 
 __all__ = [
-    "NONLINEAR_LOADS",
     "RectifierLoad",
     "RectifierCoupling",
     "RectifierLoadedPlant",
@@ -56,9 +55,6 @@ __all__ = [
     "rectifier_current",
     "node_capacitance",
 ]
-
-#: Non-linear loads a plant can carry (``none``: only the linear load of the model).
-NONLINEAR_LOADS: tuple[str, ...] = ("none", "iec62040_rectifier")
 
 #: IEC 62040-3 Annex E: rectified voltage over the rated rms voltage.
 RECTIFIED_VOLTAGE_RATIO = 1.22

@@ -29,6 +29,32 @@ from inverter_plant.protection import ProtectionLimits, TripCheck
 from inverter_plant.sampled_plant import SampledPlant
 
 
+def record_names(model: PlantModel) -> tuple[str, ...]:
+    """Names of a recorded row of `model`: ``sample``, ``time``, the exogenous inputs, the
+    plant's outputs, then ``command_<control>`` for each control input.
+
+    Examples
+    --------
+    >>> from inverter_plant.models import l_filter_plant
+    >>> from inverter_plant.parameters import LFilterParameters
+    >>> record_names(l_filter_plant(LFilterParameters()))
+    ('sample', 'time', 'i_ref', 'v_ac', 'i_err', 'i', 'v_inv', 'command_v_inv')
+    """
+    return (
+        ("sample", "time")
+        + tuple(model.exogenous_inputs)
+        + tuple(model.output_names)
+        + tuple(f"command_{c}" for c in model.control_inputs)
+    )
+
+
+def measurement_columns(model: PlantModel) -> tuple[int, ...]:
+    """Columns of a recorded row (:func:`record_names`) that hold the measurement, in
+    ``model.measurements`` order."""
+    first_output = 2 + len(model.exogenous_inputs)
+    return tuple(first_output + model.output_index(name) for name in model.measurements)
+
+
 class SampleLoop:
     """A plant, its timeline and its protection, advanced one sample at a time.
 
@@ -106,12 +132,7 @@ class SampleLoop:
         self._switches.reverse()  # popped from the end, in sample order
         self._next_switch = self._switches[-1][0] if self._switches else -1
         self.switched_sample = -1
-        self.record_names = (
-            ("sample", "time")
-            + tuple(model.exogenous_inputs)
-            + tuple(model.output_names)
-            + tuple(f"command_{c}" for c in model.control_inputs)
-        )
+        self.record_names = record_names(model)
         self.trip_reason: str | None = None
         self._trip_check = TripCheck(model, limits)
         self._exogenous = timeline.values(0)
@@ -121,9 +142,7 @@ class SampleLoop:
         self._signal_columns = slice(2 + n_w, 2 + n_w + n_y)
         self._control_columns = slice(2 + n_w + n_y, None)
         #: Columns of the row that hold the measurement, in ``model.measurements`` order.
-        self.measurement_columns = tuple(
-            2 + n_w + model.output_index(name) for name in model.measurements
-        )
+        self.measurement_columns = measurement_columns(model)
         measured = [model.output_index(name) for name in model.measurements]
         first = measured[0] if measured else 0
         # A slice when the measured outputs are consecutive (every shipped plant's): an

@@ -91,7 +91,7 @@ from inverter_plant.ros_names import (
     SYNTHESIZE_SERVICE,
     TIMELINE_TOPIC,
 )
-from inverter_plant.sample_loop import SampleLoop
+from inverter_plant.sample_loop import measurement_columns, record_names
 from scenario_runner import report_cache
 from scenario_runner.closed_loop import Recording
 from scenario_runner.experiment import (
@@ -292,20 +292,12 @@ class RecordSpool:
 
 def stream_layout(experiment: Experiment, run_id: str) -> _StreamLayout:
     """Where an experiment's sample-rate values are in its recorded rows."""
-    config = experiment.controller
-    model = config.plant_model()
-    loop = SampleLoop(
-        model,
-        experiment.timeline,
-        experiment.protection,
-        config.computation_delay_samples,
-        step_models=experiment.step_models(),
-    )
+    model = experiment.controller.plant_model()
     return _StreamLayout(
         model.measurements,
-        loop.measurement_columns,
+        measurement_columns(model),
         model.control_inputs,
-        loop.record_names,
+        record_names(model),
         experiment.sample_time,
         run_id,
     )
