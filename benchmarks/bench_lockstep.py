@@ -54,7 +54,7 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
 
     from inverter_plant.cdr_codec import NamedArray
     from inverter_plant.node_runtime import init_ros, make_executor, spin_until
-    from inverter_plant.ros_names import STREAM_QOS
+    from inverter_plant.ros_names import STREAM_QOS, STREAM_READER_QOS
 
     stop = init_ros()
     nodes = []
@@ -86,7 +86,9 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
                 return
             send(k)
 
-        node.create_subscription(JointState, "/bench/pong", on_pong, STREAM_QOS, raw=serialized)
+        node.create_subscription(
+            JointState, "/bench/pong", on_pong, STREAM_READER_QOS, raw=serialized
+        )
 
         def start() -> None:
             if publisher.get_subscription_count() and node.count_publishers("/bench/pong"):
@@ -99,7 +101,7 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
         nodes.append(node)
         echo = node.create_publisher(JointState, "/bench/pong", STREAM_QOS)
         node.create_subscription(
-            JointState, "/bench/ping", echo.publish, STREAM_QOS, raw=serialized
+            JointState, "/bench/ping", echo.publish, STREAM_READER_QOS, raw=serialized
         )
     executor = make_executor("events")
     for node in nodes:

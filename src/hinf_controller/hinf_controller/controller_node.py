@@ -85,6 +85,7 @@ from inverter_plant.ros_names import (
     LATCHED_QOS,
     MEASUREMENT_TOPIC,
     STREAM_QOS,
+    STREAM_READER_QOS,
     SYNTHESIS_TOPIC,
     SYNTHESIZE_SERVICE,
 )
@@ -191,7 +192,7 @@ class ControllerNode(Node):
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
         self._measurement_sub = self.create_subscription(
-            JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_QOS, raw=True
+            JointState, MEASUREMENT_TOPIC, self._on_measurement, STREAM_READER_QOS, raw=True
         )
         # Composed mode (`take_measurements_in_process`): the plant hands each measurement
         # over directly and the control is published only while something else subscribes.

@@ -101,6 +101,7 @@ from inverter_plant.ros_names import (
     RECORD_TOPIC,
     STATE_TOPIC,
     STREAM_QOS,
+    STREAM_READER_QOS,
     TIMELINE_TOPIC,
 )
 from inverter_plant.sample_loop import SampleLoop
@@ -371,7 +372,7 @@ class PlantNode(Node):
             DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
         )
         self._control_sub = self.create_subscription(
-            JointState, CONTROL_TOPIC, self._on_control, STREAM_QOS, raw=True
+            JointState, CONTROL_TOPIC, self._on_control, STREAM_READER_QOS, raw=True
         )
         self.create_subscription(String, TIMELINE_TOPIC, self._on_timeline, LATCHED_QOS)
 

@@ -22,11 +22,26 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 SYNTHESIS_TOPIC = "/hinf_controller/synthesis"
 SYNTHESIZE_SERVICE = "/hinf_controller/synthesize"
 
-#: Measurement and control: one message in flight per sample in lock-step.
+#: Measurement, control and state publishers: one message in flight per sample in lock-step.
+#: RELIABLE, so that any subscriber matches (a reliable one too: ``ros2 topic echo``, a
+#: user's node with rclpy's defaults).
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: The nodes' own subscriptions to the measurement and the control: BEST_EFFORT. A reliable
+#: writer keeps no acknowledgement state for a best-effort reader (no heartbeats, no NACK
+#: suppression per message on Fast DDS's event thread): a serialized ping-pong of two
+#: processes on one CPU ran 36 % more round trips per second with these readers
+#: (``benchmarks/bench_lockstep.py``). What a loss would cost is repaired by the protocol: a
+#: plant that waits for a control sends its measurement again (docs/protocol.md, "A lost
+#: message"), and the controller answers a repeat with the control it sent.
+STREAM_READER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
 #: Record blocks: KEEP_ALL, so that a recorder that falls behind slows the plant down instead of
