@@ -18,7 +18,7 @@ matplotlib.use("Agg")  # files only: no display on CI or over ssh
 
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.ticker import NullLocator  # noqa: E402
+from matplotlib.ticker import FuncFormatter, NullLocator  # noqa: E402
 
 from scenario_runner.closed_loop import Recording  # noqa: E402
 from scenario_runner.experiment import Experiment  # noqa: E402
@@ -60,12 +60,42 @@ def _minor_log_grid(axis) -> None:
     axis.add_collection(collection, autolim=False)
 
 
+_SUPERSCRIPTS = str.maketrans(
+    "-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079"
+)
+
+
+def power_of_ten_label(value: float, position=None) -> str:
+    """A log axis's tick label as plain text: ``10`` and a superscript exponent at a power of
+    ten, the value otherwise.
+
+    Matplotlib's log labels are mathtext (``$\\mathdefault{10^{3}}$``): parsing them took
+    0.2-0.3 s of the CPU of a report's design figures. These are the same labels in
+    Unicode superscripts, which the default font has.
+
+    Examples
+    --------
+    >>> power_of_ten_label(1000.0), power_of_ten_label(0.01), power_of_ten_label(2e3)
+    ('10³', '10⁻²', '2000')
+    """
+    if not value > 0:
+        return ""
+    exponent = round(math.log10(value))
+    if math.isclose(value, 10.0**exponent, rel_tol=1e-9):
+        return "10" + str(exponent).translate(_SUPERSCRIPTS)
+    return f"{value:g}"
+
+
 def save_figure(figure, path: Path):
-    """Lay `figure` out with :data:`MARGINS_IN` (the minor grid of its log axes drawn),
-    write it to `path` at 110 dpi and close it; returns it."""
+    """Lay `figure` out with :data:`MARGINS_IN` (the minor grid of its log axes drawn, their
+    labels as :func:`power_of_ten_label`), write it to `path` at 110 dpi and close it;
+    returns it."""
     for axis in figure.axes:
         if axis.get_xscale() == "log":
             _minor_log_grid(axis)
+            axis.xaxis.set_major_formatter(FuncFormatter(power_of_ten_label))
+        if axis.get_yscale() == "log":
+            axis.yaxis.set_major_formatter(FuncFormatter(power_of_ten_label))
     width, height = figure.get_size_inches()
     axes = figure.axes
     rows = axes[0].get_subplotspec().get_gridspec().nrows if axes else 1
