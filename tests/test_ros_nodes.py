@@ -631,6 +631,40 @@ def trigger(harness, timeout=90.0):
     return response.success, json.loads(response.message)
 
 
+def test_the_nodes_read_the_sample_topics_best_effort_and_write_them_reliable(isolated_context):
+    # The writers' RELIABLE lets any reader match (the harness's readers here are RELIABLE
+    # and receive); the nodes' own readers are BEST_EFFORT (ros_names.STREAM_READER_QOS).
+    from rclpy.qos import ReliabilityPolicy
+
+    from inverter_plant.plant_node import PlantNode
+
+    controller, harness = controller_harness(isolated_context, "events")
+    plant = PlantNode(context=isolated_context)
+    harness.executor.add_node(plant)
+    try:
+        ours = {"inverter_plant", "hinf_controller"}
+        for topic, writer, reader in (
+            (MEASUREMENT_TOPIC, "inverter_plant", "hinf_controller"),
+            (CONTROL_TOPIC, "hinf_controller", "inverter_plant"),
+        ):
+            writers = {
+                info.node_name: info.qos_profile.reliability
+                for info in harness.node.get_publishers_info_by_topic(topic)
+                if info.node_name in ours
+            }
+            readers = {
+                info.node_name: info.qos_profile.reliability
+                for info in harness.node.get_subscriptions_info_by_topic(topic)
+                if info.node_name in ours
+            }
+            assert writers == {writer: ReliabilityPolicy.RELIABLE}, topic
+            assert readers == {reader: ReliabilityPolicy.BEST_EFFORT}, topic
+    finally:
+        harness.executor.remove_node(plant)
+        plant.destroy_node()
+        harness.close()
+
+
 def test_controller_refuses_invalid_parameters_with_the_reason(isolated_context):
     node, harness = controller_harness(isolated_context, "events")
     try:
