@@ -14,7 +14,10 @@ of the stack is compared with the floors measured next to it):
 3. bare rclpy ping-pongs of a 4-value JointState, EventsExecutor: between two processes (on
    one CPU, as the stack's plant and controller, and placed by the scheduler) and between two
    nodes in one process, each with message objects (``publish(msg)``, callbacks get
-   messages) and serialized (``publish(bytes)``, ``raw=True``, as the stack does).
+   messages) and serialized (``publish(bytes)``, ``raw=True``, as the stack does). The
+   readers are best-effort, as the stack's: a ping left without an answer for
+   :data:`RESEND_AFTER` s is sent again (as the stack's plant sends a measurement again),
+   and the line says how many were.
 
 The stack's figure is the scenario's ``samples_per_second``: rows per wall second between the
 first and the last row of the run (the plant's clock). Usage::
@@ -41,6 +44,8 @@ from scenario_runner.report_cache import CACHE_ENV
 from scenario_runner.run_experiment import claim_domain_id, cpu_placement
 
 REPO = Path(__file__).resolve().parents[1]
+#: Seconds without an answer after which the ping-pong sends its ping again.
+RESEND_AFTER = 0.1
 
 
 def _pingpong(role: str, rounds: int, serialized: bool) -> None:
@@ -66,9 +71,12 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
         nodes.append(node)
         publisher = node.create_publisher(JointState, "/bench/ping", STREAM_QOS)
         message = JointState(name=["sample", "a", "b", "c"])
-        state = {"t0": 0.0}
+        # The readers are best-effort, as the stack's: a lost ping or pong is sent again after
+        # RESEND_AFTER s without progress (the stack's plant does the same), and counted.
+        state = {"t0": 0.0, "sent": -1, "answered": -1, "seen": -1, "resent": 0}
 
         def send(k: int) -> None:
+            state["sent"] = k
             if serialized:
                 publisher.publish(codec.encode(k, values, k, 5e-5))
             else:
@@ -76,12 +84,17 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
                 publisher.publish(message)
 
         def on_pong(reply) -> None:
-            k = int((codec.decode(reply) if serialized else reply.position)[0]) + 1
+            answered = int((codec.decode(reply) if serialized else reply.position)[0])
+            if answered != state["sent"] or done["flag"]:
+                return  # the echo of a ping sent again: its round trip is already counted
+            state["answered"] = answered
+            k = answered + 1
             if k == 1:
                 state["t0"] = time.perf_counter()
             if k > rounds:
                 elapsed = time.perf_counter() - state["t0"]
-                print(json.dumps({"round_trips_per_second": rounds / elapsed}), flush=True)
+                figures = {"round_trips_per_second": rounds / elapsed, "resent": state["resent"]}
+                print(json.dumps(figures), flush=True)
                 done["flag"] = True
                 return
             send(k)
@@ -90,12 +103,16 @@ def _pingpong(role: str, rounds: int, serialized: bool) -> None:
             JointState, "/bench/pong", on_pong, STREAM_READER_QOS, raw=serialized
         )
 
-        def start() -> None:
-            if publisher.get_subscription_count() and node.count_publishers("/bench/pong"):
-                timer.cancel()
-                send(0)
+        def tick() -> None:
+            if state["sent"] < 0:
+                if publisher.get_subscription_count() and node.count_publishers("/bench/pong"):
+                    send(0)
+            elif state["answered"] < state["sent"] and state["seen"] == state["sent"]:
+                state["resent"] += 1
+                send(state["sent"])
+            state["seen"] = state["sent"]
 
-        timer = node.create_timer(0.1, start)
+        node.create_timer(RESEND_AFTER, tick)
     if role in ("pong", "both"):
         node = Node("bench_pong")
         nodes.append(node)
@@ -141,7 +158,10 @@ def _observe() -> None:
     rclpy.try_shutdown()
 
 
-def bench_pingpong(env: dict, rounds: int, serialized: bool, composed: bool, pin: bool) -> float:
+def bench_pingpong(
+    env: dict, rounds: int, serialized: bool, composed: bool, pin: bool
+) -> tuple[float, int]:
+    """``(round trips per second, pings sent again)`` of one ping-pong."""
     command = [sys.executable, __file__, "--rounds", str(rounds), "--pingpong-role"]
     if serialized:
         command = [*command[:-1], "--serialized", command[-1]]
@@ -171,7 +191,8 @@ def bench_pingpong(env: dict, rounds: int, serialized: bool, composed: bool, pin
                 pong.wait(5)
     for line in ping.stdout.splitlines():
         if line.startswith("{"):
-            return json.loads(line)["round_trips_per_second"]
+            figures = json.loads(line)
+            return figures["round_trips_per_second"], figures["resent"]
     raise RuntimeError(f"ping-pong failed: {ping.stdout}\n{ping.stderr}")
 
 
@@ -334,9 +355,10 @@ def main() -> int:
         results.setdefault("in-process simulate", []).append(rate)
         print(f"  {'in-process simulate':38s} {rate:10.0f} samples/s")
         for label, serialized, composed, pin in floors:
-            rate = bench_pingpong(env, args.rounds, serialized, composed, pin)
+            rate, resent = bench_pingpong(env, args.rounds, serialized, composed, pin)
             results.setdefault(label, []).append(rate)
-            print(f"  {label:38s} {rate:10.0f} round trips/s")
+            again = f" ({resent} pings lost and sent again)" if resent else ""
+            print(f"  {label:38s} {rate:10.0f} round trips/s{again}")
         for label, options, executor in stacks:
             run_env = {**env, "INVERTER_EXECUTOR": executor}
             observed = "observed" in label
