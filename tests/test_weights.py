@@ -1,6 +1,7 @@
 """Tests for hinf_controller.weights: parsing and validation of H-infinity weighting functions."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -234,6 +235,22 @@ def test_rejects_imaginary_axis_poles_with_advice(spec, pole):
 )
 def test_rejects_non_finite_coefficients(spec):
     assert "not finite" in rejection(spec)
+
+
+@pytest.mark.parametrize(
+    "spec, reason",
+    [
+        ("1e300/(1e-300*s+1)", "numerator coefficient inf is not finite"),
+        ("(1e200*s+1)^2/(1e200*s+1)^2", "numerator coefficient nan is not finite"),
+        ({"num": [1e300], "den": [1e-300, 1.0]}, "coefficients overflow"),
+    ],
+)
+def test_rejects_coefficients_that_overflow_without_a_numpy_warning(spec, reason):
+    """Scaling the denominator monic overflows: the WeightError says so, and numpy does not
+    warn first (under ``-W error`` its RuntimeWarning came instead of the WeightError)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert reason in rejection(spec)
 
 
 def test_rejects_non_finite_constant():

@@ -274,7 +274,8 @@ def _validated_coefficients(
         raise WeightError(
             f"weight '{name}': order {len(den) - 1} exceeds the maximum of {MAX_ORDER}"
         )
-    num, den = num / den[0], den / den[0]
+    with np.errstate(over="ignore", invalid="ignore"):  # the error raised next, not a warning
+        num, den = num / den[0], den / den[0]
     if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
         raise WeightError(f"weight '{name}': coefficients overflow when the denominator is scaled")
     _check_stable(name, den)
@@ -605,7 +606,9 @@ def _normalized(num: np.ndarray, den: np.ndarray) -> _Rational:
     equal denominators are recognised in :func:`_add`.
     """
     num, den = _trim(num), _trim(den)
-    return num / den[0], den / den[0]
+    # A coefficient that overflows becomes inf or nan: _validated_coefficients names it.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return num / den[0], den / den[0]
 
 
 def _add(a: _Rational, b: _Rational, sign: float) -> _Rational:
