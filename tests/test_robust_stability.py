@@ -2,6 +2,7 @@
 LFT against the direct computations, and the paper's designs over the default operating set."""
 
 import math
+import warnings
 
 import control as ct
 import numpy as np
@@ -202,6 +203,18 @@ def test_full_block_bound_is_valid_for_repeated_scalars():
         S = unpack_scalings(packed, index, with_g=False)[0]
         assert np.all(S[np.ix_([0, 1], [2, 3, 4])] == 0)  # block-diagonal: commutes with Delta
         assert np.linalg.norm(S @ M @ np.linalg.inv(S), 2) == pytest.approx(bound, rel=1e-9)
+
+
+def test_an_unstable_nominal_loop_is_its_own_worst_case():
+    # Delay 1, gain 20: the nominal pole pair is outside the unit circle (radius 1.41).
+    loop = _l_filter_loop(20.0, 1, inverter_inductance_tolerance=0.2)
+    assert loop.spectral_radius(np.zeros(1), 1) > 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # it divided 0 by 0 before: a RuntimeWarning
+        worst = worst_case_search(loop, 1)
+    assert worst.unstable and worst.scale == 0.0 and worst.spectral_radius > 1.0
+    assert worst.evaluations == 1  # not a bisection of a ray towards 0
+    assert worst.searched_to == pytest.approx(loop.physical_limit() * 0.999)
 
 
 def test_first_order_loop_with_one_uncertain_gain():

@@ -739,7 +739,8 @@ def worst_case_search(
 
     The rays from the centre through every vertex of the box and through the `n_rays` worst
     starting points (the centre, vertices and axis points at scale 1, and `samples`) are
-    scanned (40 steps to the largest scale) and their first unstable step bisected; from the
+    scanned (40 steps to the largest scale) and their first unstable step bisected (an
+    unstable nominal loop is returned at scale 0 at once); from the
     smallest crossing found, a bisection on the scale with a local maximization of the
     spectral radius in each box looks for a smaller one. Each evaluation is one eigenvalue
     problem of the sampled loop.
@@ -777,6 +778,10 @@ def worst_case_search(
     if n == 0:
         value = radius(np.zeros(0))
         return _finish(loop, delay, np.zeros(0), value >= 1.0, 0.0, count)
+    if radius(np.zeros(n)) >= 1.0:
+        # The nominal loop is unstable: scale 0 is the smallest there is (bisecting a ray
+        # towards it took about 1000 evaluations, then the scale bisection divided 0 by 0).
+        return _finish(loop, delay, np.zeros(n), True, limit, count)
     starts = _box_points(n, 1.0)
     if samples is not None and len(samples):
         starts = np.vstack([starts, samples])
