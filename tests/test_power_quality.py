@@ -47,6 +47,32 @@ def test_switched_ripple_shows_in_the_switching_bands_not_in_the_averaged_run(lc
     assert s.thd_switching > 1e-4
 
 
+def test_a_paper_formulation_run_has_its_averaged_thd_and_says_why_no_switched_one(tmp_path):
+    """The switched model needs the physical formulation: the classical ICOV experiment (paper
+    formulation) gets the THD of its own averaged run, and a note instead of the switched
+    repeat (which raised before, and left the report with no THD at all)."""
+    from scenario_runner.experiment import load_experiment
+    from scenario_runner.outcome import FINISHED, RunOutcome
+    from scenario_runner.power_quality import switched_model_reason, thd_if_applicable
+    from scenario_runner.report import prepare_report
+
+    experiment = load_experiment("grid_forming_classical_icov")
+    assert experiment.controller.formulation == "paper"
+    reason = switched_model_reason(experiment)
+    assert "physical formulation" in reason
+    assert switched_model_reason(load_experiment("grid_forming_case_iv")) == ""
+    prepared = prepare_report(experiment, tmp_path)  # no repeat to prepare: averaged is its own
+    assert prepared.thd_ahead == {} and prepared.figures
+    recording = simulate(experiment, design_controller(experiment.controller))
+    thd, why = thd_if_applicable(
+        experiment, recording, RunOutcome(FINISHED, ""), None, prepared.thd_ahead
+    )
+    assert why == ""
+    assert thd["switched"] is None and thd["sources"]["switched"] == "not run"
+    assert reason in thd["notes"] and thd["switched_saturated_samples"] is None
+    assert thd["averaged"]["v"]["fundamental"] == pytest.approx(180.0, rel=0.01)
+
+
 def test_thd_refuses_dc_runs():
     from scenario_runner.experiment import load_experiment
 

@@ -222,6 +222,22 @@ COLUMNS = (
 )
 
 
+def switched_model_reason(experiment: Experiment) -> str:
+    """Why the switched model cannot run `experiment`, or "" when it can.
+
+    The bridge holds ``v_inv`` over each PWM pulse; in the paper formulation the control
+    input is ``u = v_inv - v``, which moves with the capacitor voltage within the period, so
+    it has no duty (:class:`inverter_plant.switched.SwitchedPlant` refuses it).
+    """
+    formulation = experiment.controller.formulation
+    if formulation == "physical":
+        return ""
+    return (
+        f"no switched run: the switched model needs the physical formulation, and this plant "
+        f"is in the {formulation!r} one (its control input u = v_inv - v has no PWM duty)"
+    )
+
+
 def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=None) -> dict:
     """THD of the output (and main current) on the averaged and the switched model.
 
@@ -262,6 +278,9 @@ def thd_comparison(experiment: Experiment, recording: Recording, design, ahead=N
     for implementation in order or ("averaged", "switched"):
         if implementation == own and has_waveform:
             entry = _thd_of_run(experiment, recording, "the recorded run", implementation)
+        elif implementation == "switched" and switched_model_reason(experiment):
+            reason = switched_model_reason(experiment)
+            entry = {"figures": None, "source": "not run", "saturated": None, "notes": [reason]}
         elif ahead is not None and implementation in ahead:
             entry = ahead[implementation]
         elif design is None:
@@ -345,7 +364,7 @@ def thd_if_applicable(
             f"no THD: the run simulates {simulated:g} s, more than the {THD_MAX_SIMULATED_S:g} s "
             "an in-process repeat on the other implementation is allowed"
         )
-    if design is None and not ahead:
+    if design is None and ahead is None:  # prepared: a repeat it lacks is named below
         return None, "no THD: no design to repeat the run with"
     try:
         return thd_comparison(experiment, recording, design, ahead), ""

@@ -213,7 +213,11 @@ def share_design(experiment: Experiment) -> str:
 
 def _prepare(experiment: Experiment, folder: Path) -> PreparedReport:
     from hinf_controller.design import DesignError
-    from scenario_runner.power_quality import THD_MAX_SIMULATED_S, simulated_thd
+    from scenario_runner.power_quality import (
+        THD_MAX_SIMULATED_S,
+        simulated_thd,
+        switched_model_reason,
+    )
 
     prepared = PreparedReport()
     at = time.monotonic()
@@ -232,7 +236,8 @@ def _prepare(experiment: Experiment, folder: Path) -> PreparedReport:
     if experiment.frequency_hz > 0 and simulated <= THD_MAX_SIMULATED_S:
         at = time.monotonic()
         own = experiment.implementation.implementation
-        for implementation in ("averaged", "switched"):
+        repeated = ["averaged"] if switched_model_reason(experiment) else ["averaged", "switched"]
+        for implementation in repeated:
             if implementation != own or own == "switched":
                 prepared.thd_ahead[implementation] = simulated_thd(
                     experiment, design, implementation

@@ -348,9 +348,11 @@ def _thd_table(thd: dict) -> list[str]:
     lines += [
         "",
         "Runs: " + ", ".join(f"{k}: {v}" for k, v in sources.items()) + ".",
-        f"Switched bridge saturated on {thd.get('switched_saturated_samples') or 0} samples.",
-        "",
     ]
+    saturated = thd.get("switched_saturated_samples")
+    if saturated is not None:  # None: no switched run
+        lines.append(f"Switched bridge saturated on {saturated} samples.")
+    lines.append("")
     lines += [f"- {note}" for note in thd.get("notes") or []]
     if thd.get("compliance"):  # a non-linear load: the output voltage against the limits
         from scenario_runner.power_quality import compliance_lines
