@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import pickle
+import time
 
 import pytest
 
@@ -183,3 +184,26 @@ def test_a_second_preparation_of_the_same_experiment_is_read_from_the_cache(tmp_
         synthesis_timeout=experiment.controller.synthesis_timeout + 1
     )
     assert prepared_key(other) != prepared_key(experiment)
+
+
+def test_a_preparation_that_fails_in_its_child_leaves_the_reason_for_the_report(
+    tmp_path, monkeypatch
+):
+    """The scenario's report child runs out of time: no preparation (the report makes its
+    figures itself), and the reason is kept for the report (it was dropped before)."""
+    from scenario_runner.scenario_node import _ReportAhead
+
+    monkeypatch.setenv("INVERTER_REPORT_CACHE", "none")
+    experiment = load_experiment("dc_l_filter_pi")
+    ahead = _ReportAhead(experiment, str(tmp_path), timeout=0.01, numerics=False)
+    try:
+        assert ahead.result() is None
+        assert ahead.failures() == ["the report's child did not finish within 0.01 s"]
+        # Its call then fails on its own time limit, and says so too.
+        for _ in range(300):
+            if len(ahead.failures()) > 1:
+                break
+            time.sleep(0.1)
+        assert "prepare_report failed in its child process" in ahead.failures()[1]
+    finally:
+        ahead.close()

@@ -486,10 +486,18 @@ class _ReportAhead:
     def result(self) -> PreparedReport | None:
         """What was prepared, or None (the report then makes it all itself)."""
         self._thread.join(self._timeout)
-        prepared = None if self._thread.is_alive() else self._prepared
+        if self._thread.is_alive():
+            self._notes.append(f"the report's child did not finish within {self._timeout:g} s")
+            return None
+        prepared = self._prepared
         if prepared is not None:
             prepared.notes += self._notes
         return prepared
+
+    def failures(self) -> list[str]:
+        """Why the child's calls failed (the report's notes; :meth:`result` puts them in the
+        preparation it returns, and a report made without one has them from here)."""
+        return list(self._notes)
 
     def confine(self, cpus: set[int]) -> None:
         """The run starts: the child runs on `cpus` only."""
@@ -730,6 +738,9 @@ class ScenarioNode(Node):
                 ahead.close()
         if mcap is not None:
             add_note(self.report_path, mcap)
+        if ahead is not None and prepared is None:  # made here: say why the child did not
+            for failure in ahead.failures():
+                add_note(self.report_path, f"{failure}; the report made its figures here")
         design_cache = (outcome.design or {}).get("design_cache")
         if design_cache:  # where the controller's design came from (its cache, or made now)
             add_note(self.report_path, f"controller: {design_cache}")
