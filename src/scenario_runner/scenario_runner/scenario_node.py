@@ -738,7 +738,8 @@ class ScenarioNode(Node):
                 ahead.close()
         if mcap is not None:
             add_note(self.report_path, mcap)
-        if ahead is not None and prepared is None:  # made here: say why the child did not
+        if ahead is not None and outcome.design is not None and prepared is None:
+            # Made here: say why the child did not.
             for failure in ahead.failures():
                 add_note(self.report_path, f"{failure}; the report made its figures here")
         design_cache = (outcome.design or {}).get("design_cache")
