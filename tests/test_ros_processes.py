@@ -331,7 +331,8 @@ def test_composed_and_run_experiment_equal_the_simulation(processes, tmp_path):
         assert wall["samples_per_second_median_period"] >= 0.9 * wall["samples_per_second"]
         if mode == "processes" and len(os.sched_getaffinity(0)) > 1:  # the ring on one CPU
             (note,) = [n for n in metrics.get("notes", []) if "ran on CPU" in n]
-            assert f"CPU {max(os.sched_getaffinity(0))}, the scenario" in note, note
+            # The launcher read the policy back from the plant's and the controller's pids.
+            assert f"CPU {max(os.sched_getaffinity(0))} at SCHED_BATCH, the scenario" in note, note
     assert np.array_equal(results["composed"].data, results["processes"].data)
 
 
@@ -392,6 +393,35 @@ def test_cpu_placement_puts_the_ring_on_one_cpu():
         return
     assert placement["inverter_plant"] == placement["hinf_controller"] == {max(cpus)}
     assert placement["scenario_runner"] == cpus - {max(cpus)}
+
+
+def test_place_process_gives_the_child_and_its_threads_the_cpu_and_sched_batch():
+    import functools
+    import subprocess
+
+    from scenario_runner.run_experiment import place_process
+
+    cpu = max(os.sched_getaffinity(0))
+    # What the child's main thread and a thread it starts later run with.
+    script = (
+        "import os, threading, json\n"
+        "seen = {}\n"
+        "def look(): seen['thread'] = [os.sched_getscheduler(0), sorted(os.sched_getaffinity(0))]\n"
+        "t = threading.Thread(target=look); t.start(); t.join()\n"
+        "seen['main'] = [os.sched_getscheduler(0), sorted(os.sched_getaffinity(0))]\n"
+        "print(json.dumps(seen))\n"
+    )
+    for batch, policy in ((True, os.SCHED_BATCH), (False, os.SCHED_OTHER)):
+        out = subprocess.run(
+            [sys.executable, "-c", script],
+            preexec_fn=functools.partial(place_process, {cpu}, batch=batch),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=True,
+        )
+        seen = json.loads(out.stdout)
+        assert seen == {"main": [policy, [cpu]], "thread": [policy, [cpu]]}, seen
 
 
 def test_the_node_processes_get_the_shipped_dds_profile_and_fast_dds_reads_it(ros_env, tmp_path):

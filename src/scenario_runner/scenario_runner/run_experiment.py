@@ -36,7 +36,11 @@ On a machine with two or more CPUs the plant and the controller share one CPU an
 gets the others (``--no-pin``: the scheduler places them). In lock-step the two never compute
 at the same time, and a hand-over on one CPU saves the cross-CPU wake-up: measured here, it
 doubles the samples per second (benchmarks/bench_lockstep.py); the results are the same bit
-for bit. A synthesis that runs during a run shares that CPU too. With ``--composed``
+for bit. The two run at ``SCHED_BATCH`` there (:func:`place_process`): a thread that wakes the
+other's (a published sample) is not preempted by it before it blocks, so a hand-over switches
+threads once instead of back and forth (measured in alternated warm runs: the run 5-10 %
+shorter, also with a busy process on that CPU). A synthesis that runs during a run shares
+that CPU too. With ``--composed``
 the same three node classes run in this one process under one executor, on the same topics,
 with the same results. The scenario node prints where the report is.
 
@@ -250,6 +254,26 @@ def stop_processes(processes, grace=STOP_GRACE) -> list[int | None]:
     return [process.wait(5.0) for process in processes]
 
 
+#: The nodes that run at ``SCHED_BATCH`` when placed (:func:`place_process`): the lock-step's.
+BATCH_NODES = ("inverter_plant", "hinf_controller")
+
+
+def place_process(cpus: set[int], batch: bool = False) -> None:
+    """Put the calling process on `cpus` and, if `batch`, at ``SCHED_BATCH`` (a ``preexec_fn``:
+    every thread the program makes inherits both).
+
+    ``SCHED_BATCH`` is a fair policy as ``SCHED_OTHER`` (same nice value, same share of the
+    CPU) whose threads do not preempt the running one when they wake; no privilege is needed.
+    A system that refuses it (e.g. a seccomp filter) leaves the default policy.
+    """
+    os.sched_setaffinity(0, cpus)
+    if batch:
+        try:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except OSError:
+            pass
+
+
 def cpu_placement(pin: bool = True) -> dict[str, set[int]] | None:
     """CPUs of the node processes: the plant and the controller on one, the scenario on the rest.
 
@@ -277,15 +301,17 @@ def run_processes(
 ) -> int:
     """The three nodes as separate processes; returns the exit code (see the module).
 
-    `placement` (see `cpu_placement`) sets each process's CPUs before it starts, so that every
-    thread it creates inherits them. `loaded` (the validated experiment) lets a report be
-    written from the scenario's spool if the scenario process dies. `command_started` is the
-    command's start (:func:`scenario_overrides`).
+    `placement` (see `cpu_placement`) sets each process's CPUs (and the policy of
+    `BATCH_NODES`) before it starts, so that every thread it creates inherits them. `loaded`
+    (the validated experiment) lets a report be written from the scenario's spool if the
+    scenario process dies. `command_started` is the command's start
+    (:func:`scenario_overrides`).
     """
     processes: dict[str, subprocess.Popen] = {}
     started: dict[str, float] = {}
     dead: list[str] = []
     reported: set[str] = set()
+    batch: list[bool] = []  # whether each of BATCH_NODES got the policy
     try:
         for name, module, params in NODES:
             overrides = None
@@ -294,11 +320,15 @@ def run_processes(
             elif name == "hinf_controller":
                 overrides = {k: json.dumps(v) for k, v in CONTROLLER_OVERRIDES.items()}
             cpus = (placement or {}).get(name)
-            pin = None if cpus is None else functools.partial(os.sched_setaffinity, 0, cpus)
+            pin = None
+            if cpus is not None:
+                pin = functools.partial(place_process, cpus, batch=name in BATCH_NODES)
             processes[name] = subprocess.Popen(
                 node_command(module, params_dir / params, overrides), env=env, preexec_fn=pin
             )
             started[name] = time.monotonic()
+            if pin is not None and name in BATCH_NODES:
+                batch.append(_scheduler(processes[name].pid) == getattr(os, "SCHED_BATCH", -1))
             print(f"run_experiment: {name} pid {processes[name].pid}", file=sys.stderr)
         scenario = processes["scenario_runner"]
         deadline = time.monotonic() + timeout + START_MARGIN
@@ -359,7 +389,7 @@ def run_processes(
             if interrupted:
                 add_note(report_dir, f"run_experiment stopped the scenario: {interrupted}")
             if placement:
-                add_note(report_dir, _placement_note(placement))
+                add_note(report_dir, _placement_note(placement, bool(batch) and all(batch)))
         return 4 if interrupted and code in (0, 3) else code
     except KeyboardInterrupt:
         scenario = processes.get("scenario_runner")
@@ -391,13 +421,23 @@ def _report_from_spool(report_dir: str, experiment: Experiment | None, death: st
     return True
 
 
-def _placement_note(placement: dict[str, set[int]]) -> str:
+def _scheduler(pid: int) -> int | None:
+    """The scheduling policy of process `pid`'s main thread; None if it cannot be read."""
+    try:
+        return os.sched_getscheduler(pid)
+    except OSError:
+        return None
+
+
+def _placement_note(placement: dict[str, set[int]], batch: bool) -> str:
     def cpus(name: str) -> str:
         return ", ".join(str(c) for c in sorted(placement[name]))
 
+    policy = "SCHED_BATCH" if batch else "the default policy (SCHED_BATCH was refused)"
     return (
-        f"the plant and the controller ran on CPU {cpus('inverter_plant')}, the scenario on "
-        f"CPU {cpus('scenario_runner')} (run_experiment --no-pin lets the scheduler place them)"
+        f"the plant and the controller ran on CPU {cpus('inverter_plant')} at {policy}, the "
+        f"scenario on CPU {cpus('scenario_runner')} (run_experiment --no-pin lets the scheduler "
+        "place them)"
     )
 
 
