@@ -12,8 +12,8 @@ of the stack is compared with the floors measured next to it):
    subscribes to ``/inverter/measurement`` and ``/inverter/control`` (which composed mode
    then publishes, every sample), and counts what it receives;
 3. bare rclpy ping-pongs of a 4-value JointState, EventsExecutor: between two processes (on
-   one CPU, as the stack's plant and controller, and placed by the scheduler) and between two
-   nodes in one process, each with message objects (``publish(msg)``, callbacks get
+   one CPU at SCHED_BATCH, as the stack's plant and controller, and placed by the scheduler)
+   and between two nodes in one process, each with message objects (``publish(msg)``, callbacks get
    messages) and serialized (``publish(bytes)``, ``raw=True``, as the stack does). The
    readers are best-effort, as the stack's: a ping left without an answer for
    :data:`RESEND_AFTER` s is sent again (as the stack's plant sends a measurement again),
@@ -41,7 +41,7 @@ import time
 from pathlib import Path
 
 from scenario_runner.report_cache import CACHE_ENV
-from scenario_runner.run_experiment import claim_domain_id, cpu_placement
+from scenario_runner.run_experiment import claim_domain_id, cpu_placement, place_process
 
 REPO = Path(__file__).resolve().parents[1]
 #: Seconds without an answer after which the ping-pong sends its ping again.
@@ -165,10 +165,11 @@ def bench_pingpong(
     command = [sys.executable, __file__, "--rounds", str(rounds), "--pingpong-role"]
     if serialized:
         command = [*command[:-1], "--serialized", command[-1]]
-    # Pinned: both processes on the CPU run_experiment gives the plant and the controller.
+    # Pinned: both processes on the CPU run_experiment gives the plant and the controller,
+    # at their scheduling policy.
     placement = cpu_placement(pin)
     cpus = placement["inverter_plant"] if placement else None
-    preexec = None if cpus is None else functools.partial(os.sched_setaffinity, 0, cpus)
+    preexec = None if cpus is None else functools.partial(place_process, cpus, batch=True)
     pong = None
     if not composed:
         pong = subprocess.Popen([*command, "pong"], env=env, preexec_fn=preexec)
