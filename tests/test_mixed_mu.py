@@ -203,17 +203,16 @@ def test_scaled_top_eigenvalue_gradient_matches_finite_differences():
     rng = np.random.default_rng(2)
     index = np.array([0, 0, 1])
     M = rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3))
-    for with_g in (False, True):
-        S = np.eye(3) + 0.2 * rng.normal(size=(3, 3))
-        G = 0.2 * (rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3)))
-        p = mixed_mu.pack_scalings(S.astype(complex), G + G.conj().T if with_g else None, index)
-        direction = rng.normal(size=p.size)
-        for temperature in (0.0, 0.05):
-            _, gradient, _ = mixed_mu.scaled_top_eigenvalue(M, p, index, temperature, with_g)
-            h = 1e-6
-            up = mixed_mu.scaled_top_eigenvalue(M, p + h * direction, index, temperature, with_g)
-            down = mixed_mu.scaled_top_eigenvalue(M, p - h * direction, index, temperature, with_g)
-            assert (up[0] - down[0]) / (2 * h) == pytest.approx(gradient @ direction, rel=1e-5)
+    S = np.eye(3) + 0.2 * rng.normal(size=(3, 3))
+    G = 0.2 * (rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3)))
+    p = mixed_mu.pack_scalings(S.astype(complex), G + G.conj().T, index)
+    direction = rng.normal(size=p.size)
+    for temperature in (0.0, 0.05):
+        _, gradient, _ = mixed_mu.scaled_top_eigenvalue(M, p, index, temperature)
+        h = 1e-6
+        up = mixed_mu.scaled_top_eigenvalue(M, p + h * direction, index, temperature)
+        down = mixed_mu.scaled_top_eigenvalue(M, p - h * direction, index, temperature)
+        assert (up[0] - down[0]) / (2 * h) == pytest.approx(gradient @ direction, rel=1e-5)
 
 
 def test_pack_and_unpack_keep_each_parameter_s_block_for_interleaved_rows():

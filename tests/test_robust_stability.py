@@ -17,10 +17,17 @@ from hinf_controller.lft import (
     radau_sampled_plant,
     radau_zoh_residual,
 )
-from hinf_controller.mixed_mu import real_mu_upper_bound, unpack_scalings
+from hinf_controller.mixed_mu import (
+    pack_scalings,
+    real_mu_upper_bound,
+    scaled_top_eigenvalue,
+    unpack_scalings,
+)
 from hinf_controller.norms import frequency_response_lu
 from hinf_controller.robust_stability import (
     SampledLoop,
+    _balanced_top_eigenvalue,
+    _block_positions,
     _pole_angles,
     disk_margins_at_input,
     monte_carlo,
@@ -187,6 +194,35 @@ def test_full_block_bound_is_exact_for_three_complex_scalars(seed):
     # The packed scalings prove the bound (the same figure on the returned S).
     S = unpack_scalings(packed, index, with_g=False)[0]
     assert np.linalg.norm(S @ M @ np.linalg.inv(S), 2) == pytest.approx(bound, rel=1e-9)
+
+
+def test_balanced_top_eigenvalue_is_the_scaled_one_and_its_gradient_matches_differences():
+    # The complex bound's evaluation: sigma_max(S M S^-1)^2 for a real block-diagonal S, the
+    # same figure as the D-G form at G = 0; its gradient in S's block entries by central
+    # differences, with and without the smoothing.
+    rng = np.random.default_rng(3)
+    index = np.array([0, 1, 0, 1, 2])
+    n = index.size
+    M = rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))
+    same = index[:, None] == index[None, :]
+    S = np.where(same, np.eye(n) + 0.3 * rng.normal(size=(n, n)), 0.0)
+    positions = _block_positions(index)
+    assert np.array_equal(np.sort(positions), np.flatnonzero(same.ravel()))
+    value, gradient, top = _balanced_top_eigenvalue(M, S, positions)
+    assert value == top == pytest.approx(np.linalg.norm(S @ M @ np.linalg.inv(S), 2) ** 2)
+    packed = pack_scalings(S.astype(complex), np.zeros((n, n)), index)
+    assert top == pytest.approx(scaled_top_eigenvalue(M, packed, index, 0.0)[2], rel=1e-12)
+    direction = rng.normal(size=positions.size)
+    h = 1e-6
+    for temperature in (0.0, 0.05 * top):
+        gradient = _balanced_top_eigenvalue(M, S, positions, temperature)[1]
+        steps = []
+        for sign in (1, -1):
+            moved = S.copy().ravel()
+            moved[positions] += sign * h * direction
+            steps.append(_balanced_top_eigenvalue(M, moved.reshape(n, n), positions, temperature))
+        difference = (steps[0][0] - steps[1][0]) / (2 * h)
+        assert difference == pytest.approx(gradient @ direction, rel=1e-5)
 
 
 def test_full_block_bound_is_valid_for_repeated_scalars():

@@ -471,7 +471,7 @@ def unpack_scalings(p: np.ndarray, index: np.ndarray, with_g: bool):
 
 
 def scaled_top_eigenvalue(
-    M: np.ndarray, p: np.ndarray, index: np.ndarray, temperature: float, with_g: bool
+    M: np.ndarray, p: np.ndarray, index: np.ndarray, temperature: float
 ) -> tuple[float, np.ndarray, float]:
     """Smoothed ``lambda_max(S^-H (M^H D M + j(G M - M^H G)) S^-1)``, its gradient in `p`,
     and the exact ``lambda_max`` (``beta^2``); ``(S, G)`` from :func:`unpack_scalings`.
@@ -483,11 +483,10 @@ def scaled_top_eigenvalue(
     w a^H)``.
     """
     n = M.shape[0]
-    S, G = unpack_scalings(p, index, with_g)
+    S, G = unpack_scalings(p, index, True)
     MH = M.conj().T
     X = MH @ (S.conj().T @ S) @ M
-    if with_g:
-        X = X + 1j * (G @ M - MH @ G)
+    X = X + 1j * (G @ M - MH @ G)
     failed = 1e30, np.zeros_like(p), math.inf  # a singular scaling is no bound
     try:
         S_inv = np.linalg.inv(S)
@@ -509,10 +508,8 @@ def scaled_top_eigenvalue(
     W = S_inv @ vectors[:, active]
     A = M @ W
     grad_S = 2.0 * np.conj((np.conj(S @ A) * c) @ A.T - (np.conj(S @ W) * (c * lam)) @ W.T)
-    grad_G = None
-    if with_g:
-        Z = (A * c) @ W.conj().T
-        grad_G = np.conj((1j * (Z - Z.conj().T)).T)
+    Z = (A * c) @ W.conj().T
+    grad_G = np.conj((1j * (Z - Z.conj().T)).T)
     return value, pack_scalings(grad_S, grad_G, index), top
 
 
@@ -541,18 +538,18 @@ def local_scalings(
     except (np.linalg.LinAlgError, ValueError):
         factor = np.eye(n, dtype=complex)
     p0 = pack_scalings(factor, 0.5 * (G + G.conj().T), index)
-    start = scaled_top_eigenvalue(M, p0, index, 0.0, True)[2]
+    start = scaled_top_eigenvalue(M, p0, index, 0.0)[2]
     if not math.isfinite(start):
         return D, G
     temperature = 0.01 * max(abs(start), 1e-12)
     result = scipy.optimize.minimize(
-        lambda q: scaled_top_eigenvalue(M, q, index, temperature, True)[:2],
+        lambda q: scaled_top_eigenvalue(M, q, index, temperature)[:2],
         p0,
         jac=True,
         method="L-BFGS-B",
         options={"maxiter": iterations, "maxfun": 2 * iterations},
     )
-    if not scaled_top_eigenvalue(M, result.x, index, 0.0, True)[2] < start:
+    if not scaled_top_eigenvalue(M, result.x, index, 0.0)[2] < start:
         return D, G
     S, G_new = unpack_scalings(result.x, index, True)
     return S.conj().T @ S, G_new

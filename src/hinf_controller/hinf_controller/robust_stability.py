@@ -54,8 +54,8 @@ from hinf_controller.discrete_loop import discrete_closed_loop, discrete_stabili
 from hinf_controller.lft import LinearFractional, radau_zoh_residual, sampled_plant_lft
 from hinf_controller.mixed_mu import (
     pack_scalings,
+    parameter_blocks,
     real_mu_upper_bound,
-    scaled_top_eigenvalue,
     unpack_scalings,
 )
 from hinf_controller.norms import NormMismatchError, hinf_norm_ab13dd, verified_hinf_norm
@@ -86,9 +86,10 @@ __all__ = [
 ]
 
 
-#: L-BFGS-B iterations of the complex bound's rounds (each re-balanced on the best scaling so
-#: far; they stop once a round gains less than 1 %).
-_COMPLEX_ROUNDS = (20, 20, 20, 20)
+#: The complex bound's rounds, each re-balanced on the best scaling so far: (L-BFGS-B
+#: iterations, the least relative gain of ``beta^2`` that lets the next round run). The first
+#: is short: from a neighbouring frequency's scalings it gains little, and that ends it.
+_COMPLEX_ROUNDS = ((3, 1e-3), (20, 1e-2), (20, 1e-2), (20, 1e-2), (20, 1e-2))
 
 
 def plant_model_at(kind: str, values: Mapping[str, float], formulation: str = "physical"):
@@ -341,12 +342,12 @@ def structured_mu_upper_bound(
     :func:`hinf_controller.mixed_mu.real_mu_upper_bound`; this one is its starting point and
     the sweep's cheap screen.
 
-    ``beta^2`` is minimized as the largest eigenvalue of ``S^-T M^H D M S^-1`` with
-    ``D = S^T S``, ``S`` real block-diagonal (:func:`hinf_controller.mixed_mu.
-    scaled_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing of the eigenvalues (1 % of
-    the round's start), in rounds (:data:`_COMPLEX_ROUNDS`) while a round lowers ``beta^2`` by
-    more than 1 %. Each round optimizes a factor ``R`` of ``S = R S_0`` from ``R = I`` on the
-    matrix balanced by the best ``S_0`` so far, ``S_0 M S_0^-1``: in ``S``'s own coordinates
+    ``beta^2`` is minimized as ``sigma_max(S M S^-1)^2`` with ``D = S^T S``, ``S`` real
+    block-diagonal (:func:`_balanced_top_eigenvalue`), by L-BFGS-B on a log-sum-exp smoothing
+    of the eigenvalues (1 % of the round's start), in rounds (:data:`_COMPLEX_ROUNDS`: a short
+    one, then longer ones while a round lowers ``beta^2`` by more than 1 %). Each round
+    optimizes a factor ``R`` of ``S = R S_0`` from ``R = I`` on the matrix balanced by the best
+    ``S_0`` so far, ``S_0 M S_0^-1``: in ``S``'s own coordinates
     the entries of a widely spread scaling differ by orders of magnitude and L-BFGS stalls
     (measured on the grid-forming sweeps: 40 iterations there end up to 50 % above these
     rounds). Any ``D`` reached gives a valid bound; the figure returned is the exact
@@ -379,35 +380,31 @@ def structured_mu_upper_bound(
         return 0.0, np.zeros(0)
     M = np.asarray(M, dtype=complex)
     index = np.asarray(index)
+    positions = _block_positions(index)
     # Real blocks of S (D = S^T S real): the packing's imaginary parts stay at zero.
     real_part = pack_scalings(np.ones((n, n)), None, index) != 0
-    identity = pack_scalings(np.eye(n), None, index)[real_part]
-
-    def top(matrix, q, temperature=0.0):
-        p = np.zeros(real_part.size)
-        p[real_part] = q
-        value, gradient, exact = scaled_top_eigenvalue(matrix, p, index, temperature, False)
-        return value, gradient[real_part], exact
 
     def scaling(q):
-        p = np.zeros(real_part.size)
-        p[real_part] = q
-        return unpack_scalings(p, index, with_g=False)[0].real
+        S = np.zeros(n * n)
+        S[positions] = q
+        return S.reshape(n, n)
 
     # The diagonal complex-mu scaling, and the warm start when given: the better one first.
     S = np.diag(np.exp(mu_upper_bound(M)[1]))
-    best = top(M, pack_scalings(S, None, index)[real_part])[2]
+    best = _balanced_top_eigenvalue(M, S, positions)[2]
     if start is not None and start.size == real_part.size:
-        warm = top(M, start[real_part])[2]
+        warm_scaling = scaling(start[real_part])
+        warm = _balanced_top_eigenvalue(M, warm_scaling, positions)[2]
         if warm < best:
-            S, best = scaling(start[real_part]), warm
-    for iterations in _COMPLEX_ROUNDS:
+            S, best = warm_scaling, warm
+    identity = np.eye(n).ravel()[positions]
+    for iterations, least_gain in _COMPLEX_ROUNDS:
         reached = best
         balanced = S @ M @ np.linalg.inv(S)
         temperature = 0.01 * max(abs(best), 1e-12)
 
         def smoothed(q, balanced=balanced, temperature=temperature):
-            return top(balanced, q, temperature)[:2]
+            return _balanced_top_eigenvalue(balanced, scaling(q), positions, temperature)[:2]
 
         result = scipy.optimize.minimize(
             smoothed,
@@ -419,14 +416,58 @@ def structured_mu_upper_bound(
         candidate = scaling(result.x) @ S
         # A common factor changes no bound: kept near 1 so rounds do not drift in magnitude.
         candidate *= math.sqrt(n) / np.linalg.norm(candidate)
-        exact = top(M, pack_scalings(candidate, None, index)[real_part])[2]
+        exact = _balanced_top_eigenvalue(M, candidate, positions)[2]
         if exact < best:
             best, S = exact, candidate
-        if not best < reached * 0.99:
+        if not best < reached * (1 - least_gain):
             break
     packed = np.zeros(real_part.size)
-    packed[real_part] = pack_scalings(S, None, index)[real_part]
+    packed[real_part] = S.ravel()[positions]
     return math.sqrt(max(best, 0.0)), packed
+
+
+def _block_positions(index: np.ndarray) -> np.ndarray:
+    """Raveled positions of the parameters' blocks in an ``n x n`` matrix, in the order
+    :func:`hinf_controller.mixed_mu.pack_scalings` packs a block's real parts."""
+    n = index.size
+    return np.concatenate(
+        [(rows[:, None] * n + rows[None, :]).ravel() for rows in parameter_blocks(index)]
+    )
+
+
+def _balanced_top_eigenvalue(
+    M: np.ndarray, S: np.ndarray, positions: np.ndarray, temperature: float = 0.0
+) -> tuple[float, np.ndarray, float]:
+    """Smoothed ``lambda_max(C^H C)`` with ``C = S M S^-1``, its gradient in ``S``'s entries
+    at `positions` (``S`` real), and the exact ``lambda_max`` (``sigma_max(C)^2``).
+
+    The smoothing is ``top + temperature log sum exp((lambda_k - top) / temperature)``
+    (``temperature = 0``: the top eigenvalue itself). With an eigenpair ``(lambda, v)`` and
+    ``a = C v``: ``dC = dS S^-1 C - C dS S^-1`` and ``C^H a = lambda v``, so ``d lambda = 2 Re
+    (a^H dS S^-1 a) - 2 lambda Re(v^H dS S^-1 v)``. The complex bound's case (``G = 0``, real
+    ``D``) of :func:`hinf_controller.mixed_mu.scaled_top_eigenvalue`, with half its products.
+    """
+    try:
+        S_inv = np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return 1e30, np.zeros(positions.size), math.inf  # a singular scaling is no bound
+    C = S @ M @ S_inv
+    eigenvalues, vectors = np.linalg.eigh(C.conj().T @ C)
+    if not np.all(np.isfinite(eigenvalues)):
+        return 1e30, np.zeros(positions.size), math.inf
+    top = float(eigenvalues[-1])
+    if temperature > 0:
+        weights = np.exp((eigenvalues - top) / temperature)
+        total = weights.sum()
+        value, weights = top + temperature * math.log(total), weights / total
+        active = np.flatnonzero(weights > 1e-9)
+    else:
+        value, active = top, np.array([eigenvalues.size - 1])
+        weights = np.ones(eigenvalues.size)
+    c, lam, V = weights[active], eigenvalues[active], vectors[:, active]
+    A = C @ V
+    gradient = (A.conj() * c) @ (S_inv @ A).T - (V.conj() * (c * lam)) @ (S_inv @ V).T
+    return value, 2.0 * gradient.real.ravel()[positions], top
 
 
 @dataclass(frozen=True)
