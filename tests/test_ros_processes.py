@@ -31,6 +31,8 @@ from inverter_plant.ros_names import (
     CLOCK_QOS,
     CLOCK_TOPIC,
     CONTROL_TOPIC,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     EVENT_QOS,
     EVENT_TOPIC,
     MEASUREMENT_TOPIC,
@@ -123,6 +125,7 @@ class Watcher:
     """An rclpy node in the test process: sees run events, calls the controller's services."""
 
     def __init__(self, context):
+        from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.srv import SetParameters
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
@@ -140,6 +143,11 @@ class Watcher:
         self.node.create_subscription(String, EVENT_TOPIC, self._on_event, EVENT_QOS)
         self.sim_time = 0.0
         self.node.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+        # The last values of each diagnostic status, by name (the nodes' anomaly counts).
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, DIAGNOSTICS_QOS
+        )
         self.set_parameters = self.node.create_client(
             SetParameters, "/hinf_controller/set_parameters"
         )
@@ -150,6 +158,17 @@ class Watcher:
 
     def _on_clock(self, message):
         self.sim_time = message.clock.sec + 1e-9 * message.clock.nanosec
+
+    def _on_diagnostics(self, message):
+        with self._lock:
+            for status in message.status:
+                self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def controller_count(self, anomaly: str) -> int:
+        """The controller's count of `anomaly` in its last diagnostic (0 before any)."""
+        with self._lock:
+            values = self.diagnostics.get("hinf_controller: controller", {})
+            return int(values.get(anomaly, 0))
 
     def _on_event(self, message):
         with self._lock:
@@ -635,6 +654,18 @@ def inject_measurement(publisher, sample: int, run_id: str) -> None:
     publisher.publish(message)
 
 
+def inject_until_counted(publisher, watcher, sample: int, run_id: str, anomaly: str) -> None:
+    """Inject a measurement until the controller's diagnostics count it as `anomaly`: its
+    reader is best-effort, and under load the middleware may drop one message (2 s a try, 5
+    tries)."""
+    before = watcher.controller_count(anomaly)
+    for _ in range(5):
+        inject_measurement(publisher, sample, run_id)
+        if wait_until(lambda: watcher.controller_count(anomaly) > before, 2.0):
+            return
+    raise AssertionError(f"the controller never counted {anomaly} in 5 injections")
+
+
 def test_a_reset_injected_mid_run_is_refused_and_the_run_is_not_clean(
     processes,
     watcher,
@@ -652,15 +683,22 @@ def test_a_reset_injected_mid_run_is_refused_and_the_run_is_not_clean(
         processes.logs()
     )
     (run_id,) = {e["run_id"] for e in watcher.events if e["event"] == "started"}
-    inject_measurement(injector, 0, "")  # a reset from nowhere
-    inject_measurement(injector, 0, run_id)  # a reset claiming to be the run
+    # A reset from nowhere, then one claiming to be the run.
+    inject_until_counted(injector, watcher, 0, "", "foreign_measurements")
+    inject_until_counted(injector, watcher, 0, run_id, "out_of_order_measurements")
     assert not watcher.seen("finished"), "the run ended before the injection"
     assert wait_scenario(processes, scenario) == 3, processes.logs()
     metrics, summary, ros = report(report_dir)
     assert metrics["status"] == "finished_with_anomalies", metrics["status"]
     anomalies = metrics["anomalies"]
-    assert anomalies["controller_foreign_measurements"] == 1, anomalies
-    assert anomalies["controller_out_of_order_measurements"] == 1, anomalies
+    # Each refused message counted once: the report's counts are the controller's own.
+    for anomaly in ("foreign_measurements", "out_of_order_measurements"):
+        counted = anomalies[f"controller_{anomaly}"]
+        assert counted >= 1, anomalies
+        assert wait_until(lambda a=anomaly, c=counted: watcher.controller_count(a) == c, 5.0), (
+            anomalies,
+            watcher.diagnostics,
+        )
     assert "Finished with anomalies" in summary
     assert np.array_equal(ros.data, reference.data), "a refused message changed the run"
 
