@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_helpers import REPO
 
 
 def _modules_loaded(script: str) -> set[str]:
@@ -261,6 +262,31 @@ def test_the_forkserver_alone_ends_without_teardown_and_its_output_closes():
             return True
 
     assert wait_until(gone, 10), f"forkserver {server} still running"
+
+
+def test_forkserver_exit_does_nothing_outside_the_forkserver():
+    """Imported by any other process it keeps that process's exit status and garbage
+    collector (it would otherwise leave with ``os._exit(0)``)."""
+    script = "import gc, sys, hinf_controller.forkserver_exit; print(gc.isenabled()); sys.exit(3)"
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )
+    assert (done.returncode, done.stdout.strip()) == (3, "True"), done
+
+
+def test_the_test_command_fails_when_a_test_fails(tmp_path):
+    """pytest with the project's options (``--doctest-modules`` imports every module of the
+    packages, forkserver_exit too) exits 1 on a failed test: CI reads that status."""
+    failing = tmp_path / "test_fails.py"
+    failing.write_text("def test_fails():\n    assert False\n")
+    module = REPO / "src/hinf_controller/hinf_controller/forkserver_exit.py"
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"]
+    command += ["-c", str(REPO / "pyproject.toml"), "--rootdir", str(REPO), str(failing)]
+    done = subprocess.run(
+        [*command, str(module)], capture_output=True, text=True, timeout=120, cwd=REPO
+    )
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "1 failed" in done.stdout, done.stdout
 
 
 _COLLECTION_SCRIPT = """

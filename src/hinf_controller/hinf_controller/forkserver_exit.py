@@ -14,8 +14,10 @@ server's 2.3 s of imports, measured, which every design in a new process waits f
 only forks after that; each child freezes what it inherited (none of it is garbage it could
 free: it was all kept) and turns collection back on (:func:`hinf_controller.guard._serve`).
 
-Do not import it anywhere else: any process that imports it skips its own teardown
-(buffered files, ``finally`` blocks of other threads) at exit, and collects no garbage.
+Anywhere else it does nothing: it acts only when the forkserver's preload imports it (the
+import runs inside :func:`multiprocessing.forkserver.main`). A process that skipped its own
+teardown would also lose its exit status (``os._exit(0)``): pytest's ``--doctest-modules``
+imports every module of the packages, and the test command then exited 0 with a failed test.
 """
 
 from __future__ import annotations
@@ -24,8 +26,7 @@ import atexit
 import gc
 import os
 import sys
-
-gc.disable()
+from multiprocessing import forkserver
 
 
 def _leave() -> None:
@@ -37,6 +38,18 @@ def _leave() -> None:
     os._exit(0)
 
 
-# Registered first (the server imports this module before the others): atexit runs its
-# functions last-registered first, so the others' exit functions still run before it.
-atexit.register(_leave)
+def _imported_by_the_forkserver() -> bool:
+    """Whether this import runs inside the forkserver's preload."""
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code is forkserver.main.__code__:
+            return True
+        frame = frame.f_back
+    return False
+
+
+if _imported_by_the_forkserver():
+    gc.disable()
+    # Registered first (the server imports this module before the others): atexit runs its
+    # functions last-registered first, so the others' exit functions still run before it.
+    atexit.register(_leave)
