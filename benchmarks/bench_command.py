@@ -18,7 +18,10 @@ to it):
 Each command's CPU is that of every process it started, down to the report's children and
 their forkserver (this process is their child subreaper, so that the ones that outlive their
 parent are reaped here and counted); divided by the cores, it is the least wall time the
-command could take if it kept every core busy from launch to exit (``CPU floor``).
+command could take if it kept every core busy from launch to exit (``CPU floor``). Beside it,
+the CPU-seconds the cores this process may use stood idle while the command ran (``/proc/stat``
+sampled every 0.1 s; the whole machine's, so another process's work is not counted as idle),
+in all and in each quarter of the command's wall time: where the command waits on one core.
 
 Prints each repetition, then a table of the minimum and the median of each command, of the
 import and of their ratios (the issue's goal: at most 4x), and the 1-minute load average.
@@ -39,6 +42,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -90,12 +94,66 @@ def reap_descendants(timeout: float = 30.0) -> bool:
             time.sleep(0.01)
 
 
+def idle_ticks(cpus: set[int]) -> int:
+    """Idle and I/O-wait clock ticks of `cpus` since boot (``/proc/stat``)."""
+    total = 0
+    with open("/proc/stat") as stat:
+        for line in stat:
+            name, *fields = line.split()
+            if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+                total += int(fields[3]) + int(fields[4])
+    return total
+
+
+class IdleSampler:
+    """Samples the idle ticks of this process's CPUs every `period` s in a thread, from
+    :meth:`start` to :meth:`stop`."""
+
+    def __init__(self, period: float = 0.1):
+        self.cpus = os.sched_getaffinity(0)
+        self.period = period
+        self.samples: list[tuple[float, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while True:
+            self.samples.append((time.perf_counter(), idle_ticks(self.cpus)))
+            if self._stop.wait(self.period):
+                break
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.samples.append((time.perf_counter(), idle_ticks(self.cpus)))
+
+    def idle_seconds(self, parts: int = 4) -> tuple[float, list[float]]:
+        """``(idle CPU-seconds in all, in each of `parts` equal parts of the time)``."""
+        tick = os.sysconf("SC_CLK_TCK")
+        (t0, first), (t1, last) = self.samples[0], self.samples[-1]
+        edges = [t0 + (t1 - t0) * k / parts for k in range(parts + 1)]
+
+        def at(when: float) -> float:  # idle ticks at `when`, linear between samples
+            for (ta, a), (tb, b) in zip(self.samples, self.samples[1:], strict=False):
+                if ta <= when <= tb:
+                    return a if tb == ta else a + (b - a) * (when - ta) / (tb - ta)
+            return last
+
+        return (last - first) / tick, [
+            (at(b) - at(a)) / tick for a, b in zip(edges, edges[1:], strict=False)
+        ]
+
+
 def command_time(
     experiment: str | None, composed: bool, cache: str
-) -> tuple[float, int, dict, dict, dict, float]:
+) -> tuple[float, int, dict, dict, dict, float, tuple[float, list[float]]]:
     """``(wall s, exit code, the report's wall_time stages, its robustness entry, its design
-    summary, CPU s of all its processes)`` of one ``run_experiment`` with the cache in folder
-    `cache` (NaN CPU if a descendant outlived it by more than 30 s)."""
+    summary, CPU s of all its processes, idle CPU-seconds in all and by quarter)`` of one
+    ``run_experiment`` with the cache in folder `cache` (NaN CPU if a descendant outlived it
+    by more than 30 s)."""
     command = [str(Path(sys.executable).parent / "run_experiment")]
     if experiment:
         command.append(experiment)
@@ -104,6 +162,8 @@ def command_time(
     with tempfile.TemporaryDirectory(prefix="bench_command_") as folder:
         report = Path(folder, "report")
         cpu = children_cpu()
+        sampler = IdleSampler()
+        sampler.start()
         start = time.perf_counter()
         done = subprocess.run(
             [*command, "--report-dir", str(report)],
@@ -113,6 +173,7 @@ def command_time(
             env={**os.environ, CACHE_ENV: cache},
         )
         wall = time.perf_counter() - start
+        sampler.stop()
         cpu = children_cpu() - cpu if reap_descendants() else math.nan
         stages, robustness, design = {}, {}, {}
         metrics = report / "metrics.json"
@@ -123,7 +184,7 @@ def command_time(
             design = content.get("design") or {}
         if done.returncode not in (0, 3):
             print(done.stderr[-2000:], file=sys.stderr)
-    return wall, done.returncode, stages, robustness, design, cpu
+    return wall, done.returncode, stages, robustness, design, cpu, sampler.idle_seconds()
 
 
 def main() -> None:
@@ -147,19 +208,21 @@ def main() -> None:
         row = {"import s": imports, "import process s": import_wall}
         with tempfile.TemporaryDirectory(prefix="bench_command_cache_") as cache:
             for kind in ("cold", "warm"):
-                wall, code, stages, robustness, design, cpu = command_time(
+                wall, code, stages, robustness, design, cpu, idle = command_time(
                     args.experiment, args.composed, cache
                 )
                 row[f"{kind} command s"] = wall
                 row[f"{kind} / import"] = wall / imports
                 row[f"{kind} CPU s"] = cpu
                 row[f"{kind} CPU floor / import"] = cpu / cores / imports
+                row[f"{kind} idle CPU s"] = idle[0]
                 seconds = robustness.get("seconds") or {}
                 print(
                     f"[{repetition + 1}] {kind}: command {wall:6.2f} s (exit {code}), import "
                     f"{imports:.2f} s (process {import_wall:.2f} s), ratio {wall / imports:.2f}, "
                     f"CPU {cpu:.2f} s (on {cores} cores at least {cpu / cores:.2f} s, "
-                    f"{cpu / cores / imports:.2f}x the import), "
+                    f"{cpu / cores / imports:.2f}x the import), idle {idle[0]:.2f} CPU-s "
+                    f"(by quarter: {', '.join(f'{x:.2f}' for x in idle[1])}), "
                     f"load {os.getloadavg()[0]:.1f}; robustness analysis "
                     f"{'read from the cache' if robustness.get('cached') else 'computed'} "
                     f"({seconds.get('analysis', float('nan')):.2f} s when computed); design "
