@@ -197,6 +197,9 @@ def test_a_warm_scenario_reads_its_report_parts_without_python_control(tmp_path)
         "experiment = load_experiment('grid_forming_case_iv')\n"
         f"prepared, robustness = _cached_report(experiment, {str(tmp_path / 'warm')!r})\n"
         "assert prepared is not None and robustness is not None, (prepared, robustness)\n"
+        # run_experiment's own lookup: the scenario's forkserver then imports no python-control
+        "from scenario_runner.run_experiment import children_compute\n"
+        "assert children_compute(experiment) is False\n"
         "assert robustness['cached']['folder'] == os.environ['INVERTER_REPORT_CACHE']\n"
         "assert 0 < robustness['margin_lower'] < 1, robustness\n"
     )
@@ -357,3 +360,80 @@ def test_a_node_process_guarded_child_does_not_run_the_node_module_again(tmp_pat
         )
         outputs.append(done.stdout.strip())
     assert outputs == ["False", "True"]
+
+
+_EARLY_PROBE_NODE = """
+import multiprocessing.forkserver as forkserver
+import os
+import sys
+
+# At this module's import (the node's), the prelude has started the forkserver already.
+SERVER_AT_IMPORT = forkserver._forkserver._forkserver_pid
+
+
+def main():
+    from hinf_controller.guard import GuardedProcess
+
+    with GuardedProcess(numerics=True) as guarded:  # started without numerics: none there
+        parent = guarded.call(os.getppid, (), timeout=60)
+        pid = guarded.call(os.getpid, (), timeout=60)
+        slycot = "slycot" in open(f"/proc/{pid}/maps").read()
+    print(SERVER_AT_IMPORT, parent, slycot)
+    return 0
+"""
+
+
+def test_the_scenarios_prelude_starts_its_forkserver_before_the_node_module_is_imported(
+    tmp_path,
+):
+    """`run_experiment`'s scenario command starts the report children's forkserver before it
+    imports the node module; the children fork from that server, with its imports (here
+    none of python-control's, as for a warm run, though the child asks for them)."""
+    import os
+
+    from scenario_runner.run_experiment import node_command, scenario_prelude
+
+    (tmp_path / "early_probe_node.py").write_text(_EARLY_PROBE_NODE)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    command = node_command(
+        "early_probe_node", tmp_path / "params.yaml", None, scenario_prelude(False)
+    )
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120, check=True)
+    server_at_import, parent, slycot = done.stdout.split()
+    assert server_at_import != "None" and server_at_import == parent, done.stdout
+    assert slycot == "False"
+
+
+def test_start_forkserver_returns_before_the_servers_imports_and_its_children_use_them():
+    """`start_forkserver` does not wait for the server's imports (python-control's here, more
+    than a second of CPU); a child started later forks from that server with them loaded."""
+    script = """
+import time
+import multiprocessing.forkserver as forkserver
+from hinf_controller.guard import GuardedProcess, start_forkserver
+
+t = time.perf_counter()
+start_forkserver(numerics=True)
+started = time.perf_counter() - t
+server = forkserver._forkserver._forkserver_pid
+PROBE = "__import__('os').getppid(), 'control' in __import__('sys').modules"
+t = time.perf_counter()
+with GuardedProcess(numerics=False) as guarded:
+    parent, loaded = guarded.call(eval, (PROBE,), timeout=120)
+first_call = time.perf_counter() - t
+print(started < first_call, server == parent, loaded)
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=180, check=True
+    )
+    assert done.stdout.split() == ["True", "True", "True"], done.stdout + done.stderr
+
+
+def test_start_early_reports_a_server_that_could_not_start(monkeypatch):
+    from scenario_runner import report_children
+
+    def refuse(numerics, cpus=None):
+        raise OSError("no processes left")
+
+    monkeypatch.setattr(report_children, "start_report_server", refuse)
+    assert report_children.start_early(True) is False

@@ -29,6 +29,7 @@ import os
 import sys
 import traceback
 from collections.abc import Callable, Sequence
+from multiprocessing import forkserver
 from typing import Any
 
 
@@ -139,6 +140,46 @@ def _context():
     return multiprocessing.get_context("forkserver")
 
 
+def start_forkserver(
+    preload: Sequence[str] = (),
+    numerics: bool = True,
+    cpus: set[int] | None = None,
+    function: Callable | None = None,
+) -> None:
+    """Start this process's forkserver now, unless it runs: returns at once, the server
+    imports its modules while this process goes on.
+
+    The children of :class:`GuardedProcess` fork from it; it starts once per process, with
+    the modules asked for by the first call (this one, or a child's start). A process that
+    knows early which children it will need starts it before its own imports, so that the
+    server's (python-control's: about 1.5 s of one CPU) overlap them.
+
+    Parameters
+    ----------
+    preload, numerics, cpus
+        As for :class:`GuardedProcess`.
+    function : callable, optional
+        The first function a child will run: its module is imported too.
+    """
+    module = getattr(function, "__module__", None)
+    modules = [
+        "hinf_controller.forkserver_exit",  # first: the server ends without teardown
+        *(PRELOAD if numerics else ()),
+        *([module] if module and module != "__main__" else []),
+        *preload,
+    ]
+    _context().set_forkserver_preload(list(dict.fromkeys(modules)))
+    # A forkserver started now inherits the CPUs of this thread (Linux: per thread).
+    previous = os.sched_getaffinity(0) if cpus else None
+    try:
+        if previous is not None:
+            os.sched_setaffinity(0, cpus)
+        forkserver.ensure_running()
+    finally:
+        if previous is not None:
+            os.sched_setaffinity(0, previous)
+
+
 class GuardedProcess:
     """A child process that runs calls one at a time, each with a time limit.
 
@@ -208,21 +249,10 @@ class GuardedProcess:
                 "DaemonicProcess",
             )
         context = _context()
-        module = getattr(function, "__module__", None)
-        modules = [
-            "hinf_controller.forkserver_exit",  # first: the server ends without teardown
-            *(PRELOAD if self.numerics else ()),
-            *([module] if module and module != "__main__" else []),
-            *self.preload,
-        ]
-        context.set_forkserver_preload(list(dict.fromkeys(modules)))
         parent, child = context.Pipe()
         process = context.Process(target=_serve, args=(child, self.niceness))
-        # A forkserver started now inherits the CPUs of this thread (Linux: per thread).
-        previous = os.sched_getaffinity(0) if self.cpus else None
         try:
-            if previous is not None:
-                os.sched_setaffinity(0, self.cpus)
+            start_forkserver(self.preload, self.numerics, self.cpus, function)
             process.start()
         except Exception as exc:  # nothing started: nothing to stop later
             parent.close()
@@ -231,9 +261,6 @@ class GuardedProcess:
                 f"the computation process could not start: {type(exc).__name__}: {exc}",
                 "StartFailed",
             ) from exc
-        finally:
-            if previous is not None:
-                os.sched_setaffinity(0, previous)
         self._process = process
         child.close()
         self._connection = parent

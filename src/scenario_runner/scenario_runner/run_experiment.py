@@ -20,6 +20,10 @@ already set). It starts ``inverter_plant``,
 ``scenario.yaml``; the directory is ``ros2_ws/params``, found by walking up from the current
 directory and from this file; the controller with ``-p synthesize_on_start:=false``: the
 scenario asks for the experiment's design), and waits for the scenario to end (bounded). The
+scenario process first starts its report children's forkserver
+(:func:`scenario_runner.report_children.start_early`), so that the server's imports (those of
+python-control unless the reports' cache holds the experiment's robustness analysis) go on
+beside its own and the other nodes' start-up. The
 plant and the controller get SIGINT as soon as the scenario needs nothing more from them (it
 says so by a file, ``outcome.NODES_DONE_NAME``, once the run's rows and the controller's
 counters are in), so that they end while the report is made; whatever still runs when the
@@ -191,8 +195,14 @@ def find_params_dir(explicit: str | None = None) -> Path:
     )
 
 
-def node_command(module: str, params_file: Path, overrides: dict[str, str] | None = None):
-    """The command line of one node process: ``module.main()`` run through ``python -c``.
+def node_command(
+    module: str,
+    params_file: Path,
+    overrides: dict[str, str] | None = None,
+    prelude: str = "",
+):
+    """The command line of one node process: ``module.main()`` run through ``python -c``,
+    after the statements `prelude` (before the node's imports).
 
     Not ``python -m module``: a child of the process's guarded computations
     (:mod:`hinf_controller.guard`, a ``forkserver`` child) first runs the caller's main
@@ -200,7 +210,7 @@ def node_command(module: str, params_file: Path, overrides: dict[str, str] | Non
     per child, measured, before the report's child can design); ``-c`` leaves no module to
     re-run.
     """
-    program = f"import sys; from {module} import main; sys.exit(main())"
+    program = f"import sys; {prelude}from {module} import main; sys.exit(main())"
     command = [sys.executable, "-c", program, "--ros-args", "--params-file", str(params_file)]
     for name, value in (overrides or {}).items():
         command += ["-p", f"{name}:={value}"]
@@ -218,6 +228,25 @@ def scenario_overrides(
         "run_timeout": repr(float(timeout)),
         "command_started": repr(float(started)),
     }
+
+
+def scenario_prelude(numerics: bool) -> str:
+    """The scenario process's first statements: it starts its report children's forkserver
+    (:func:`scenario_runner.report_children.start_early`, with python-control if
+    `numerics`) before it imports rclpy and makes its node, so that the server's imports go
+    on beside those and the other nodes' start-up."""
+    return f"from scenario_runner.report_children import start_early; start_early({numerics!r}); "
+
+
+def children_compute(experiment: Experiment | None) -> bool:
+    """Whether the report's children will compute, i.e. the reports' cache does not hold the
+    experiment's robustness analysis (True when unknown)."""
+    from scenario_runner.report_children import cached_analysis
+
+    try:
+        return experiment is None or cached_analysis(experiment) is None
+    except Exception:  # noqa: BLE001 - the scenario node reads the cache again and says why
+        return True
 
 
 def _yaml_string(text: str) -> str:
@@ -315,8 +344,11 @@ def run_processes(
     try:
         for name, module, params in NODES:
             overrides = None
+            prelude = ""
             if name == "scenario_runner":
                 overrides = scenario_overrides(experiment, report_dir, timeout, command_started)
+                # Looked up once the plant and the controller are starting (about 0.1 s).
+                prelude = scenario_prelude(children_compute(loaded))
             elif name == "hinf_controller":
                 overrides = {k: json.dumps(v) for k, v in CONTROLLER_OVERRIDES.items()}
             cpus = (placement or {}).get(name)
@@ -324,7 +356,9 @@ def run_processes(
             if cpus is not None:
                 pin = functools.partial(place_process, cpus, batch=name in BATCH_NODES)
             processes[name] = subprocess.Popen(
-                node_command(module, params_dir / params, overrides), env=env, preexec_fn=pin
+                node_command(module, params_dir / params, overrides, prelude),
+                env=env,
+                preexec_fn=pin,
             )
             started[name] = time.monotonic()
             if pin is not None and name in BATCH_NODES:
@@ -442,15 +476,24 @@ def _placement_note(placement: dict[str, set[int]], batch: bool) -> str:
 
 
 def run_composed(
-    experiment: str, report_dir: str, timeout: float, params_dir: Path, started: float = 0.0
+    experiment: str,
+    report_dir: str,
+    timeout: float,
+    params_dir: Path,
+    started: float = 0.0,
+    loaded: Experiment | None = None,
 ) -> int:
-    """The three node classes in this process under one executor; returns the exit code.
+    """The three node classes in this process under one executor; returns the exit code
+    (`loaded` as for :func:`run_processes`).
 
     The plant hands each lock-step measurement to the controller in process
     (`PlantNode.serve_controller_in_process`): no DDS delivery on the lock-step path, the
     sample topics still published while something subscribes to them.
     """
     os.environ.update(ros_environment(params_dir=params_dir))
+    from scenario_runner.report_children import start_early
+
+    start_early(children_compute(loaded))  # its imports go on beside rclpy's and the nodes'
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -535,7 +578,9 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     try:
         if args.composed:
-            code = run_composed(args.experiment, report_dir, args.timeout, params_dir, started)
+            code = run_composed(
+                args.experiment, report_dir, args.timeout, params_dir, started, loaded
+            )
         else:
             env = ros_environment(params_dir=params_dir)
             placement = cpu_placement(not args.no_pin)

@@ -118,8 +118,14 @@ from scenario_runner.report import (
     share_design,
     write_report,
 )
+from scenario_runner.report_children import (
+    cached_analysis,
+    command_cpus,
+    report_preload,
+    start_report_server,
+)
 from scenario_runner.report_notes import add_note
-from scenario_runner.report_robustness import RobustnessJob, cached_robustness
+from scenario_runner.report_robustness import RobustnessJob
 
 #: Diagnostics kept in a report (warnings and errors seen during the run).
 _MAX_DIAGNOSTICS = 200
@@ -409,11 +415,7 @@ class _ReportAhead:
         from hinf_controller.guard import GuardedProcess
 
         self._guarded = GuardedProcess(
-            preload=(
-                "scenario_runner.report",
-                "scenario_runner.run_figures",
-                *(("scenario_runner.figures",) if numerics else ()),
-            ),
+            preload=report_preload(numerics),
             niceness=0 if share_design else BACKGROUND_NICENESS,
             cpus=cpus,
             numerics=numerics,
@@ -691,9 +693,11 @@ class ScenarioNode(Node):
             )
             # Until the run starts, the report's children may use the CPUs of the plant and
             # the controller, which wait for the scenario then.
-            cpus = _command_cpus()
+            cpus = command_cpus()
             share = _design_to_share(experiment)
             prepared, analysis = _cached_report(experiment, report_dir)
+            # Started here unless run_experiment had this process start it early.
+            start_report_server(analysis is None, cpus)
             ahead = _ReportAhead(
                 experiment, report_dir, limit, share, cpus, prepared, numerics=analysis is None
             )
@@ -999,20 +1003,7 @@ def _cached_report(experiment: Experiment, report_dir: str):
     folder = report_cache.cache_dir()
     if folder is None:
         return None, None
-    prepared = cached_preparation(experiment, report_dir, str(folder))
-    return prepared, cached_robustness(experiment.controller.as_dict(), str(folder))
-
-
-def _command_cpus() -> set[int] | None:
-    """The CPUs the command may use (its process's, the parent of this one); None if unknown.
-
-    ``run_experiment`` keeps one CPU for the plant and the controller and gives the scenario
-    the others; once the run is over the report's children may use that one too.
-    """
-    try:
-        return os.sched_getaffinity(os.getppid())
-    except OSError:
-        return None
+    return cached_preparation(experiment, report_dir, str(folder)), cached_analysis(experiment)
 
 
 def report_from_spool(

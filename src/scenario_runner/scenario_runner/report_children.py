@@ -1,0 +1,89 @@
+"""The forkserver of the scenario's report children, started as early as its process can.
+
+The scenario node computes parts of its report in child processes beside the run: the
+design, its figures and THD repeats (``scenario_node._ReportAhead``) and the robustness
+analysis (:class:`scenario_runner.report_robustness.RobustnessJob`). They fork from one
+forkserver a process (:mod:`hinf_controller.guard`), which imports python-control and the
+report's modules once: about 1.5 s of one CPU, and on a cold cache the controller's design,
+the first thing the run waits for, comes after it.
+
+The node starts that server when its run begins (:func:`start_report_server`), after its
+own imports and node (0.5-0.8 s). ``run_experiment`` has the scenario process start it
+first thing (:func:`start_early`), so that the server's imports overlap those and the other
+nodes' start-up instead of following them. Both decide its imports alike: python-control
+only when the robustness analysis is not in the reports' cache (:func:`cached_analysis`; a
+warm run's children only draw and read). This module imports neither rclpy nor
+python-control.
+"""
+
+from __future__ import annotations
+
+import os
+
+from hinf_controller.guard import start_forkserver
+
+#: What every report child runs (the robustness analysis's module as well: whichever child
+#: starts first, the server imports the same).
+REPORT_MODULES = (
+    "scenario_runner.report",
+    "scenario_runner.run_figures",
+    "scenario_runner.report_robustness",
+)
+#: What only a child that computes needs (its figures use python-control).
+NUMERIC_MODULES = ("scenario_runner.figures",)
+
+
+def report_preload(numerics: bool) -> tuple[str, ...]:
+    """The modules the report children's forkserver imports (besides python-control, with
+    `numerics`)."""
+    return REPORT_MODULES + (NUMERIC_MODULES if numerics else ())
+
+
+def command_cpus() -> set[int] | None:
+    """The CPUs the command may use (its process's, the parent of this one); None if unknown.
+
+    ``run_experiment`` keeps one CPU for the plant and the controller and gives the scenario
+    the others; until the run starts, and once it is over, the report's children may use
+    that one too.
+    """
+    try:
+        return os.sched_getaffinity(os.getppid())
+    except OSError:
+        return None
+
+
+def start_report_server(numerics: bool, cpus: set[int] | None = None) -> None:
+    """Start the report children's forkserver, unless it runs (returns at once).
+
+    Parameters
+    ----------
+    numerics : bool
+        Whether the children compute (the server imports python-control): False when the
+        reports' cache holds the robustness analysis.
+    cpus : set of int, optional
+        The server's CPUs (its children's until they are moved): default this process's.
+    """
+    start_forkserver(report_preload(numerics), numerics=numerics, cpus=cpus)
+
+
+def cached_analysis(experiment) -> dict | None:
+    """The experiment's robustness analysis as the reports' cache holds it, or None (read
+    without python-control: see :func:`scenario_runner.report_robustness.cached_robustness`)."""
+    from scenario_runner import report_cache
+    from scenario_runner.report_robustness import cached_robustness
+
+    folder = report_cache.cache_dir()
+    if folder is None:
+        return None
+    return cached_robustness(experiment.controller.as_dict(), str(folder))
+
+
+def start_early(numerics: bool) -> bool:
+    """Start the report children's forkserver (see :func:`start_report_server`) on the
+    command's CPUs, before this process's other imports; False if it could not (the node
+    then starts it at its run, and reports what fails there)."""
+    try:
+        start_report_server(numerics, command_cpus())
+    except Exception:  # noqa: BLE001 - the node's own start reports any problem
+        return False
+    return True
