@@ -45,6 +45,24 @@ def stamp_bytes(sample: int, sample_time: float) -> bytes:
     return _STAMP.pack(int(seconds), int(nanoseconds))
 
 
+def stamp_array(samples: np.ndarray, sample_time: float) -> np.ndarray:
+    """The stamps ``k * Ts`` of many samples: row ``i`` holds the bytes of
+    ``stamp_bytes(samples[i], sample_time)`` (the same rounding, in numpy).
+
+    Examples
+    --------
+    >>> stamps = stamp_array(np.array([0, 3, 150_000]), 5e-5)
+    >>> [bytes(row) == stamp_bytes(k, 5e-5) for k, row in zip([0, 3, 150_000], stamps)]
+    [True, True, True]
+    """
+    # rint rounds half to even, as round() does, on the same float64 product.
+    total = np.rint(np.asarray(samples, dtype=np.int64) * sample_time * 1e9).astype(np.int64)
+    seconds, nanoseconds = np.divmod(total, 1_000_000_000)
+    stamps = np.empty(len(total), dtype=[("sec", "<i4"), ("nanosec", "<u4")])
+    stamps["sec"], stamps["nanosec"] = seconds, nanoseconds
+    return stamps.view(np.uint8).reshape(len(total), 8)
+
+
 #: The CDR encapsulation header: plain CDR, little-endian.
 _CDR_LE = b"\x00\x01\x00\x00"
 
@@ -164,6 +182,29 @@ class NamedArray:
         offset = self._stamp_offset
         self._template[offset : offset + 8] = stamp_bytes(stamp_sample, sample_time)
         return bytes(self._template)
+
+    def encode_rows(self, rows: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+        """The messages of many rows at once, each starting with its sample index: row ``i``
+        of the result holds the bytes `encode_row` gives for ``rows[i]`` stamped
+        ``stamps[i]`` (8 CDR bytes each, see :func:`stamp_array`).
+
+        Parameters
+        ----------
+        rows : ndarray, shape (n, size)
+        stamps : ndarray of uint8, shape (n, 8)
+
+        Returns
+        -------
+        ndarray of uint8, shape (n, message size)
+        """
+        rows = np.ascontiguousarray(rows, dtype="<f8")
+        if rows.ndim != 2 or rows.shape[1] != self.size:
+            raise ValueError(f"rows must have shape (n, {self.size}), got {rows.shape}")
+        messages = np.empty((len(rows), len(self._template)), dtype=np.uint8)
+        messages[:] = np.frombuffer(self._template, dtype=np.uint8)
+        messages[:, self._stamp_offset : self._stamp_offset + 8] = stamps
+        messages[:, self._values_offset : self._values_end] = rows.view(np.uint8)
+        return messages
 
     def _is_template(self, data: bytes) -> bool:
         if data is self._matched:

@@ -65,7 +65,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from hinf_controller.config import CONFIG_FIELDS, ControllerConfig
-from inverter_plant.cdr_codec import NamedArray, RecordBlock
+from inverter_plant.cdr_codec import NamedArray, RecordBlock, stamp_array
 from inverter_plant.config import PLANT_CONFIG_FIELDS, PlantConfig
 from inverter_plant.node_runtime import freeze_startup_objects, init_ros, make_executor, spin_until
 from inverter_plant.plant_parameters_ros import PLANT_PARAMETER_FIELDS, PLANT_PARAMETER_PREFIX
@@ -251,22 +251,34 @@ def sample_rate_messages(recorder: _Recorder, layout: _StreamLayout):
     measured outputs as measured), its control ``[k, *row[command columns]]``, its state the
     row; each stamped ``k * Ts``, as the nodes publish them. Yields ``(topic, type,
     bytes, log time ns)`` in sample order, at the wall time the plant applied the sample.
+    Each stream is encoded at once (:meth:`NamedArray.encode_rows`), the same bytes as a
+    message at a time.
     """
     kind = "sensor_msgs/msg/JointState"
     measurement = NamedArray(layout.measurements, frame_id=layout.run_id)
     control = NamedArray(layout.control_inputs, frame_id=layout.run_id)
     state = NamedArray(layout.record_names, include_sample=False, frame_id=layout.run_id)
-    columns = list(layout.measurement_columns)
+    rows = recorder.data[: recorder.rows]
+    wall = recorder.wall_time[: len(rows)]
+    arrived = np.isfinite(wall)  # a row that never arrived has none
+    rows, wall = rows[arrived], wall[arrived]
+    samples = rows[:, 0].astype(np.int64)
+    index = samples.astype(np.float64)[:, None]
+    stamps = stamp_array(samples, layout.sample_time)
     n_control = len(layout.control_inputs)
-    for row, wall in zip(recorder.data[: recorder.rows], recorder.wall_time, strict=False):
-        if not np.isfinite(wall):  # a row that never arrived
-            continue
-        k = int(row[0])
-        wall_ns = int(wall * 1e9)
-        ts = layout.sample_time
-        yield MEASUREMENT_TOPIC, kind, measurement.encode(k, row[columns], k, ts), wall_ns
-        yield CONTROL_TOPIC, kind, control.encode(k, row[-n_control:], k, ts), wall_ns
-        yield STATE_TOPIC, kind, state.encode_row(row, k, ts), wall_ns
+    streams = (
+        (
+            MEASUREMENT_TOPIC,
+            measurement.encode_rows(
+                np.hstack([index, rows[:, list(layout.measurement_columns)]]), stamps
+            ),
+        ),
+        (CONTROL_TOPIC, control.encode_rows(np.hstack([index, rows[:, -n_control:]]), stamps)),
+        (STATE_TOPIC, state.encode_rows(rows, stamps)),
+    )
+    for i, wall_ns in enumerate((wall * 1e9).astype(np.int64).tolist()):
+        for topic, messages in streams:
+            yield topic, kind, messages[i].tobytes(), wall_ns
 
 
 class RecordSpool:
