@@ -429,11 +429,14 @@ print(started < first_call, server == parent, loaded)
     assert done.stdout.split() == ["True", "True", "True"], done.stdout + done.stderr
 
 
-def test_start_early_reports_a_server_that_could_not_start(monkeypatch):
+def test_a_report_server_that_cannot_start_is_reported_not_raised(monkeypatch):
+    """The scenario's run goes on (its report children's start then fails and the report
+    says why): neither the prelude's start nor the node's raises."""
     from scenario_runner import report_children
 
-    def refuse(numerics, cpus=None):
+    def refuse(*args, **kwargs):
         raise OSError("no processes left")
 
-    monkeypatch.setattr(report_children, "start_report_server", refuse)
+    monkeypatch.setattr(report_children, "start_forkserver", refuse)
     assert report_children.start_early(True) is False
+    assert report_children.start_report_server(False, None) is False

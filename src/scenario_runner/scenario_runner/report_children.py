@@ -52,8 +52,9 @@ def command_cpus() -> set[int] | None:
         return None
 
 
-def start_report_server(numerics: bool, cpus: set[int] | None = None) -> None:
-    """Start the report children's forkserver, unless it runs (returns at once).
+def start_report_server(numerics: bool, cpus: set[int] | None = None) -> bool:
+    """Start the report children's forkserver, unless it runs (returns at once); False if
+    it could not start (the first child's own start then fails, and the report says why).
 
     Parameters
     ----------
@@ -63,7 +64,11 @@ def start_report_server(numerics: bool, cpus: set[int] | None = None) -> None:
     cpus : set of int, optional
         The server's CPUs (its children's until they are moved): default this process's.
     """
-    start_forkserver(report_preload(numerics), numerics=numerics, cpus=cpus)
+    try:
+        start_forkserver(report_preload(numerics), numerics=numerics, cpus=cpus)
+    except Exception:  # noqa: BLE001 - a child's start reports it, in the report
+        return False
+    return True
 
 
 def cached_analysis(experiment) -> dict | None:
@@ -79,11 +84,6 @@ def cached_analysis(experiment) -> dict | None:
 
 
 def start_early(numerics: bool) -> bool:
-    """Start the report children's forkserver (see :func:`start_report_server`) on the
-    command's CPUs, before this process's other imports; False if it could not (the node
-    then starts it at its run, and reports what fails there)."""
-    try:
-        start_report_server(numerics, command_cpus())
-    except Exception:  # noqa: BLE001 - the node's own start reports any problem
-        return False
-    return True
+    """Start the report children's forkserver (:func:`start_report_server`) on the
+    command's CPUs, before this process's other imports; False if it could not."""
+    return start_report_server(numerics, command_cpus())
