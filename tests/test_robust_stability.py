@@ -395,3 +395,58 @@ def test_classical_icov_is_stable_over_the_default_set(classical_icov):
     loop_gain = -kp * np.exp(-1j * omega * ts)
     expected = 1 / np.max(np.abs((1 - loop_gain) / (2 * (1 + loop_gain))))
     assert alpha == pytest.approx(expected, rel=2e-3)
+
+
+def _sweep_counting_optimizations(monkeypatch, loop, delay, **options):
+    """mu_sweep, and how many complex-bound optimizations it made."""
+    from hinf_controller import robust_stability
+
+    calls = []
+
+    def counted(M, index, start=None):
+        calls.append(1)
+        return structured_mu_upper_bound(M, index, start)
+
+    monkeypatch.setattr(robust_stability, "structured_mu_upper_bound", counted)
+    sweep = mu_sweep(loop, delay, **options)
+    monkeypatch.undo()
+    return sweep, len(calls)
+
+
+def test_a_screened_sweep_finds_the_same_peak_with_fewer_optimizations(case_iv, monkeypatch):
+    _, loop = case_iv
+    worst = worst_case_search(loop, 1)
+    assert worst.unstable
+    angles = _pole_angles(loop, worst, 1)
+    full, full_calls = _sweep_counting_optimizations(monkeypatch, loop, 1, extra_theta=angles)
+    screen = 1.0 / worst.scale
+    screened, screened_calls = _sweep_counting_optimizations(
+        monkeypatch, loop, 1, extra_theta=angles, screen_below=screen
+    )
+    assert screened.peak == pytest.approx(full.peak, rel=1e-6)
+    assert screened.margin_lower == pytest.approx(full.margin_lower, rel=1e-6)
+    assert screened_calls < 0.6 * full_calls
+    # A spared point keeps its diagonal-scaling bound: below the screen, and at least the
+    # optimized complex bound the full sweep found there.
+    full_complex = dict(zip(full.theta.tolist(), full.mu_complex, strict=True))
+    spared = [
+        (angle, value)
+        for angle, value in zip(screened.theta.tolist(), screened.mu_complex, strict=True)
+        if value < screen and angle in full_complex
+    ]
+    assert len(spared) > 20
+    for angle, value in spared:
+        assert value >= full_complex[angle] * (1 - 1e-9)
+        assert screened.mu[np.flatnonzero(screened.theta == angle)[0]] == value
+
+
+def test_a_screen_above_the_peak_spares_nothing_that_could_top_it(case_iv):
+    _, loop = case_iv
+    worst = worst_case_search(loop, 1)
+    angles = _pole_angles(loop, worst, 1)
+    full = mu_sweep(loop, 1, extra_theta=angles)
+    # Every grid point spared at first; the real peak comes out below the screen, so the
+    # points whose diagonal bound tops it are solved after all.
+    screened = mu_sweep(loop, 1, extra_theta=angles, screen_below=100.0 * full.peak)
+    # (Left at their diagonal bounds, the peak would be theirs: 1.6x the complex ones here.)
+    assert screened.peak == pytest.approx(full.peak, rel=1e-3)

@@ -483,7 +483,8 @@ class MuSweep:
         the maximum it is the first verified bound found below it (an upper bound there, not
         the tightest one).
     mu_complex : numpy.ndarray
-        Complex-mu upper bound (D-scalings) at each angle.
+        Complex-mu upper bound (D-scalings) at each angle; at a point spared by
+        :func:`mu_sweep`'s ``screen_below``, the diagonal-scaling one.
     peak, peak_theta : float
         Largest real bound and where.
     peak_complex : float
@@ -555,6 +556,7 @@ def mu_sweep(
     n_refine: int = 2,
     extra_theta: Sequence[float] = (),
     rtol: float = 1e-2,
+    screen_below: float = 0.0,
 ) -> MuSweep:
     """Real- and complex-mu upper bounds of the loop's LFT over ``z = exp(j theta)``.
 
@@ -576,6 +578,16 @@ def mu_sweep(
     is: every value is a verified upper bound, so the peak is never below the grid maximum of
     the optimal D-G bound and at most about ``2 rtol`` above it. Real systems give the same
     bounds at ``-theta``. Certified at the points evaluated only.
+
+    `screen_below` (a real-mu value expected at or below the peak, e.g. the inverse of the
+    smallest destabilizing scale found) spares the complex bound's optimization where it
+    cannot matter: a grid point whose diagonal-scaling bound (:func:`mu_upper_bound`, no
+    optimization, at least the complex bound) is below it keeps that as both its bounds,
+    and the chain of warm starts goes on from the last point optimized. If the real peak
+    comes out below `screen_below`, the points so spared whose diagonal bound is above the
+    peak are solved as the others (complex bound, then real bound) before the peak is
+    refined, so the peak is the same guarantee as without. The default 0 spares none: the
+    complex curve (``mu_complex``) is then the optimized bound everywhere.
     """
     A0, Bw, Cq, Dqw, index = loop.mu_interconnection(delay)
     size = index.size
@@ -602,14 +614,23 @@ def mu_sweep(
 
     values = np.empty(theta.size)
     previous = None
+    spared = set()  # grid points left at their diagonal bound (below screen_below)
     for k, angle in enumerate(theta):
+        if screen_below > 0:
+            diagonal = mu_upper_bound(matrix(angle))[0]
+            if diagonal < screen_below:
+                values[k] = diagonal
+                spared.add(float(angle))
+                continue
         values[k] = complex_bound(angle, previous)
         previous = starts[angle]
     extra_theta_found, extra_values = [], []
     local_maxima = [
         k
         for k in range(theta.size)
-        if values[k] >= values[max(k - 1, 0)] and values[k] >= values[min(k + 1, theta.size - 1)]
+        if values[k] >= values[max(k - 1, 0)]
+        and values[k] >= values[min(k + 1, theta.size - 1)]
+        and float(theta[k]) not in spared  # below screen_below: no maximum that matters
     ]
     for k in sorted(local_maxima, key=lambda k: -values[k])[:n_refine]:
         low, high = theta[max(k - 1, 0)], theta[min(k + 1, theta.size - 1)]
@@ -660,8 +681,14 @@ def mu_sweep(
     # most points stop at their first solve), then by descending complex bound.
     seeded = {float(a) for a in np.clip(np.abs(np.asarray(extra_theta, dtype=float)), 0, math.pi)}
     first = [k for k in range(theta.size) if float(theta[k]) in seeded]
-    for k in first + [k for k in np.argsort(-complex_values) if k not in first]:
+    solved = [k for k in np.argsort(-complex_values) if float(theta[k]) not in spared]
+    for k in [k for k in first if k in solved] + [k for k in solved if k not in first]:
         real_values[k] = real_bound(theta[k], complex_values[k])
+    # A peak below screen_below: the spared points that could top it are solved too.
+    for k in np.argsort(-complex_values):
+        if float(theta[k]) in spared and complex_values[k] > best:
+            complex_values[k] = complex_bound(theta[k], starts.get(float(theta[k - 1])))
+            real_values[k] = real_bound(theta[k], complex_values[k])
     refined_theta, refined_real, refined_complex = [], [], []
     peak_at = int(np.argmax(real_values))
     left, right = theta[max(peak_at - 1, 0)], theta[min(peak_at + 1, theta.size - 1)]
@@ -1112,6 +1139,7 @@ def analyze_robustness(
     seed: int = 0,
     mu_grid: int = 40,
     performance_samples: int = 24,
+    complex_curve: bool = True,
 ) -> dict:
     """Robust stability margin bracket, worst case, Monte Carlo and disk margins of a design.
 
@@ -1127,6 +1155,14 @@ def analyze_robustness(
         Logarithmic unit-circle points of the mu sweep (pole-angle points are added).
     performance_samples : int
         Monte Carlo points (the first ones) at which the weighted norms are computed.
+    complex_curve : bool
+        Whether the mu sweep optimizes the complex bound at every point (its curve in
+        ``curves["mu_complex"]``, its peak in ``margin_lower_complex``). False spares it
+        below the inverse of the smallest destabilizing scale found (:func:`mu_sweep`'s
+        ``screen_below``), where no point can raise the real peak: the same real bound at
+        about half the sweep's CPU on case IV's design; the complex curve is then the
+        diagonal-scaling bound at the points spared, and its peak may differ in the last
+        digits (the optimization goes along another chain of warm starts).
 
     Returns
     -------
@@ -1150,8 +1186,17 @@ def analyze_robustness(
         clock, cpu_clock = time.perf_counter(), time.process_time()
         # The worst case's pole angles: where a real perturbation puts a pole on the circle,
         # real mu peaks (possibly at that angle only), so the sweep evaluates them.
+        screen_below = 0.0
+        if not complex_curve and worst.unstable and worst.scale > 0:
+            screen_below = 1.0 / worst.scale
         sweep = (
-            mu_sweep(loop, delay, n_grid=mu_grid, extra_theta=_pole_angles(loop, worst, delay))
+            mu_sweep(
+                loop,
+                delay,
+                n_grid=mu_grid,
+                extra_theta=_pole_angles(loop, worst, delay),
+                screen_below=screen_below,
+            )
             if n
             else None
         )

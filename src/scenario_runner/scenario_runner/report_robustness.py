@@ -3,8 +3,10 @@
 Every run report (:func:`scenario_runner.report.write_report`) carries, beside the nominal
 figures, the robustness analysis of the experiment's design over its controller's operating
 set (:func:`hinf_controller.robust_stability.analyze_robustness`, with
-:data:`REPORT_SAMPLES` Monte Carlo points, seed 0, and the analysis's default mu grid). It takes
-about 13 s at rest, so the scenario node starts it as soon as it has loaded the experiment
+:data:`REPORT_SAMPLES` Monte Carlo points, seed 0, the analysis's default mu grid, and no complex
+mu curve: the report shows the margin, not the curve, :data:`REPORT_COMPLEX_CURVE`). For case
+IV's design it takes about 1.7 s of one CPU (2.1 s with the complex curve, measured in session
+17), so the scenario node starts it as soon as it has loaded the experiment
 (:class:`RobustnessJob`: a thread that waits on a child process,
 :class:`hinf_controller.guard.GuardedProcess`), beside the run, and the report collects it.
 The scenario node starts that child niced, so that a composed run keeps its CPU, and lets it
@@ -55,6 +57,11 @@ REPORT_SAMPLES = 100
 REPORT_SEED = 0
 #: Unit-circle points of the mu sweep (the analysis's default).
 REPORT_MU_GRID = 40
+#: Whether the mu sweep optimizes the complex bound at every point: the report reads the real
+#: peak only, the same without (case IV's sweep: about half the CPU).
+REPORT_COMPLEX_CURVE = False
+#: What the settings line says of a sweep without the complex curve.
+_SPARED = " (the complex bound optimized only where a point could raise the real peak)"
 #: Seconds the child may take (design and analysis) before it is stopped.
 REPORT_TIMEOUT = 240.0
 
@@ -62,7 +69,12 @@ REPORT_TIMEOUT = 240.0
 def analysis_key(controller: dict[str, Any], discrete) -> str:
     """The cache key of a report's analysis: the configuration, the settings, the discrete
     controller's matrices and sample time (:func:`scenario_runner.report_cache.content_key`)."""
-    settings = {"samples": REPORT_SAMPLES, "seed": REPORT_SEED, "mu_grid": REPORT_MU_GRID}
+    settings = {
+        "samples": REPORT_SAMPLES,
+        "seed": REPORT_SEED,
+        "mu_grid": REPORT_MU_GRID,
+        "complex_curve": REPORT_COMPLEX_CURVE,
+    }
     content = {"controller": controller, "settings": settings, "dt": float(discrete.dt)}
     matrices = (discrete.A, discrete.B, discrete.C, discrete.D)
     return report_cache.content_key("report_robustness", content, matrices)
@@ -106,7 +118,12 @@ def report_robustness(controller: dict[str, Any], cache: str | None = None) -> d
         flat = {"sensitivity_weight": "1", "control_weight": "1", "disturbance_weight": "1"}
         config = config.replace(**flat)  # only the weighted norms read them
     result = analyze_robustness(
-        config, design.discrete, n_samples=REPORT_SAMPLES, seed=REPORT_SEED, mu_grid=REPORT_MU_GRID
+        config,
+        design.discrete,
+        n_samples=REPORT_SAMPLES,
+        seed=REPORT_SEED,
+        mu_grid=REPORT_MU_GRID,
+        complex_curve=REPORT_COMPLEX_CURVE,
     )
     compact = _compact(result)
     if not weighted:
@@ -176,6 +193,7 @@ def _compact(result: dict) -> dict:
             "monte_carlo_samples": REPORT_SAMPLES,
             "seed": REPORT_SEED,
             "mu_grid": REPORT_MU_GRID,
+            "complex_curve": REPORT_COMPLEX_CURVE,
             "performance_samples": 24,  # analyze_robustness's default
         },
     }
@@ -347,7 +365,8 @@ def robustness_markdown(robustness: dict) -> str:
         "",
         f"Settings: the controller's operating set {robustness['operating_set']}; "
         f"{settings['monte_carlo_samples']} Monte Carlo points (seed {settings['seed']}), "
-        f"{settings['mu_grid']} unit-circle points of the mu sweep, "
+        f"{settings['mu_grid']} unit-circle points of the mu sweep"
+        f"{'' if settings.get('complex_curve', True) else _SPARED}, "
         f"{settings['performance_samples']} points for the weighted norms. Design "
         f"{_n(seconds.get('design'), 3)} s, analysis {_n(seconds.get('analysis'), 3)} s in a "
         f"child process; the report waited {_n(robustness.get('waited'), 3)} s for it.",
