@@ -4,6 +4,7 @@ pickle wherever they are made."""
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
@@ -440,3 +441,39 @@ def test_a_report_server_that_cannot_start_is_reported_not_raised(monkeypatch):
     monkeypatch.setattr(report_children, "start_forkserver", refuse)
     assert report_children.start_early(True) is False
     assert report_children.start_report_server(False, None) is False
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_prelude_leaves_the_forkserver_its_cpus_until_they_are_returned():
+    """Started on one of its parent's CPUs, the scenario's prelude starts the report's
+    forkserver there and moves the process to the parent's other CPUs while the server
+    imports; `return_cpus` puts every thread back, one started meanwhile too."""
+    script = """
+import os, threading
+import multiprocessing.forkserver as forkserver
+from scenario_runner import report_children
+
+own = os.sched_getaffinity(0)
+report_children.start_early(False)
+server = os.sched_getaffinity(forkserver._forkserver._forkserver_pid)
+lent = os.sched_getaffinity(0)
+release = threading.Event()
+worker = threading.Thread(target=release.wait)
+worker.start()
+report_children.return_cpus()
+back = os.sched_getaffinity(0), os.sched_getaffinity(worker.native_id)
+release.set()
+worker.join()
+print(sorted(own), sorted(server), sorted(lent), sorted(back[0]), sorted(back[1]))
+"""
+    cpus = sorted(os.sched_getaffinity(0))
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        preexec_fn=lambda: os.sched_setaffinity(0, {cpus[0]}),
+    )
+    first, rest = str([cpus[0]]), str(cpus[1:])
+    assert done.stdout.strip() == " ".join([first, first, rest, first, first]), done.stdout

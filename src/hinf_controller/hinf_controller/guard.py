@@ -124,7 +124,7 @@ def _serve(connection, niceness: int = 0) -> None:
             return  # the caller has gone (stopped, or gave up waiting): nobody to answer
 
 
-def _threads(pid: int) -> list[int]:
+def process_threads(pid: int) -> list[int]:
     """The thread ids of process `pid`, its main thread first (Linux sets nice values and
     CPUs per thread: a thread the child started before keeps its own otherwise)."""
     try:
@@ -323,7 +323,7 @@ class GuardedProcess:
         if pid is None:
             return False
         try:
-            for thread in _threads(pid):
+            for thread in process_threads(pid):
                 os.setpriority(os.PRIO_PROCESS, thread, self.niceness)
         except OSError:
             return False
@@ -337,7 +337,7 @@ class GuardedProcess:
         if pid is None:
             return False
         try:
-            for thread in _threads(pid):
+            for thread in process_threads(pid):
                 os.sched_setaffinity(thread, self.cpus)
         except OSError:  # gone, or CPUs this process may not use: stay
             return False

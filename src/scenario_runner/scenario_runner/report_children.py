@@ -10,7 +10,9 @@ the first thing the run waits for, comes after it.
 The node starts that server when its run begins (:func:`start_report_server`), after its
 own imports and node (0.5-0.8 s). ``run_experiment`` has the scenario process start it
 first thing (:func:`start_early`), so that the server's imports overlap those and the other
-nodes' start-up instead of following them. Both decide its imports alike: python-control
+nodes' start-up instead of following them, on a CPU of its own: the scenario process starts
+up on the plant's and the controller's CPU and comes back once the design is made
+(:func:`return_cpus`). Both decide its imports alike: python-control
 only when the robustness analysis is not in the reports' cache (:func:`cached_analysis`; a
 warm run's children only draw and read). This module imports neither rclpy nor
 python-control.
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import os
 
-from hinf_controller.guard import start_forkserver
+from hinf_controller.guard import process_threads, start_forkserver
 
 #: What every report child runs (the robustness analysis's module as well: whichever child
 #: starts first, the server imports the same).
@@ -83,7 +85,41 @@ def cached_analysis(experiment) -> dict | None:
     return cached_robustness(experiment.controller.as_dict(), str(folder))
 
 
+#: This process's own CPUs while it runs on the others (:func:`start_early`), else None.
+_lent_from: set[int] | None = None
+
+
 def start_early(numerics: bool) -> bool:
-    """Start the report children's forkserver (:func:`start_report_server`) on the
-    command's CPUs, before this process's other imports; False if it could not."""
-    return start_report_server(numerics, command_cpus())
+    """Start the report children's forkserver (:func:`start_report_server`) before this
+    process's other imports, on this process's CPUs; False if it could not.
+
+    The server then has those CPUs to itself: this process moves to the command's other
+    CPUs (the plant's and the controller's, which start up there too) until
+    :func:`return_cpus`. Measured: on a cold cache the run waits for the design, which waits
+    for the server's imports; beside the three nodes' start-ups they got half a CPU.
+    """
+    global _lent_from
+    own = os.sched_getaffinity(0)
+    started = start_report_server(numerics, own)
+    others = (command_cpus() or set()) - own
+    if started and others:
+        try:
+            os.sched_setaffinity(0, others)
+        except OSError:
+            return started
+        _lent_from = own
+    return started
+
+
+def return_cpus() -> None:
+    """Put every thread of this process back on its own CPUs after :func:`start_early`
+    moved it (the report's children and the run use them); nothing if it did not."""
+    global _lent_from
+    if _lent_from is None:
+        return
+    for thread in process_threads(os.getpid()):
+        try:
+            os.sched_setaffinity(thread, _lent_from)
+        except OSError:  # a thread that ended meanwhile
+            pass
+    _lent_from = None

@@ -23,7 +23,9 @@ scenario asks for the experiment's design), and waits for the scenario to end (b
 scenario process first starts its report children's forkserver
 (:func:`scenario_runner.report_children.start_early`), so that the server's imports (those of
 python-control unless the reports' cache holds the experiment's robustness analysis) go on
-beside its own and the other nodes' start-up. The
+beside its own and the other nodes' start-up, on the scenario's CPUs while the scenario
+starts up on the plant's and the controller's (it comes back once the design is made:
+the run waits for the design, and the design for those imports). The
 plant and the controller get SIGINT as soon as the scenario needs nothing more from them (it
 says so by a file, ``outcome.NODES_DONE_NAME``, once the run's rows and the controller's
 counters are in), so that they end while the report is made; whatever still runs when the
@@ -470,8 +472,9 @@ def _placement_note(placement: dict[str, set[int]], batch: bool) -> str:
     policy = "SCHED_BATCH" if batch else "the default policy (SCHED_BATCH was refused)"
     return (
         f"the plant and the controller ran on CPU {cpus('inverter_plant')} at {policy}, the "
-        f"scenario on CPU {cpus('scenario_runner')} (run_experiment --no-pin lets the scheduler "
-        "place them)"
+        f"scenario on CPU {cpus('scenario_runner')} (on CPU {cpus('inverter_plant')} until the "
+        "design was made, its report's forkserver importing alone; run_experiment --no-pin "
+        "lets the scheduler place them)"
     )
 
 

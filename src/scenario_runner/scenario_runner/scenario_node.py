@@ -30,7 +30,9 @@ The report's wall times cover the whole command, from its launch to the report w
 (:data:`WALL_STAGES`). While the plant and the controller start, are set and synthesize, and
 while the run goes, this node makes the design (for the controller too, see above), draws the
 design's figures and simulates the THD repeats in a guarded child process (on every CPU of
-the command until the run starts, then on this process's CPUs, not the run's; at nice
+the command until the run starts, then on this process's CPUs, not the run's, to which this
+process returns once the design is made if ``run_experiment``'s prelude lent them to the
+children's forkserver, :func:`scenario_runner.report_children.start_early`; at nice
 :data:`BACKGROUND_NICENESS` once the design is made and until the run is over, as the
 robustness analysis's child: a composed run shares this process's CPUs), and draws the time
 response there while it writes the MCAP file. What depends on the experiment alone is read
@@ -122,6 +124,7 @@ from scenario_runner.report_children import (
     cached_analysis,
     command_cpus,
     report_preload,
+    return_cpus,
     start_report_server,
 )
 from scenario_runner.report_notes import add_note
@@ -717,6 +720,7 @@ class ScenarioNode(Node):
                 experiment, niceness=BACKGROUND_NICENESS, cpus=cpus, cached=analysis
             )
             outcome, recorder = self._run(experiment, wall, report_dir, ahead, robustness)
+            return_cpus()
             ahead.release_cpus(cpus)
             robustness.release(cpus)
         outcome.wall_time = wall
@@ -829,6 +833,7 @@ class ScenarioNode(Node):
             return RunOutcome(FAILED, self._abort_reason or reason), None
         # The report's child makes the design: the controller then reads it from the cache.
         ahead.wait_design(limit)
+        return_cpus()  # the report's forkserver has made its imports
         response = self._wait_future(self._synthesize.call_async(Trigger.Request()), limit)
         wall["synthesis"] = time.monotonic() - t0
         if response is None:
