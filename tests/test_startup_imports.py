@@ -447,14 +447,15 @@ def test_a_report_server_that_cannot_start_is_reported_not_raised(monkeypatch):
 def test_the_prelude_leaves_the_forkserver_its_cpus_until_they_are_returned():
     """Started on one of its parent's CPUs, the scenario's prelude starts the report's
     forkserver there and moves the process to the parent's other CPUs while the server
-    imports; `return_cpus` puts every thread back, one started meanwhile too."""
+    imports python-control; `return_cpus` puts every thread back, one started meanwhile
+    too. Without python-control to import, the process stays."""
     script = """
 import os, threading
 import multiprocessing.forkserver as forkserver
 from scenario_runner import report_children
 
 own = os.sched_getaffinity(0)
-report_children.start_early(False)
+report_children.start_early(True)
 server = os.sched_getaffinity(forkserver._forkserver._forkserver_pid)
 lent = os.sched_getaffinity(0)
 release = threading.Event()
@@ -477,3 +478,12 @@ print(sorted(own), sorted(server), sorted(lent), sorted(back[0]), sorted(back[1]
     )
     first, rest = str([cpus[0]]), str(cpus[1:])
     assert done.stdout.strip() == " ".join([first, first, rest, first, first]), done.stdout
+    done = subprocess.run(
+        [sys.executable, "-c", script.replace("start_early(True)", "start_early(False)")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        preexec_fn=lambda: os.sched_setaffinity(0, {cpus[0]}),
+    )
+    assert done.stdout.strip() == " ".join([first] * 5), done.stdout

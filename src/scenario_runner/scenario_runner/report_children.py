@@ -10,9 +10,9 @@ the first thing the run waits for, comes after it.
 The node starts that server when its run begins (:func:`start_report_server`), after its
 own imports and node (0.5-0.8 s). ``run_experiment`` has the scenario process start it
 first thing (:func:`start_early`), so that the server's imports overlap those and the other
-nodes' start-up instead of following them, on a CPU of its own: the scenario process starts
-up on the plant's and the controller's CPU and comes back once the design is made
-(:func:`return_cpus`). Both decide its imports alike: python-control
+nodes' start-up instead of following them; with python-control, on a CPU of its own: the
+scenario process starts up on the plant's and the controller's CPU and comes back once the
+design is made (:func:`return_cpus`). Both decide its imports alike: python-control
 only when the robustness analysis is not in the reports' cache (:func:`cached_analysis`; a
 warm run's children only draw and read). This module imports neither rclpy nor
 python-control.
@@ -93,16 +93,19 @@ def start_early(numerics: bool) -> bool:
     """Start the report children's forkserver (:func:`start_report_server`) before this
     process's other imports, on this process's CPUs; False if it could not.
 
-    The server then has those CPUs to itself: this process moves to the command's other
-    CPUs (the plant's and the controller's, which start up there too) until
-    :func:`return_cpus`. Measured: on a cold cache the run waits for the design, which waits
-    for the server's imports; beside the three nodes' start-ups they got half a CPU.
+    With `numerics` the server then has those CPUs to itself: this process moves to the
+    command's other CPUs (the plant's and the controller's, which start up there too) until
+    :func:`return_cpus`. On a cold cache the run waits for the design, which waits for the
+    server's imports: beside the three nodes' start-ups they got half a CPU (measured,
+    session 17: the run started 0.43 s sooner in the median of 10 alternated pairs). Without
+    (a warm cache) nothing waits for them, and this process stays (measured: the command was
+    0.25 s longer with it moved too).
     """
     global _lent_from
     own = os.sched_getaffinity(0)
     started = start_report_server(numerics, own)
     others = (command_cpus() or set()) - own
-    if started and others:
+    if started and numerics and others:
         try:
             os.sched_setaffinity(0, others)
         except OSError:

@@ -23,9 +23,10 @@ scenario asks for the experiment's design), and waits for the scenario to end (b
 scenario process first starts its report children's forkserver
 (:func:`scenario_runner.report_children.start_early`), so that the server's imports (those of
 python-control unless the reports' cache holds the experiment's robustness analysis) go on
-beside its own and the other nodes' start-up, on the scenario's CPUs while the scenario
-starts up on the plant's and the controller's (it comes back once the design is made:
-the run waits for the design, and the design for those imports). The
+beside its own and the other nodes' start-up; with python-control, on the scenario's CPUs
+while the scenario starts up on the plant's and the controller's (it comes back once the
+design is made: on a cold cache the run waits for the design, and the design for those
+imports). The
 plant and the controller get SIGINT as soon as the scenario needs nothing more from them (it
 says so by a file, ``outcome.NODES_DONE_NAME``, once the run's rows and the controller's
 counters are in), so that they end while the report is made; whatever still runs when the
@@ -343,6 +344,7 @@ def run_processes(
     dead: list[str] = []
     reported: set[str] = set()
     batch: list[bool] = []  # whether each of BATCH_NODES got the policy
+    numerics = False  # whether the scenario's report children compute (see scenario_prelude)
     try:
         for name, module, params in NODES:
             overrides = None
@@ -350,7 +352,8 @@ def run_processes(
             if name == "scenario_runner":
                 overrides = scenario_overrides(experiment, report_dir, timeout, command_started)
                 # Looked up once the plant and the controller are starting (about 0.1 s).
-                prelude = scenario_prelude(children_compute(loaded))
+                numerics = children_compute(loaded)
+                prelude = scenario_prelude(numerics)
             elif name == "hinf_controller":
                 overrides = {k: json.dumps(v) for k, v in CONTROLLER_OVERRIDES.items()}
             cpus = (placement or {}).get(name)
@@ -425,7 +428,8 @@ def run_processes(
             if interrupted:
                 add_note(report_dir, f"run_experiment stopped the scenario: {interrupted}")
             if placement:
-                add_note(report_dir, _placement_note(placement, bool(batch) and all(batch)))
+                note = _placement_note(placement, bool(batch) and all(batch), numerics)
+                add_note(report_dir, note)
         return 4 if interrupted and code in (0, 3) else code
     except KeyboardInterrupt:
         scenario = processes.get("scenario_runner")
@@ -465,16 +469,21 @@ def _scheduler(pid: int) -> int | None:
         return None
 
 
-def _placement_note(placement: dict[str, set[int]], batch: bool) -> str:
+def _placement_note(placement: dict[str, set[int]], batch: bool, lent: bool) -> str:
     def cpus(name: str) -> str:
         return ", ".join(str(c) for c in sorted(placement[name]))
 
     policy = "SCHED_BATCH" if batch else "the default policy (SCHED_BATCH was refused)"
     return (
         f"the plant and the controller ran on CPU {cpus('inverter_plant')} at {policy}, the "
-        f"scenario on CPU {cpus('scenario_runner')} (on CPU {cpus('inverter_plant')} until the "
-        "design was made, its report's forkserver importing alone; run_experiment --no-pin "
-        "lets the scheduler place them)"
+        f"scenario on CPU {cpus('scenario_runner')} ("
+        + (
+            f"on CPU {cpus('inverter_plant')} until the design was made, its report's "
+            "forkserver importing python-control alone; "
+            if lent
+            else ""
+        )
+        + "run_experiment --no-pin lets the scheduler place them)"
     )
 
 
