@@ -831,3 +831,23 @@ def test_scenario_repeats_a_parameter_request_whose_reply_was_lost(isolated_cont
         assert time.monotonic() - started < 10.0
     finally:
         harness.close()
+
+
+def test_spin_until_returns_when_its_wake_future_completes(isolated_context):
+    """A future completed by another thread ends the spin at once, not at the end of its
+    step (the scenario's run thread ends its process's spin so)."""
+    from rclpy.task import Future
+
+    from inverter_plant.node_runtime import spin_until
+
+    executor = make_executor("events", context=isolated_context)
+    finished = Future()
+    timer = threading.Timer(0.2, finished.set_result, (None,))
+    timer.start()
+    try:
+        started = time.monotonic()
+        assert spin_until(executor, finished.done, 60.0, step=30.0, wake=finished)
+        assert time.monotonic() - started < 15.0  # the step is 30 s
+    finally:
+        timer.cancel()
+        executor.shutdown()

@@ -133,3 +133,25 @@ def test_stop_processes_signals_every_process_before_waiting_and_escalates(tmp_p
     codes = stop_processes([*children, stubborn], grace=(3.0, 10.0))
     assert codes[:2] == [3, 4]
     assert codes[2] == 5 and (tmp_path / "c").read_text() == "INT"
+
+
+def test_the_exit_watch_returns_when_the_process_ends_and_reaps_it():
+    import subprocess
+    import sys
+    import time
+
+    from scenario_runner.run_experiment import ExitWatch
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.3)"])
+    watch = ExitWatch(child)
+    try:
+        assert watch.wait(0.01) is False  # still running: the timeout
+        started = time.monotonic()
+        assert watch.wait(60.0) is True
+        assert time.monotonic() - started < 30.0  # at its end, not at the timeout
+        assert child.returncode == 0
+        assert watch.wait(0.01) is True  # ended: at once, also later
+    finally:
+        watch.close()
+        child.kill()
+        child.wait(5)

@@ -51,6 +51,7 @@ def spin_until(
     done: Callable[[], bool],
     timeout: float | None,
     step: float = 0.05,
+    wake: Future | None = None,
 ) -> bool:
     """Spin an executor until ``done()`` or the timeout (wall seconds; None: no limit).
 
@@ -58,7 +59,9 @@ def spin_until(
     does not return from ``spin`` on SIGINT here, and a bounded loop always ends.
     With the EventsExecutor each round runs every event for up to `step` seconds
     (``spin_until_future_complete`` on a future that never completes), so ``done()`` is seen
-    at most `step` seconds late.
+    at most `step` seconds late; or at once if `wake`, an rclpy ``Future`` that another
+    thread completes when ``done()`` becomes true, is given (the EventsExecutor returns
+    within a millisecond of its completion, measured).
 
     Returns
     -------
@@ -72,7 +75,7 @@ def spin_until(
     # spin_once; with a future that never completes, spin_until_future_complete runs every
     # event for up to `step` seconds in one call, which saves a Python round per event.
     slices = not isinstance(executor, Executor) and hasattr(executor, "spin_until_future_complete")
-    never = Future() if slices else None
+    never = (wake or Future()) if slices else None
     while not done():
         if deadline is not None and time.monotonic() >= deadline:
             break

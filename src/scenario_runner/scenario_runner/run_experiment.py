@@ -65,6 +65,7 @@ import functools
 import json
 import os
 import random
+import select
 import signal
 import subprocess
 import sys
@@ -370,6 +371,7 @@ def run_processes(
                 batch.append(_scheduler(processes[name].pid) == getattr(os, "SCHED_BATCH", -1))
             print(f"run_experiment: {name} pid {processes[name].pid}", file=sys.stderr)
         scenario = processes["scenario_runner"]
+        scenario_exit = ExitWatch(scenario)
         deadline = time.monotonic() + timeout + START_MARGIN
         stop_at = None
         interrupted = None
@@ -408,10 +410,8 @@ def run_processes(
                 stop_process(scenario, SCENARIO_STOP_GRACE)  # SIGINT: it writes its report
                 interrupted = interrupted or reason
                 break
-            try:  # returns as soon as the scenario has ended
-                scenario.wait(0.1)
-            except subprocess.TimeoutExpired:
-                pass
+            scenario_exit.wait(0.1)  # returns as soon as the scenario has ended
+        scenario_exit.close()
         code = scenario.returncode
         report = Path(report_dir, "metrics.json").is_file()
         if (code is not None and code < 0) or not Path(report_dir, "summary.md").is_file():
@@ -438,6 +438,37 @@ def run_processes(
         return EXIT_INTERRUPTED
     finally:
         stop_processes(processes.values())
+
+
+class ExitWatch:
+    """Waits for a child process to end and returns as soon as it has: through a pidfd where
+    the system has them (Linux 5.3), since ``Popen.wait(timeout)`` polls with sleeps of up to
+    50 ms (the command's exit would come up to that late)."""
+
+    def __init__(self, process: subprocess.Popen):
+        self.process = process
+        try:
+            self._fd = os.pidfd_open(process.pid)
+        except (AttributeError, OSError):  # an older system: Popen's polling
+            self._fd = None
+
+    def wait(self, timeout: float) -> bool:
+        """Wait up to `timeout` s; whether the process has ended (it is then reaped)."""
+        if self._fd is not None:
+            ready, _, _ = select.select([self._fd], [], [], timeout)
+            if ready:
+                self.close()
+        else:
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                pass
+        return self.process.poll() is not None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 def _final_event_written(report_dir: str) -> bool:

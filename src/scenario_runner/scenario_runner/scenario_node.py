@@ -62,6 +62,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.node import Node
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -1058,19 +1059,22 @@ def run_with_executor(
     """
     stop = stop or threading.Event()
     result: dict[str, Any] = {}
+    finished = Future()  # wakes the spin as soon as the run is over (its report written)
 
     def work():
         try:
             result["outcome"] = scenario.run()
         except Exception as exc:  # noqa: BLE001 - re-raised below
             result["error"] = exc
+        finally:
+            finished.set_result(None)
 
     worker = threading.Thread(target=work, name="scenario_runner-run", daemon=True)
     worker.start()
-    spin_until(executor, lambda: stop.is_set() or not worker.is_alive(), None)
-    if worker.is_alive():
+    spin_until(executor, lambda: stop.is_set() or finished.done(), None, wake=finished)
+    if not finished.done():
         scenario.abort("interrupted (SIGINT or SIGTERM)")
-        spin_until(executor, lambda: not worker.is_alive(), 30.0)
+        spin_until(executor, finished.done, 30.0, wake=finished)
     worker.join(5.0)
     if "error" in result:
         raise result["error"]
