@@ -721,9 +721,9 @@ class ScenarioNode(Node):
                 experiment, niceness=BACKGROUND_NICENESS, cpus=cpus, cached=analysis
             )
             outcome, recorder = self._run(experiment, wall, report_dir, ahead, robustness)
-            return_cpus()
             ahead.release_cpus(cpus)
             robustness.release(cpus)
+        return_cpus()  # if the run ended before the design was made (or never began)
         outcome.wall_time = wall
         outcome.diagnostics = list(self._diagnostics)
         recording = None
