@@ -468,22 +468,14 @@ worker.join()
 print(sorted(own), sorted(server), sorted(lent), sorted(back[0]), sorted(back[1]))
 """
     cpus = sorted(os.sched_getaffinity(0))
-    done = subprocess.run(
-        [sys.executable, "-c", script],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-        preexec_fn=lambda: os.sched_setaffinity(0, {cpus[0]}),
-    )
     first, rest = str([cpus[0]]), str(cpus[1:])
-    assert done.stdout.strip() == " ".join([first, first, rest, first, first]), done.stdout
-    done = subprocess.run(
-        [sys.executable, "-c", script.replace("start_early(True)", "start_early(False)")],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-        preexec_fn=lambda: os.sched_setaffinity(0, {cpus[0]}),
-    )
-    assert done.stdout.strip() == " ".join([first] * 5), done.stdout
+    for numerics, lent in ((True, rest), (False, first)):
+        done = subprocess.run(
+            [sys.executable, "-c", script.replace("start_early(True)", f"start_early({numerics})")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+            preexec_fn=lambda: os.sched_setaffinity(0, {cpus[0]}),
+        )
+        assert done.stdout.strip() == " ".join([first, first, lent, first, first]), done.stdout
