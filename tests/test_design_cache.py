@@ -179,3 +179,12 @@ def test_a_hit_says_who_made_the_entry(tmp_path, stored, config):
     result_cache.write(tmp_path, key, dataclasses.replace(good, made_by=""))
     record, _ = design_cache.lookup(config, tmp_path)
     assert "made by an earlier synthesis for the same configuration" in record.cache_note
+
+
+@pytest.mark.parametrize("name", [*result_cache.LIBRARIES, "typing_extensions"])
+def test_a_library_version_is_the_one_importlib_metadata_reads(name):
+    """From the ``.dist-info`` folder beside a package; a one-module distribution
+    (typing_extensions) is not a folder, and is looked up by importlib.metadata."""
+    from importlib.metadata import version
+
+    assert result_cache.library_version(name) == version(name)

@@ -55,14 +55,41 @@ def cache_dir() -> Path | None:
     return Path(base) / "inverter_hinf" / "report"
 
 
+def library_version(name: str) -> str:
+    """The installed version of the distribution `name` (found, not imported).
+
+    Read from the name of its ``<name>-<version>.dist-info`` folder beside the package, where
+    there is one: ``importlib.metadata`` takes 0.05 s to import and 0.04 s to look five
+    versions up (measured), in each process that makes a cache key (the command's, the
+    scenario's, the controller's, the report's children). It says otherwise.
+
+    Examples
+    --------
+    >>> from importlib.metadata import version
+    >>> library_version("numpy") == version("numpy")
+    True
+    """
+    spec = importlib.util.find_spec(name)
+    if spec is not None and spec.origin:
+        folder = Path(spec.origin).parent.parent
+        found = [
+            entry[len(name) + 1 : -len(".dist-info")]
+            for entry in os.listdir(folder)
+            if entry.startswith(f"{name}-") and entry.endswith(".dist-info")
+        ]
+        if len(found) == 1:
+            return found[0]
+    from importlib.metadata import version
+
+    return version(name)
+
+
 @functools.cache
 def source_digest(packages: Sequence[str] = ALL_PACKAGES) -> bytes:
     """SHA-256 of the library versions and the source of `packages` (found, not imported)."""
-    from importlib.metadata import version
-
     digest = hashlib.sha256()
     for name in LIBRARIES:
-        digest.update(f"{name} {version(name)}\0".encode())
+        digest.update(f"{name} {library_version(name)}\0".encode())
     for package in packages:
         folder = Path(importlib.util.find_spec(package).origin).parent
         for path in sorted(folder.rglob("*.py")):
