@@ -155,3 +155,25 @@ def test_the_exit_watch_returns_when_the_process_ends_and_reaps_it():
         watch.close()
         child.kill()
         child.wait(5)
+
+
+def test_a_process_start_is_the_kernels_unless_the_program_was_executed_later(monkeypatch):
+    """A fresh interpreter's start is before its imports (by its start-up, well within the
+    gap); a process that ran something else for longer first (a shell's last command run in
+    its own process) starts at this module's import."""
+    import subprocess
+    import sys
+    import time
+
+    from inverter_plant import process_clock
+
+    probe = (
+        "from inverter_plant import process_clock as c; print(c._IMPORTED - c.process_started())"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert 0.0 < float(done.stdout) < process_clock.EXEC_GAP
+    later = time.time() + process_clock.EXEC_GAP + 5.0
+    monkeypatch.setattr(process_clock, "_IMPORTED", later)
+    assert process_clock.process_started() == later
