@@ -1159,8 +1159,8 @@ def analyze_robustness(
         Whether the mu sweep optimizes the complex bound at every point (its curve in
         ``curves["mu_complex"]``, its peak in ``margin_lower_complex``). False spares it
         below the inverse of the smallest destabilizing scale found (:func:`mu_sweep`'s
-        ``screen_below``), where no point can raise the real peak: the same real bound at
-        about half the sweep's CPU on case IV's design; the complex curve is then the
+        ``screen_below``), where no point can raise the real peak: the same real bound, the
+        sweep of case IV's design 0.77 s of CPU against 1.3 s; the complex curve is then the
         diagonal-scaling bound at the points spared, and its peak may differ in the last
         digits (the optimization goes along another chain of warm starts).
 

@@ -61,7 +61,7 @@ def library_version(name: str) -> str:
     Read from the name of its ``<name>-<version>.dist-info`` folder beside the package, where
     there is one: ``importlib.metadata`` takes 0.05 s to import and 0.04 s to look five
     versions up (measured), in each process that makes a cache key (the command's, the
-    scenario's, the controller's, the report's children). It says otherwise.
+    scenario's, the controller's, the report's children). Elsewhere importlib.metadata says.
 
     Examples
     --------

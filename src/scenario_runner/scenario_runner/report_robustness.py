@@ -58,7 +58,7 @@ REPORT_SEED = 0
 #: Unit-circle points of the mu sweep (the analysis's default).
 REPORT_MU_GRID = 40
 #: Whether the mu sweep optimizes the complex bound at every point: the report reads the real
-#: peak only, the same without (case IV's sweep: about half the CPU).
+#: peak only, the same without (case IV's analysis: 1.7 s of CPU against 2.1 s).
 REPORT_COMPLEX_CURVE = False
 #: What the settings line says of a sweep without the complex curve.
 _SPARED = " (the complex bound optimized only where a point could raise the real peak)"
